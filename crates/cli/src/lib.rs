@@ -1,0 +1,61 @@
+//! Command-line front end of equirl: clap definitions and glue that turns
+//! arguments into library calls. No algorithm lives here.
+
+use std::ffi::OsString;
+
+use clap::{Parser, Subcommand};
+
+pub mod cmd;
+
+/// Process exit codes, one meaning each.
+pub mod exit_code {
+    /// The command did what it was asked.
+    pub const OK: i32 = 0;
+    /// The command ran and failed (bad data, I/O, a diverged run).
+    pub const FAILURE: i32 = 1;
+    /// The command line itself was wrong.
+    pub const USAGE: i32 = 2;
+}
+
+/// Equivariant offline reinforcement learning for robotic manipulation.
+#[derive(Debug, Parser)]
+#[command(name = "equirl", version, about, long_about = None)]
+pub struct Cli {
+    #[command(subcommand)]
+    pub command: Command,
+}
+
+#[derive(Debug, Subcommand)]
+pub enum Command {}
+
+/// Parses `args` and runs the command; errors come back with their context chain.
+pub fn run<I, T>(args: I) -> anyhow::Result<()>
+where
+    I: IntoIterator<Item = T>,
+    T: Into<OsString> + Clone,
+{
+    let cli = Cli::try_parse_from(args)?;
+    match cli.command {}
+}
+
+/// Entry point of the binary: runs [`run`] on the process arguments, prints
+/// any error chain once and maps it to an exit code.
+pub fn main_impl() -> i32 {
+    match run(std::env::args_os()) {
+        Ok(()) => exit_code::OK,
+        Err(err) => match err.downcast_ref::<clap::Error>() {
+            Some(clap_err) => {
+                let _ = clap_err.print();
+                if clap_err.use_stderr() {
+                    exit_code::USAGE
+                } else {
+                    exit_code::OK
+                }
+            }
+            None => {
+                eprintln!("error: {err:#}");
+                exit_code::FAILURE
+            }
+        },
+    }
+}

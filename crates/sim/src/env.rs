@@ -1,0 +1,328 @@
+//! The Gymnasium-style environment: [`EnvConfig`], [`Env`], [`Step`], [`Info`].
+
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
+
+use crate::gripper::{FingerModel, Gripper, GripperState, wrap_angle};
+use crate::layout::SceneLayout;
+use crate::render::{self, MAX_SIZE, MIN_SIZE, View};
+use crate::scene::Scene;
+use crate::spaces::{Action, Observation};
+use crate::tasks::{self, GRIPPER_START, TaskKind, TaskObjects, WORKSPACE};
+use crate::SimError;
+
+/// Everything that defines an environment. Serialized in run configs, so unknown fields are
+/// rejected.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct EnvConfig {
+    /// The task (default: block_in_bowl).
+    pub task: TaskKind,
+    /// Observation side H in pixels (default: 128, the paper's; at least 24).
+    pub obs_size: usize,
+    /// Radians turned per unit of dθ (default: π/8, the paper's text; the authors' code used π/4).
+    pub drot: f32,
+    /// Time limit in env steps (default: 50); reaching it truncates the episode.
+    pub max_steps: u32,
+    /// Finger model (default: dynamic).
+    pub finger_model: FingerModel,
+    /// Physics sub-steps over which the palm moves to its target (default: 12).
+    pub move_substeps: u32,
+    /// Physics sub-steps for the fingers to act afterwards, palm still (default: 8).
+    pub grip_substeps: u32,
+    /// Extra sub-steps block stacking's success test waits before re-checking (default: 48).
+    pub settle_substeps: u32,
+    /// Rapier solver iterations per sub-step (default: 4).
+    pub solver_iterations: usize,
+}
+
+impl Default for EnvConfig {
+    fn default() -> Self {
+        Self {
+            task: TaskKind::BlockInBowl,
+            obs_size: 128,
+            drot: std::f32::consts::FRAC_PI_8,
+            max_steps: 50,
+            finger_model: FingerModel::Dynamic,
+            move_substeps: 12,
+            grip_substeps: 8,
+            settle_substeps: 48,
+            solver_iterations: 4,
+        }
+    }
+}
+
+impl EnvConfig {
+    /// The default configuration for `task`.
+    pub fn for_task(task: TaskKind) -> Self {
+        Self { task, ..Self::default() }
+    }
+
+    /// Checks every field's range.
+    pub fn validate(&self) -> Result<(), SimError> {
+        let bad = |field, value: String, expected| Err(SimError::InvalidConfig { field, value, expected });
+        if !(MIN_SIZE..=MAX_SIZE).contains(&self.obs_size) {
+            return bad("obs_size", self.obs_size.to_string(), "an image side of 24 to 1024 pixels");
+        }
+        if !(self.drot.is_finite() && self.drot > 0.0 && self.drot <= std::f32::consts::PI) {
+            return bad("drot", self.drot.to_string(), "a rotation step in (0, π] radians");
+        }
+        if self.max_steps == 0 {
+            return bad("max_steps", "0".into(), "at least 1 step");
+        }
+        if self.move_substeps == 0 || self.move_substeps > 240 {
+            return bad("move_substeps", self.move_substeps.to_string(), "1 to 240 sub-steps");
+        }
+        if self.grip_substeps == 0 || self.grip_substeps > 240 {
+            return bad("grip_substeps", self.grip_substeps.to_string(), "1 to 240 sub-steps");
+        }
+        if self.settle_substeps > 2400 {
+            return bad("settle_substeps", self.settle_substeps.to_string(), "0 to 2400 sub-steps");
+        }
+        if self.solver_iterations == 0 || self.solver_iterations > 64 {
+            return bad("solver_iterations", self.solver_iterations.to_string(), "1 to 64 iterations");
+        }
+        Ok(())
+    }
+}
+
+/// What `reset` and `step` report besides the observation.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct Info {
+    /// The task's success test holds.
+    pub success: bool,
+    /// The gripper holds an object (the observation's channel 1).
+    pub holding: bool,
+    /// Env steps taken in this episode (0 after reset).
+    pub episode_step: u32,
+    /// The gripper's commanded pose and measured opening.
+    pub gripper: GripperState,
+}
+
+/// The result of one [`Env::step`].
+#[derive(Debug, Clone, PartialEq)]
+pub struct Step {
+    /// Observation after the step.
+    pub obs: Observation,
+    /// 1 at task success, else 0.
+    pub reward: f32,
+    /// The episode ended by success (no bootstrapping past it).
+    pub terminated: bool,
+    /// The episode hit the time limit without success (bootstrap from `obs`).
+    pub truncated: bool,
+    /// Info after the step.
+    pub info: Info,
+}
+
+struct Live {
+    scene: Scene,
+    gripper: Gripper,
+    objects: TaskObjects,
+    graspable: Vec<rapier3d::prelude::RigidBodyHandle>,
+    step: u32,
+    done: bool,
+    success: bool,
+}
+
+/// One tabletop environment.
+///
+/// # Example
+/// ```
+/// use equirl_sim::{Action, Env, EnvConfig, TaskKind};
+/// let mut env = Env::new(EnvConfig { obs_size: 64, ..EnvConfig::for_task(TaskKind::BlockStacking) })?;
+/// let (obs, info) = env.reset(Some(0));
+/// assert_eq!(obs.depth.len(), 64 * 64);
+/// assert_eq!(info.episode_step, 0);
+/// let step = env.step(&Action::new(1.0, 0.0, 0.0, -1.0, 0.0))?;
+/// assert!(!step.terminated && !step.truncated);
+/// # Ok::<(), equirl_sim::SimError>(())
+/// ```
+pub struct Env {
+    config: EnvConfig,
+    rng: ChaCha8Rng,
+    live: Option<Live>,
+}
+
+impl Env {
+    /// A new environment; call [`Env::reset`] before stepping. The generator starts from
+    /// seed 0 until a reset passes another.
+    pub fn new(config: EnvConfig) -> Result<Self, SimError> {
+        config.validate()?;
+        Ok(Self {
+            config,
+            rng: ChaCha8Rng::seed_from_u64(0),
+            live: None,
+        })
+    }
+
+    /// The configuration.
+    pub fn config(&self) -> &EnvConfig {
+        &self.config
+    }
+
+    /// Starts an episode: reseeds the generator with `seed` (`None` keeps drawing from the
+    /// current one), draws a scene from the task's reset distribution and builds it.
+    pub fn reset(&mut self, seed: Option<u64>) -> (Observation, Info) {
+        if let Some(s) = seed {
+            self.rng = ChaCha8Rng::seed_from_u64(s);
+        }
+        let (objects, drawer_extension) = tasks::sample(self.config.task, &mut self.rng);
+        let layout = SceneLayout {
+            task: self.config.task,
+            gripper: GripperState { position: GRIPPER_START, yaw: 0.0, open_ratio: 1.0 },
+            objects,
+            drawer_extension,
+        };
+        self.build(&layout);
+        (self.observe(), self.info())
+    }
+
+    /// Starts an episode from an explicit scene (e.g. a recorded layout, or one rotated with
+    /// [`SceneLayout::rotated_about_gripper`]). The generator is left as it is.
+    pub fn reset_to(&mut self, layout: &SceneLayout) -> Result<(Observation, Info), SimError> {
+        layout.validate(self.config.task)?;
+        self.build(layout);
+        Ok((self.observe(), self.info()))
+    }
+
+    fn build(&mut self, layout: &SceneLayout) {
+        let mut scene = Scene::new(self.config.solver_iterations);
+        let objects = TaskObjects::build(layout.task, &mut scene, &layout.objects, layout.drawer_extension);
+        let gripper = Gripper::insert(&mut scene, layout.gripper, self.config.finger_model);
+        let graspable = objects.graspable();
+        self.live = Some(Live { scene, gripper, objects, graspable, step: 0, done: false, success: false });
+    }
+
+    /// Applies `action` for one env step: the palm moves by (dx, dy, dz)·0.05 m (target
+    /// clipped to the workspace) and turns by dθ·drot over `move_substeps`, then the fingers
+    /// go to the commanded opening over `grip_substeps`.
+    pub fn step(&mut self, action: &Action) -> Result<Step, SimError> {
+        let cmd = action.decode(self.config.drot)?;
+        let config = &self.config;
+        let live = self.live.as_mut().ok_or(SimError::NotReset)?;
+        if live.done {
+            return Err(SimError::EpisodeOver { step: live.step });
+        }
+        let pos = live.gripper.position();
+        let mut target = [0.0; 3];
+        for i in 0..3 {
+            target[i] = (pos[i] + cmd.delta[i]).clamp(WORKSPACE[i][0], WORKSPACE[i][1]);
+        }
+        let yaw = wrap_angle(live.gripper.yaw() + cmd.dyaw);
+        live.gripper.move_to(&mut live.scene, target, yaw, config.move_substeps);
+        live.gripper
+            .actuate(&mut live.scene, cmd.open_ratio, config.grip_substeps, &live.graspable);
+        live.step += 1;
+        self.check_finite()?;
+        let live = self.live.as_mut().ok_or(SimError::NotReset)?;
+        live.success = live.objects.success(&mut live.scene, &mut live.gripper, self.config.settle_substeps);
+        let terminated = live.success;
+        let truncated = !terminated && live.step >= self.config.max_steps;
+        live.done = terminated || truncated;
+        Ok(Step {
+            obs: self.observe(),
+            reward: if terminated { 1.0 } else { 0.0 },
+            terminated,
+            truncated,
+            info: self.info(),
+        })
+    }
+
+    fn check_finite(&self) -> Result<(), SimError> {
+        let live = self.live.as_ref().ok_or(SimError::NotReset)?;
+        let finite = live.scene.world.bodies.iter().all(|(_, b)| {
+            let p = b.position();
+            p.translation.is_finite() && p.rotation.is_finite()
+        });
+        if finite {
+            Ok(())
+        } else {
+            Err(SimError::Diverged {
+                task: self.config.task.to_string(),
+                step: live.step,
+                what: "a body pose",
+            })
+        }
+    }
+
+    fn live(&self) -> &Live {
+        self.live.as_ref().expect("environment used before reset")
+    }
+
+    /// The current observation (rendered now).
+    ///
+    /// # Panics
+    /// If called before the first reset.
+    pub fn observe(&self) -> Observation {
+        let n = self.config.obs_size;
+        let mut depth = vec![0.0; n * n];
+        self.render_into(&mut depth);
+        Observation { size: n, depth, holding: self.holding() }
+    }
+
+    /// Renders the current depth image into `out` (`H·H`).
+    pub fn render_into(&self, out: &mut [f32]) {
+        let live = self.live();
+        let view = View::new(self.config.obs_size, live.gripper.position());
+        let hidden = [live.gripper.palm, live.gripper.fingers[0], live.gripper.fingers[1]];
+        render::render_depth(&live.scene, &view, &hidden, out);
+        let offsets = live.gripper.finger_offsets(&live.scene);
+        render::paint_fingers(&view, live.gripper.yaw(), offsets, out);
+    }
+
+    /// The depth image by ray casting, for testing the rasteriser (fingers not painted).
+    pub fn raycast_depth(&mut self) -> Vec<f32> {
+        let size = self.config.obs_size;
+        let live = self.live.as_mut().expect("environment used before reset");
+        let view = View::new(size, live.gripper.position());
+        let hidden = [live.gripper.palm, live.gripper.fingers[0], live.gripper.fingers[1]];
+        crate::raycast::raycast_depth(&mut live.scene, &view, &hidden)
+    }
+
+    /// The current depth image without finger painting, for comparison with
+    /// [`Env::raycast_depth`].
+    pub fn raster_depth_unpainted(&self) -> Vec<f32> {
+        let live = self.live();
+        let n = self.config.obs_size;
+        let view = View::new(n, live.gripper.position());
+        let hidden = [live.gripper.palm, live.gripper.fingers[0], live.gripper.fingers[1]];
+        let mut out = vec![0.0; n * n];
+        render::render_depth(&live.scene, &view, &hidden, &mut out);
+        out
+    }
+
+    /// Whether the gripper holds an object.
+    pub fn holding(&self) -> bool {
+        let live = self.live();
+        live.gripper.held(&live.scene, &live.graspable).is_some()
+    }
+
+    /// The current info.
+    pub fn info(&self) -> Info {
+        let live = self.live();
+        Info {
+            success: live.success,
+            holding: self.holding(),
+            episode_step: live.step,
+            gripper: live.gripper.state(&live.scene),
+        }
+    }
+
+    /// Env steps taken in the current episode.
+    pub fn episode_step(&self) -> u32 {
+        self.live.as_ref().map_or(0, |l| l.step)
+    }
+
+    /// The current scene as plain numbers (privileged state, used by the planners).
+    pub fn layout(&self) -> SceneLayout {
+        let live = self.live();
+        let (objects, drawer_extension) = live.objects.poses(&live.scene);
+        SceneLayout {
+            task: self.config.task,
+            gripper: live.gripper.state(&live.scene),
+            objects,
+            drawer_extension,
+        }
+    }
+}

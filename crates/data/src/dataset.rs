@@ -1,0 +1,333 @@
+//! A dataset in memory: validated episodes plus the metadata that says how
+//! they were made, and the summary `equirl data info` prints.
+
+use std::fmt;
+
+use serde::{Deserialize, Serialize};
+
+use crate::episode::{ACTION_DIM, Episode, GAMMA, OBS_CHANNELS, Truncation};
+use crate::error::{DataError, Result};
+
+/// How a dataset was made. Written to (and read back from) the dataset's
+/// `metadata.json`; the counts and returns there are derived from the
+/// episodes, not stored here.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct DatasetMeta {
+    /// Minari dataset id, `namespace/name-vN` (e.g. `equirl/block_in_bowl-expert-v0`).
+    pub dataset_id: String,
+    /// Task name as the simulator spells it (e.g. `block_in_bowl`).
+    pub task: String,
+    /// Observation side length H in pixels.
+    pub obs_size: usize,
+    /// The policy that acted (e.g. `expert`, `sacfd-greedy`).
+    pub policy: String,
+    /// Base seed: episode `i` was reset with `seed + i` (docs/conventions.md).
+    pub seed: u64,
+    /// The simulator configuration the episodes were collected with, as the
+    /// simulator serialises it (kept as JSON so datasets outlive config changes).
+    pub env_config: serde_json::Value,
+    /// Free-text description (Minari's `description`).
+    pub description: String,
+}
+
+impl DatasetMeta {
+    /// The dataset id `equirl/{task}-{policy}-v0` the CLI uses by default.
+    pub fn default_id(task: &str, policy: &str) -> String {
+        format!("equirl/{task}-{policy}-v0")
+    }
+}
+
+/// Validated episodes of one task and observation size, with their metadata.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Dataset {
+    meta: DatasetMeta,
+    episodes: Vec<Episode>,
+}
+
+impl Dataset {
+    /// Bundles episodes with their metadata.
+    ///
+    /// # Errors
+    /// [`DataError::Episode`] if there are no episodes, an episode's
+    /// observation size differs from `meta.obs_size`, or the dataset id is
+    /// not of Minari's form `(namespace/)name-vN`.
+    pub fn new(meta: DatasetMeta, episodes: Vec<Episode>) -> Result<Self> {
+        if episodes.is_empty() {
+            return Err(DataError::Episode(
+                "a dataset needs at least one episode".into(),
+            ));
+        }
+        if let Some((i, ep)) = episodes
+            .iter()
+            .enumerate()
+            .find(|(_, e)| e.obs_size() != meta.obs_size)
+        {
+            return Err(DataError::Episode(format!(
+                "episode {i} has {0}×{0} px observations, the dataset {1}×{1}",
+                ep.obs_size(),
+                meta.obs_size
+            )));
+        }
+        check_dataset_id(&meta.dataset_id).map_err(DataError::Episode)?;
+        Ok(Self { meta, episodes })
+    }
+
+    /// How the dataset was made.
+    pub fn meta(&self) -> &DatasetMeta {
+        &self.meta
+    }
+
+    /// The episodes, in recording order.
+    pub fn episodes(&self) -> &[Episode] {
+        &self.episodes
+    }
+
+    /// Gives the parts back.
+    pub fn into_parts(self) -> (DatasetMeta, Vec<Episode>) {
+        (self.meta, self.episodes)
+    }
+
+    /// Total transitions over all episodes.
+    pub fn total_steps(&self) -> usize {
+        self.episodes.iter().map(Episode::len).sum()
+    }
+
+    /// Mean discounted return (γ = 0.99) over episodes.
+    pub fn mean_return(&self) -> f64 {
+        self.episodes
+            .iter()
+            .map(|e| e.discounted_return(GAMMA))
+            .sum::<f64>()
+            / self.episodes.len() as f64
+    }
+
+    /// Fraction of episodes that end in success.
+    pub fn success_rate(&self) -> f64 {
+        self.episodes.iter().filter(|e| e.is_success()).count() as f64 / self.episodes.len() as f64
+    }
+
+    /// The figures `equirl data info` prints.
+    pub fn summary(&self) -> Summary {
+        let mut lengths: Vec<usize> = self.episodes.iter().map(Episode::len).collect();
+        lengths.sort_unstable();
+        let n = lengths.len();
+        let median_length = if n % 2 == 1 {
+            lengths[n / 2] as f64
+        } else {
+            (lengths[n / 2 - 1] + lengths[n / 2]) as f64 / 2.0
+        };
+        let count = |cause| {
+            self.episodes
+                .iter()
+                .filter(|e| e.truncation() == Some(cause))
+                .count()
+        };
+        Summary {
+            dataset_id: self.meta.dataset_id.clone(),
+            task: self.meta.task.clone(),
+            policy: self.meta.policy.clone(),
+            seed: self.meta.seed,
+            episodes: n,
+            transitions: self.total_steps(),
+            mean_length: self.total_steps() as f64 / n as f64,
+            median_length,
+            mean_return: self.mean_return(),
+            success_rate: self.success_rate(),
+            time_limit_truncations: count(Truncation::TimeLimit),
+            budget_truncations: count(Truncation::Budget),
+            obs_shape: [OBS_CHANNELS, self.meta.obs_size, self.meta.obs_size],
+            action_shape: [ACTION_DIM],
+        }
+    }
+}
+
+/// Checks Minari's id grammar `(namespace/)name-vN` (minari's `parse_dataset_id`
+/// fails on anything else, so a dataset we write must satisfy it).
+pub(crate) fn check_dataset_id(id: &str) -> Result<(), String> {
+    let bad = || {
+        format!(
+            "dataset id {id:?} is not of the form (namespace/)name-vN with letters, digits, '_' and '-'"
+        )
+    };
+    let word = |s: &str| {
+        !s.is_empty()
+            && s.chars()
+                .all(|c| c.is_alphanumeric() || c == '_' || c == '-')
+    };
+    let (head, version) = id.rsplit_once("-v").ok_or_else(bad)?;
+    if version.is_empty() || !version.chars().all(|c| c.is_ascii_digit()) {
+        return Err(bad());
+    }
+    let (namespace, name) = match head.rsplit_once('/') {
+        Some((ns, name)) => (Some(ns), name),
+        None => (None, head),
+    };
+    // Minari's namespace pattern needs at least two characters.
+    let namespace_ok =
+        namespace.is_none_or(|ns| ns.chars().count() >= 2 && ns.split('/').all(word));
+    if !word(name) || !namespace_ok {
+        return Err(bad());
+    }
+    Ok(())
+}
+
+/// Summary figures of a dataset (what `equirl data info` prints).
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Summary {
+    /// Minari dataset id.
+    pub dataset_id: String,
+    /// Task name.
+    pub task: String,
+    /// Collecting policy.
+    pub policy: String,
+    /// Base seed.
+    pub seed: u64,
+    /// Number of episodes.
+    pub episodes: usize,
+    /// Number of transitions.
+    pub transitions: usize,
+    /// Mean episode length in transitions.
+    pub mean_length: f64,
+    /// Median episode length in transitions.
+    pub median_length: f64,
+    /// Mean discounted return, γ = 0.99.
+    pub mean_return: f64,
+    /// Fraction of episodes ending in success.
+    pub success_rate: f64,
+    /// Episodes cut by the time limit.
+    pub time_limit_truncations: usize,
+    /// Episodes cut by the transition budget.
+    pub budget_truncations: usize,
+    /// Shape of one observation `[C, H, W]`.
+    pub obs_shape: [usize; 3],
+    /// Shape of one action.
+    pub action_shape: [usize; 1],
+}
+
+impl fmt::Display for Summary {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        let [c, h, w] = self.obs_shape;
+        writeln!(f, "dataset         {}", self.dataset_id)?;
+        writeln!(f, "task            {}", self.task)?;
+        writeln!(f, "policy          {}", self.policy)?;
+        writeln!(f, "base seed       {}", self.seed)?;
+        writeln!(f, "episodes        {}", self.episodes)?;
+        writeln!(f, "transitions     {}", self.transitions)?;
+        writeln!(
+            f,
+            "length          mean {:.2}, median {}",
+            self.mean_length, self.median_length
+        )?;
+        writeln!(
+            f,
+            "mean return     {:.4} (discounted, γ = {GAMMA})",
+            self.mean_return
+        )?;
+        writeln!(
+            f,
+            "success rate    {:.1}% ({} truncated by time limit, {} by transition budget)",
+            100.0 * self.success_rate,
+            self.time_limit_truncations,
+            self.budget_truncations
+        )?;
+        writeln!(
+            f,
+            "observation     [{c}, {h}, {w}] f32 (depth m, holding flag)"
+        )?;
+        write!(
+            f,
+            "action          [{}] f32 in [-1, 1] (p, dx, dy, dz, dθ)",
+            self.action_shape[0]
+        )
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::episode::Episode;
+
+    fn episode(len: usize, success: bool) -> Episode {
+        let mut b = Episode::builder(2, &[0.0; 4], false).unwrap();
+        for t in 0..len {
+            let last = t + 1 == len;
+            let reward = if last && success { 1.0 } else { 0.0 };
+            b.push(
+                [0.0; 5],
+                reward,
+                last && success,
+                last && !success,
+                &[0.1; 4],
+                false,
+            )
+            .unwrap();
+        }
+        b.finish(None).unwrap()
+    }
+
+    fn meta() -> DatasetMeta {
+        DatasetMeta {
+            dataset_id: DatasetMeta::default_id("drawer_opening", "expert"),
+            task: "drawer_opening".into(),
+            obs_size: 2,
+            policy: "expert".into(),
+            seed: 0,
+            env_config: serde_json::json!({}),
+            description: String::new(),
+        }
+    }
+
+    #[test]
+    fn summary_figures() {
+        let ds = Dataset::new(
+            meta(),
+            vec![
+                episode(3, true),
+                episode(5, true),
+                episode(50, false),
+                episode(4, true),
+            ],
+        )
+        .unwrap();
+        let s = ds.summary();
+        assert_eq!(s.episodes, 4);
+        assert_eq!(s.transitions, 62);
+        assert_eq!(s.mean_length, 15.5);
+        assert_eq!(s.median_length, 4.5);
+        assert_eq!(s.success_rate, 0.75);
+        assert_eq!(s.time_limit_truncations, 1);
+        let expect = (0.99f64.powi(2) + 0.99f64.powi(4) + 0.99f64.powi(3)) / 4.0;
+        assert!((s.mean_return - expect).abs() < 1e-12);
+        assert_eq!(s.obs_shape, [2, 2, 2]);
+        let text = s.to_string();
+        assert!(text.contains("success rate    75.0%"), "{text}");
+    }
+
+    #[test]
+    fn rejects_bad_ids_and_mixed_sizes() {
+        for id in ["equirl/x-v0", "x-v12", "a/b/c_d-e-v3"] {
+            check_dataset_id(id).unwrap();
+        }
+        for id in [
+            "equirl/x",
+            "x-v",
+            "/x-v0",
+            "a/x-v0",
+            "equirl//x-v0",
+            "x y-v0",
+            "x-v0a",
+        ] {
+            assert!(check_dataset_id(id).is_err(), "{id}");
+        }
+        let mut m = meta();
+        m.obs_size = 3;
+        let err = Dataset::new(m, vec![episode(2, true)])
+            .unwrap_err()
+            .to_string();
+        assert!(
+            err.contains("episode 0 has 2×2 px observations, the dataset 3×3"),
+            "{err}"
+        );
+        assert!(Dataset::new(meta(), vec![]).is_err());
+    }
+}

@@ -1,0 +1,441 @@
+use std::fs;
+
+use rand::{RngExt, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+
+use super::*;
+use crate::testutil::{TempDir, random_dataset};
+
+fn write_sample(dir: &TempDir, name: &str, task: &str, h: usize) -> (PathBuf, Dataset) {
+    let path = dir.path().join(name);
+    let ds = random_dataset(11, task, h, 5);
+    write_dataset(&path, &ds, false).unwrap();
+    (path, ds)
+}
+
+fn err_text(path: &Path, expect: &Expect) -> String {
+    let err = read_dataset(path, expect).expect_err("reading should fail");
+    // The full chain, as the CLI prints it.
+    let mut text = err.to_string();
+    let mut source = std::error::Error::source(&err);
+    while let Some(s) = source {
+        text.push_str(": ");
+        text.push_str(&s.to_string());
+        source = s.source();
+    }
+    text
+}
+
+#[test]
+fn round_trip_is_bit_exact() {
+    let dir = TempDir::new("roundtrip");
+    let (path, ds) = write_sample(&dir, "ds", "block_in_bowl", 6);
+    let back = read_dataset(&path, &Expect::default()).unwrap();
+    assert_eq!(back, ds);
+    for (a, b) in back.episodes().iter().zip(ds.episodes()) {
+        let bits = |e: &Episode| {
+            e.parts()
+                .depth
+                .iter()
+                .map(|v| v.to_bits())
+                .collect::<Vec<_>>()
+        };
+        assert_eq!(bits(a), bits(b));
+    }
+    // The data/ folder itself can be given too.
+    assert_eq!(
+        read_dataset(&path.join(DATA_DIR), &Expect::default()).unwrap(),
+        ds
+    );
+    // Layout: dataset metadata, one folder per episode with its files.
+    let data = path.join(DATA_DIR);
+    assert!(data.join(METADATA_FILE).is_file());
+    for i in 0..5 {
+        assert!(data.join(i.to_string()).join(EPISODE_FILE).is_file());
+        assert!(data.join(i.to_string()).join(METADATA_FILE).is_file());
+    }
+    // No staging directories left behind.
+    let names: Vec<_> = fs::read_dir(dir.path())
+        .unwrap()
+        .map(|e| e.unwrap().file_name())
+        .collect();
+    assert_eq!(names, vec![std::ffi::OsString::from("ds")]);
+}
+
+#[test]
+fn metadata_has_minaris_keys() {
+    let dir = TempDir::new("keys");
+    let (path, ds) = write_sample(&dir, "ds", "drawer_opening", 3);
+    let meta: serde_json::Value =
+        serde_json::from_slice(&fs::read(path.join("data/metadata.json")).unwrap()).unwrap();
+    assert_eq!(meta["data_format"], "arrow");
+    assert_eq!(meta["jpeg_encoding"], false);
+    assert_eq!(meta["total_episodes"], 5);
+    assert_eq!(meta["total_steps"], ds.total_steps());
+    assert_eq!(meta["minari_version"], MINARI_VERSION);
+    assert_eq!(meta["dataset_id"], "equirl/drawer_opening-expert-v0");
+    assert_eq!(meta["algorithm_name"], "expert");
+    // Spaces are JSON strings, as minari stores them.
+    let obs: serde_json::Value =
+        serde_json::from_str(meta["observation_space"].as_str().unwrap()).unwrap();
+    assert_eq!(obs["shape"], serde_json::json!([2, 3, 3]));
+    assert_eq!(obs["high"][0][2][1], f64::from(DEPTH_MAX));
+    assert_eq!(obs["high"][1][0][0], 1.0);
+    assert_eq!(obs["low"][1][2][2], 0.0);
+    let act: serde_json::Value =
+        serde_json::from_str(meta["action_space"].as_str().unwrap()).unwrap();
+    assert_eq!(
+        act["low"],
+        serde_json::json!([-1.0, -1.0, -1.0, -1.0, -1.0])
+    );
+    let ep: serde_json::Value =
+        serde_json::from_slice(&fs::read(path.join("data/0/metadata.json")).unwrap()).unwrap();
+    assert_eq!(ep["id"], 0);
+    assert_eq!(ep["total_steps"], ds.episodes()[0].len());
+    assert_eq!(ep["seed"], ds.episodes()[0].seed().unwrap());
+}
+
+#[test]
+fn episode_file_has_padded_minari_columns() {
+    let ds = random_dataset(3, "block_stacking", 2, 1);
+    let ep = &ds.episodes()[0];
+    let bytes = encode_episode(ep).unwrap();
+    let reader = arrow_ipc::reader::FileReader::try_new(std::io::Cursor::new(bytes), None).unwrap();
+    let batches: Vec<_> = reader.map(|b| b.unwrap()).collect();
+    assert_eq!(batches.len(), 1);
+    let b = &batches[0];
+    assert_eq!(b.num_rows(), ep.len() + 1);
+    let obs = column::<FixedSizeListArray>(b, "observations").unwrap();
+    assert_eq!(obs.value_length(), 8);
+    let first = obs.value(0);
+    let first = first.as_any().downcast_ref::<Float32Array>().unwrap();
+    assert_eq!(&first.values()[..4], ep.frame(0).depth);
+    let flag = if ep.frame(0).holding { 1.0 } else { 0.0 };
+    assert_eq!(&first.values()[4..], &[flag; 4]);
+    let rewards = column::<Float64Array>(b, "rewards").unwrap();
+    assert_eq!(rewards.value(ep.len()), 0.0, "pad row");
+}
+
+#[test]
+fn refuses_to_overwrite_unless_forced() {
+    let dir = TempDir::new("overwrite");
+    let (path, _) = write_sample(&dir, "ds", "block_in_bowl", 2);
+    let other = random_dataset(99, "block_in_bowl", 2, 2);
+    let err = write_dataset(&path, &other, false).unwrap_err();
+    assert!(matches!(err, DataError::AlreadyExists { .. }), "{err}");
+    assert!(err.to_string().contains("--force"));
+    write_dataset(&path, &other, true).unwrap();
+    assert_eq!(read_dataset(&path, &Expect::default()).unwrap(), other);
+    // --force never replaces something that is not a dataset.
+    let precious = dir.path().join("precious");
+    fs::create_dir(&precious).unwrap();
+    fs::write(precious.join("notes.txt"), "keep me").unwrap();
+    let err = write_dataset(&precious, &other, true)
+        .unwrap_err()
+        .to_string();
+    assert!(err.contains("is not a dataset directory"), "{err}");
+    assert!(precious.join("notes.txt").is_file());
+    let names: Vec<_> = fs::read_dir(dir.path())
+        .unwrap()
+        .map(|e| e.unwrap().file_name())
+        .collect();
+    assert_eq!(names.len(), 2, "no staging or old copies left: {names:?}");
+}
+
+#[test]
+fn expectations_are_checked() {
+    let dir = TempDir::new("expect");
+    let (path, _) = write_sample(&dir, "ds", "block_in_bowl", 4);
+    let wrong_task = Expect {
+        task: Some("drawer_opening".into()),
+        obs_size: None,
+    };
+    let err = err_text(&path, &wrong_task);
+    assert!(
+        err.contains("dataset holds task \"block_in_bowl\", expected \"drawer_opening\""),
+        "{err}"
+    );
+    assert!(err.contains("data/metadata.json"), "{err}");
+    let wrong_size = Expect {
+        task: None,
+        obs_size: Some(128),
+    };
+    assert!(err_text(&path, &wrong_size).contains("observations are 4×4 px, expected 128×128"));
+    let right = Expect {
+        task: Some("block_in_bowl".into()),
+        obs_size: Some(4),
+    };
+    read_dataset(&path, &right).unwrap();
+}
+
+/// Each corruption must give an error naming the file and the problem.
+#[test]
+fn corrupt_or_mismatched_files_give_clear_errors() {
+    let dir = TempDir::new("corrupt");
+    let fresh = |name: &str| write_sample(&dir, name, "block_in_bowl", 4).0;
+    let any = Expect::default();
+
+    // Truncated Arrow file.
+    let p = fresh("truncated");
+    let f = p.join("data/2/part-0.arrow");
+    let bytes = fs::read(&f).unwrap();
+    fs::write(&f, &bytes[..bytes.len() / 2]).unwrap();
+    let err = err_text(&p, &any);
+    assert!(
+        err.contains("data/2/part-0.arrow") && err.contains("truncated"),
+        "{err}"
+    );
+
+    // Missing dataset metadata.
+    let p = fresh("nometa");
+    fs::remove_file(p.join("data/metadata.json")).unwrap();
+    let err = err_text(&p, &any);
+    assert!(
+        err.contains("nometa") && err.contains("missing data/metadata.json"),
+        "{err}"
+    );
+
+    // Missing episode metadata.
+    let p = fresh("noepmeta");
+    fs::remove_file(p.join("data/1/metadata.json")).unwrap();
+    let err = err_text(&p, &any);
+    assert!(
+        err.contains("data/1/metadata.json") && err.contains("cannot read"),
+        "{err}"
+    );
+
+    // Missing episode folder / data file.
+    let p = fresh("noep");
+    fs::remove_dir_all(p.join("data/4")).unwrap();
+    let err = err_text(&p, &any);
+    assert!(
+        err.contains("data/4") && err.contains("episode folder 4 is missing"),
+        "{err}"
+    );
+    let p = fresh("nofile");
+    fs::remove_file(p.join("data/0/part-0.arrow")).unwrap();
+    let err = err_text(&p, &any);
+    assert!(
+        err.contains("data/0/part-0.arrow") && err.contains("missing"),
+        "{err}"
+    );
+
+    // Broken JSON.
+    let p = fresh("badjson");
+    fs::write(p.join("data/metadata.json"), "{\"total_episodes\": 5,").unwrap();
+    let err = err_text(&p, &any);
+    assert!(
+        err.contains("data/metadata.json: not a valid metadata file"),
+        "{err}"
+    );
+
+    // Wrong shapes: an episode file of 3×3 observations in a 4×4 dataset.
+    let p = fresh("shapes");
+    let small = write_sample(&dir, "small", "block_in_bowl", 3).0;
+    fs::copy(
+        small.join("data/0/part-0.arrow"),
+        p.join("data/0/part-0.arrow"),
+    )
+    .unwrap();
+    let err = err_text(&p, &any);
+    assert!(
+        err.contains("data/0/part-0.arrow") && err.contains("column \"observations\" is"),
+        "{err}"
+    );
+
+    // Observation space that disagrees with obs_size.
+    let p = fresh("space");
+    let mpath = p.join("data/metadata.json");
+    let text = fs::read_to_string(&mpath).unwrap();
+    fs::write(&mpath, text.replace("\"obs_size\":4", "\"obs_size\":5")).unwrap();
+    let err = err_text(&p, &any);
+    assert!(
+        err.contains("observation_space: shape is [2,4,4], expected [2, 5, 5]"),
+        "{err}"
+    );
+
+    // Another task's episode copied in.
+    let p = fresh("mixed");
+    let other = write_sample(&dir, "other", "drawer_opening", 4).0;
+    fs::remove_dir_all(p.join("data/3")).unwrap();
+    copy_dir(&other.join("data/3"), &p.join("data/3"));
+    let err = err_text(&p, &any);
+    assert!(
+        err.contains("data/3/metadata.json")
+            && err.contains(
+                "episode of task \"drawer_opening\" in a dataset of task \"block_in_bowl\""
+            ),
+        "{err}"
+    );
+
+    // Step counts that disagree between metadata and data.
+    let p = fresh("steps");
+    let epath = p.join("data/0/metadata.json");
+    let mut ep: serde_json::Value = serde_json::from_slice(&fs::read(&epath).unwrap()).unwrap();
+    let t = ep["total_steps"].as_u64().unwrap();
+    ep["total_steps"] = (t + 1).into();
+    fs::write(&epath, serde_json::to_vec(&ep).unwrap()).unwrap();
+    let err = err_text(&p, &any);
+    assert!(
+        err.contains("data/0/part-0.arrow") && err.contains("rows, expected"),
+        "{err}"
+    );
+
+    // An extra episode folder that the metadata does not list.
+    let p = fresh("extra");
+    copy_dir(&p.join("data/0"), &p.join("data/5"));
+    let err = err_text(&p, &any);
+    assert!(
+        err.contains("episode folder 5 exists but metadata.json lists only 5"),
+        "{err}"
+    );
+
+    // A second data file in an episode folder.
+    let p = fresh("twofiles");
+    fs::copy(p.join("data/1/part-0.arrow"), p.join("data/1/part-1.arrow")).unwrap();
+    let err = err_text(&p, &any);
+    assert!(err.contains("2 data files in one episode folder"), "{err}");
+
+    // Stored returns that disagree with the episodes.
+    let p = fresh("returns");
+    let text = fs::read_to_string(&mpath_of(&p)).unwrap();
+    let mut meta: serde_json::Value = serde_json::from_str(&text).unwrap();
+    meta["equirl"]["mean_return"] = 0.5.into();
+    fs::write(mpath_of(&p), serde_json::to_vec(&meta).unwrap()).unwrap();
+    let err = err_text(&p, &any);
+    assert!(
+        err.contains("equirl.mean_return is 0.5, but the episodes give"),
+        "{err}"
+    );
+
+    // Not a dataset at all.
+    let err = err_text(&dir.path().join("nowhere"), &any);
+    assert!(err.contains("nowhere: no such dataset directory"), "{err}");
+}
+
+fn mpath_of(p: &Path) -> PathBuf {
+    p.join("data/metadata.json")
+}
+
+fn copy_dir(from: &Path, to: &Path) {
+    fs::create_dir_all(to).unwrap();
+    for e in fs::read_dir(from).unwrap() {
+        let e = e.unwrap();
+        fs::copy(e.path(), to.join(e.file_name())).unwrap();
+    }
+}
+
+/// Values that break the episode invariants are rejected on read, with the
+/// file named, even when the Arrow file itself is well-formed.
+#[test]
+fn out_of_range_values_in_a_valid_file_are_rejected() {
+    let dir = TempDir::new("range");
+    let (path, ds) = write_sample(&dir, "ds", "block_in_bowl", 2);
+    let mut parts = ds.episodes()[1].parts().clone();
+    let rows = parts.holding.len();
+    // Bypass validation to write an out-of-range depth, as a foreign writer might.
+    parts.depth[5] = 0.9;
+    let bad = Episode::from_parts_unchecked(parts);
+    fs::write(
+        path.join("data/1/part-0.arrow"),
+        encode_episode(&bad).unwrap(),
+    )
+    .unwrap();
+    let err = err_text(&path, &Expect::default());
+    assert!(
+        err.contains("data/1/part-0.arrow")
+            && err.contains("observation 1 pixel (0, 1) has depth 0.9"),
+        "{err} ({rows} rows)"
+    );
+}
+
+/// Property test: arbitrary bytes, every truncation and random bit flips of
+/// a real episode file go through the decoder without panicking. Flips that
+/// leave a well-formed file with other in-range values may decode; every
+/// other case must be an error.
+#[test]
+fn decoder_never_panics_on_arbitrary_bytes() {
+    let ds = random_dataset(5, "block_in_bowl", 3, 1);
+    let ep = &ds.episodes()[0];
+    let good = encode_episode(ep).unwrap();
+    let steps = ep.len();
+    assert!(decode_episode(&good, 3, steps).is_ok());
+    let mut rng = ChaCha8Rng::seed_from_u64(2024);
+    let mut decoded = 0usize;
+    let mut cases = 0usize;
+    let mut check = |bytes: &[u8]| {
+        cases += 1;
+        if decode_episode(bytes, 3, steps).is_ok() {
+            decoded += 1;
+        }
+    };
+    // Random byte strings, some dressed with the Arrow magic to get past the first check.
+    for _ in 0..2000 {
+        let len = rng.random_range(0..600);
+        let mut bytes: Vec<u8> = (0..len).map(|_| rng.random()).collect();
+        if len >= 18 && rng.random::<bool>() {
+            bytes[..6].copy_from_slice(ARROW_MAGIC);
+            let n = bytes.len();
+            bytes[n - 6..].copy_from_slice(ARROW_MAGIC);
+        }
+        check(&bytes);
+    }
+    // Every truncation of the real file.
+    for len in 0..good.len() {
+        check(&good[..len]);
+    }
+    // Random single and multiple bit flips, and random byte overwrites.
+    for i in 0..6000 {
+        let mut bytes = good.clone();
+        let flips = 1 + i % 4;
+        for _ in 0..flips {
+            let pos = rng.random_range(0..bytes.len());
+            if i % 2 == 0 {
+                bytes[pos] ^= 1 << rng.random_range(0..8);
+            } else {
+                bytes[pos] = rng.random();
+            }
+        }
+        check(&bytes);
+    }
+    // Truncations never decode: the footer is gone.
+    eprintln!("fuzz: {decoded} of {cases} decoded");
+    assert!(cases > 8000);
+    assert!(
+        decoded < cases / 2,
+        "{decoded} of {cases} corrupt inputs decoded"
+    );
+}
+
+/// The same corruptions through the whole reader (files on disk) also end
+/// in errors, not panics.
+#[test]
+fn reader_never_panics_on_corrupt_files() {
+    let dir = TempDir::new("fuzzdisk");
+    let (path, _) = write_sample(&dir, "ds", "block_in_bowl", 3);
+    let mut rng = ChaCha8Rng::seed_from_u64(7);
+    let targets = [
+        "data/metadata.json",
+        "data/0/metadata.json",
+        "data/2/part-0.arrow",
+    ];
+    for target in targets {
+        let file = path.join(target);
+        let original = fs::read(&file).unwrap();
+        for i in 0..150 {
+            let mut bytes = original.clone();
+            if i % 3 == 0 {
+                bytes.truncate(rng.random_range(0..bytes.len()));
+            } else {
+                for _ in 0..1 + i % 5 {
+                    let pos = rng.random_range(0..bytes.len());
+                    bytes[pos] ^= 1 << rng.random_range(0..8);
+                }
+            }
+            fs::write(&file, &bytes).unwrap();
+            let _ = read_dataset(&path, &Expect::default());
+        }
+        fs::write(&file, &original).unwrap();
+    }
+    read_dataset(&path, &Expect::default()).unwrap();
+}

@@ -3,6 +3,7 @@
 
 use std::fmt;
 
+use equirl_sim::TaskKind;
 use serde::{Deserialize, Serialize};
 
 use crate::episode::{ACTION_DIM, Episode, GAMMA, OBS_CHANNELS, Truncation};
@@ -15,8 +16,8 @@ use crate::error::{DataError, Result};
 pub struct DatasetMeta {
     /// Minari dataset id, `namespace/name-vN` (e.g. `equirl/block_in_bowl-expert-v0`).
     pub dataset_id: String,
-    /// Task name as the simulator spells it (e.g. `block_in_bowl`).
-    pub task: String,
+    /// The task the episodes are of (stored by its snake_case name).
+    pub task: TaskKind,
     /// Observation side length H in pixels.
     pub obs_size: usize,
     /// The policy that acted (e.g. `expert`, `sacfd-greedy`).
@@ -32,7 +33,7 @@ pub struct DatasetMeta {
 
 impl DatasetMeta {
     /// The dataset id `equirl/{task}-{policy}-v0` the CLI uses by default.
-    pub fn default_id(task: &str, policy: &str) -> String {
+    pub fn default_id(task: TaskKind, policy: &str) -> String {
         format!("equirl/{task}-{policy}-v0")
     }
 }
@@ -124,7 +125,7 @@ impl Dataset {
         };
         Summary {
             dataset_id: self.meta.dataset_id.clone(),
-            task: self.meta.task.clone(),
+            task: self.meta.task,
             policy: self.meta.policy.clone(),
             seed: self.meta.seed,
             episodes: n,
@@ -176,8 +177,8 @@ pub(crate) fn check_dataset_id(id: &str) -> Result<(), String> {
 pub struct Summary {
     /// Minari dataset id.
     pub dataset_id: String,
-    /// Task name.
-    pub task: String,
+    /// Task.
+    pub task: TaskKind,
     /// Collecting policy.
     pub policy: String,
     /// Base seed.
@@ -267,8 +268,8 @@ mod tests {
 
     fn meta() -> DatasetMeta {
         DatasetMeta {
-            dataset_id: DatasetMeta::default_id("drawer_opening", "expert"),
-            task: "drawer_opening".into(),
+            dataset_id: DatasetMeta::default_id(TaskKind::DrawerOpening, "expert"),
+            task: TaskKind::DrawerOpening,
             obs_size: 2,
             policy: "expert".into(),
             seed: 0,

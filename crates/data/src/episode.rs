@@ -14,9 +14,9 @@ use crate::error::{DataError, Result};
 pub const ACTION_DIM: usize = 5;
 /// Channels of an observation: depth and the tiled holding flag.
 pub const OBS_CHANNELS: usize = 2;
-/// Largest depth value an observation can hold, in metres (the renderer clips
-/// depth to `[0, DEPTH_MAX]`, SPEC §2).
-pub const DEPTH_MAX: f32 = 0.32;
+/// Largest depth value an observation can hold, in metres: the simulator's
+/// renderer clips depth to `[0, DEPTH_MAX]` (SPEC §2).
+pub const DEPTH_MAX: f32 = equirl_sim::render::MAX_DEPTH;
 /// Discount used for the returns datasets report (SPEC §2).
 pub const GAMMA: f64 = 0.99;
 

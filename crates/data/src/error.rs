@@ -6,6 +6,7 @@
 use std::path::PathBuf;
 
 use arrow_schema::ArrowError;
+use equirl_sim::TaskKind;
 
 /// Everything that can go wrong while building, reading, writing, sampling or
 /// augmenting datasets.
@@ -51,14 +52,14 @@ pub enum DataError {
     },
     /// The dataset is valid but was collected for another task than the
     /// caller asked for.
-    #[error("{path}: dataset holds task {found:?}, expected {expected:?}")]
+    #[error("{path}: dataset holds task {found}, expected {expected}")]
     TaskMismatch {
         /// The dataset metadata file.
         path: PathBuf,
         /// The task recorded in the dataset.
-        found: String,
+        found: TaskKind,
         /// The task the caller expected.
-        expected: String,
+        expected: TaskKind,
     },
     /// The dataset's observations have another size than the caller asked for.
     #[error("{path}: observations are {found}×{found} px, expected {expected}×{expected}")]

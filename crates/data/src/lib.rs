@@ -10,6 +10,8 @@
 //! uniform minibatches ([`Batch`], plain arrays) and an [`Augmenter`] rotates
 //! them.
 
+pub mod augment;
+pub mod buffer;
 pub mod dataset;
 pub mod episode;
 pub mod error;
@@ -18,6 +20,8 @@ pub mod minari;
 #[cfg(test)]
 mod testutil;
 
+pub use augment::{AugmentConfig, Augmenter, Rotation, expand_cn, rotate_batch};
+pub use buffer::{Batch, ReplayBuffer, Sampler};
 pub use dataset::{Dataset, DatasetMeta, Summary};
 pub use episode::{
     ACTION_DIM, DEPTH_MAX, Episode, EpisodeBuilder, EpisodeParts, Frame, GAMMA, OBS_CHANNELS,

@@ -46,6 +46,7 @@ use arrow_buffer::Buffer;
 use arrow_ipc::reader::FileDecoder;
 use arrow_ipc::writer::FileWriter;
 use arrow_schema::{ArrowError, DataType, Field, Fields, Schema};
+use equirl_sim::TaskKind;
 use serde::{Deserialize, Serialize};
 
 use crate::dataset::{Dataset, DatasetMeta};
@@ -72,8 +73,8 @@ const RETURN_TOLERANCE: f64 = 1e-9;
 /// What the caller expects of a dataset it reads; `None` accepts anything.
 #[derive(Debug, Clone, Default, PartialEq, Eq)]
 pub struct Expect {
-    /// Task name the dataset must hold (e.g. `block_in_bowl`).
-    pub task: Option<String>,
+    /// Task the dataset must hold.
+    pub task: Option<TaskKind>,
     /// Observation side length the dataset must have.
     pub obs_size: Option<usize>,
 }
@@ -103,7 +104,7 @@ struct DatasetFile {
 #[derive(Debug, Serialize, Deserialize)]
 struct EquirlFile {
     format_version: u32,
-    task: String,
+    task: TaskKind,
     obs_size: usize,
     policy: String,
     seed: u64,
@@ -125,7 +126,7 @@ struct EpisodeFile {
 
 #[derive(Debug, Serialize, Deserialize)]
 struct EpisodeEquirl {
-    task: String,
+    task: TaskKind,
     truncation: Option<Truncation>,
     discounted_return: f64,
 }
@@ -238,7 +239,7 @@ fn write_tree(root: &Path, dataset: &Dataset) -> Result<()> {
             total_steps: episode.len(),
             seed: episode.seed(),
             equirl: EpisodeEquirl {
-                task: meta.task.clone(),
+                task: meta.task,
                 truncation: episode.truncation(),
                 discounted_return: episode.discounted_return(GAMMA),
             },
@@ -260,7 +261,7 @@ fn write_tree(root: &Path, dataset: &Dataset) -> Result<()> {
         dataset_size: (bytes_written as f64 / 1e5).round() / 10.0,
         equirl: EquirlFile {
             format_version: FORMAT_VERSION,
-            task: meta.task.clone(),
+            task: meta.task,
             obs_size: meta.obs_size,
             policy: meta.policy.clone(),
             seed: meta.seed,
@@ -471,8 +472,8 @@ pub fn read_dataset(path: &Path, expect: &Expect) -> Result<Dataset> {
     {
         return Err(DataError::TaskMismatch {
             path: meta_path,
-            found: eq.task.clone(),
-            expected: task.clone(),
+            found: eq.task,
+            expected: *task,
         });
     }
     if let Some(size) = expect.obs_size
@@ -517,11 +518,11 @@ pub fn read_dataset(path: &Path, expect: &Expect) -> Result<Dataset> {
 
     let mut episodes = Vec::with_capacity(file.total_episodes);
     for i in 0..file.total_episodes {
-        episodes.push(read_episode(&data, i, &eq.task, eq.obs_size)?);
+        episodes.push(read_episode(&data, i, eq.task, eq.obs_size)?);
     }
     let meta = DatasetMeta {
         dataset_id: file.dataset_id.clone(),
-        task: eq.task.clone(),
+        task: eq.task,
         obs_size: eq.obs_size,
         policy: eq.policy.clone(),
         seed: eq.seed,
@@ -703,7 +704,7 @@ fn check_no_extra_episodes(data: &Path, total: usize) -> Result<()> {
     Ok(())
 }
 
-fn read_episode(data: &Path, id: usize, task: &str, obs_size: usize) -> Result<Episode> {
+fn read_episode(data: &Path, id: usize, task: TaskKind, obs_size: usize) -> Result<Episode> {
     let dir = data.join(id.to_string());
     if !dir.is_dir() {
         return Err(DataError::invalid(
@@ -723,7 +724,7 @@ fn read_episode(data: &Path, id: usize, task: &str, obs_size: usize) -> Result<E
         return Err(DataError::invalid(
             &meta_path,
             format!(
-                "episode of task {:?} in a dataset of task {task:?}",
+                "episode of task {} in a dataset of task {task}",
                 meta.equirl.task
             ),
         ));

@@ -3,6 +3,7 @@
 
 use std::path::{Path, PathBuf};
 
+use equirl_sim::TaskKind;
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
@@ -64,7 +65,7 @@ pub fn random_episode(rng: &mut ChaCha8Rng, h: usize, len: usize, success: bool)
 }
 
 /// A dataset of `n` random episodes of task `task`.
-pub fn random_dataset(seed: u64, task: &str, h: usize, n: usize) -> Dataset {
+pub fn random_dataset(seed: u64, task: TaskKind, h: usize, n: usize) -> Dataset {
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     let episodes = (0..n)
         .map(|i| {
@@ -74,7 +75,7 @@ pub fn random_dataset(seed: u64, task: &str, h: usize, n: usize) -> Dataset {
         .collect();
     let meta = DatasetMeta {
         dataset_id: DatasetMeta::default_id(task, "expert"),
-        task: task.into(),
+        task,
         obs_size: h,
         policy: "expert".into(),
         seed,

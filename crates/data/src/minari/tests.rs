@@ -5,8 +5,9 @@ use rand_chacha::ChaCha8Rng;
 
 use super::*;
 use crate::testutil::{TempDir, random_dataset};
+use equirl_sim::TaskKind;
 
-fn write_sample(dir: &TempDir, name: &str, task: &str, h: usize) -> (PathBuf, Dataset) {
+fn write_sample(dir: &TempDir, name: &str, task: TaskKind, h: usize) -> (PathBuf, Dataset) {
     let path = dir.path().join(name);
     let ds = random_dataset(11, task, h, 5);
     write_dataset(&path, &ds, false).unwrap();
@@ -29,7 +30,7 @@ fn err_text(path: &Path, expect: &Expect) -> String {
 #[test]
 fn round_trip_is_bit_exact() {
     let dir = TempDir::new("roundtrip");
-    let (path, ds) = write_sample(&dir, "ds", "block_in_bowl", 6);
+    let (path, ds) = write_sample(&dir, "ds", TaskKind::BlockInBowl, 6);
     let back = read_dataset(&path, &Expect::default()).unwrap();
     assert_eq!(back, ds);
     for (a, b) in back.episodes().iter().zip(ds.episodes()) {
@@ -65,7 +66,7 @@ fn round_trip_is_bit_exact() {
 #[test]
 fn metadata_has_minaris_keys() {
     let dir = TempDir::new("keys");
-    let (path, ds) = write_sample(&dir, "ds", "drawer_opening", 3);
+    let (path, ds) = write_sample(&dir, "ds", TaskKind::DrawerOpening, 3);
     let meta: serde_json::Value =
         serde_json::from_slice(&fs::read(path.join("data/metadata.json")).unwrap()).unwrap();
     assert_eq!(meta["data_format"], "arrow");
@@ -97,7 +98,7 @@ fn metadata_has_minaris_keys() {
 
 #[test]
 fn episode_file_has_padded_minari_columns() {
-    let ds = random_dataset(3, "block_stacking", 2, 1);
+    let ds = random_dataset(3, TaskKind::BlockStacking, 2, 1);
     let ep = &ds.episodes()[0];
     let bytes = encode_episode(ep).unwrap();
     let reader = arrow_ipc::reader::FileReader::try_new(std::io::Cursor::new(bytes), None).unwrap();
@@ -119,8 +120,8 @@ fn episode_file_has_padded_minari_columns() {
 #[test]
 fn refuses_to_overwrite_unless_forced() {
     let dir = TempDir::new("overwrite");
-    let (path, _) = write_sample(&dir, "ds", "block_in_bowl", 2);
-    let other = random_dataset(99, "block_in_bowl", 2, 2);
+    let (path, _) = write_sample(&dir, "ds", TaskKind::BlockInBowl, 2);
+    let other = random_dataset(99, TaskKind::BlockInBowl, 2, 2);
     let err = write_dataset(&path, &other, false).unwrap_err();
     assert!(matches!(err, DataError::AlreadyExists { .. }), "{err}");
     assert!(err.to_string().contains("--force"));
@@ -145,14 +146,14 @@ fn refuses_to_overwrite_unless_forced() {
 #[test]
 fn expectations_are_checked() {
     let dir = TempDir::new("expect");
-    let (path, _) = write_sample(&dir, "ds", "block_in_bowl", 4);
+    let (path, _) = write_sample(&dir, "ds", TaskKind::BlockInBowl, 4);
     let wrong_task = Expect {
-        task: Some("drawer_opening".into()),
+        task: Some(TaskKind::DrawerOpening),
         obs_size: None,
     };
     let err = err_text(&path, &wrong_task);
     assert!(
-        err.contains("dataset holds task \"block_in_bowl\", expected \"drawer_opening\""),
+        err.contains("dataset holds task block_in_bowl, expected drawer_opening"),
         "{err}"
     );
     assert!(err.contains("data/metadata.json"), "{err}");
@@ -162,7 +163,7 @@ fn expectations_are_checked() {
     };
     assert!(err_text(&path, &wrong_size).contains("observations are 4×4 px, expected 128×128"));
     let right = Expect {
-        task: Some("block_in_bowl".into()),
+        task: Some(TaskKind::BlockInBowl),
         obs_size: Some(4),
     };
     read_dataset(&path, &right).unwrap();
@@ -172,7 +173,7 @@ fn expectations_are_checked() {
 #[test]
 fn corrupt_or_mismatched_files_give_clear_errors() {
     let dir = TempDir::new("corrupt");
-    let fresh = |name: &str| write_sample(&dir, name, "block_in_bowl", 4).0;
+    let fresh = |name: &str| write_sample(&dir, name, TaskKind::BlockInBowl, 4).0;
     let any = Expect::default();
 
     // Truncated Arrow file.
@@ -231,7 +232,7 @@ fn corrupt_or_mismatched_files_give_clear_errors() {
 
     // Wrong shapes: an episode file of 3×3 observations in a 4×4 dataset.
     let p = fresh("shapes");
-    let small = write_sample(&dir, "small", "block_in_bowl", 3).0;
+    let small = write_sample(&dir, "small", TaskKind::BlockInBowl, 3).0;
     fs::copy(
         small.join("data/0/part-0.arrow"),
         p.join("data/0/part-0.arrow"),
@@ -256,15 +257,13 @@ fn corrupt_or_mismatched_files_give_clear_errors() {
 
     // Another task's episode copied in.
     let p = fresh("mixed");
-    let other = write_sample(&dir, "other", "drawer_opening", 4).0;
+    let other = write_sample(&dir, "other", TaskKind::DrawerOpening, 4).0;
     fs::remove_dir_all(p.join("data/3")).unwrap();
     copy_dir(&other.join("data/3"), &p.join("data/3"));
     let err = err_text(&p, &any);
     assert!(
         err.contains("data/3/metadata.json")
-            && err.contains(
-                "episode of task \"drawer_opening\" in a dataset of task \"block_in_bowl\""
-            ),
+            && err.contains("episode of task drawer_opening in a dataset of task block_in_bowl"),
         "{err}"
     );
 
@@ -330,7 +329,7 @@ fn copy_dir(from: &Path, to: &Path) {
 #[test]
 fn out_of_range_values_in_a_valid_file_are_rejected() {
     let dir = TempDir::new("range");
-    let (path, ds) = write_sample(&dir, "ds", "block_in_bowl", 2);
+    let (path, ds) = write_sample(&dir, "ds", TaskKind::BlockInBowl, 2);
     let mut parts = ds.episodes()[1].parts().clone();
     let rows = parts.holding.len();
     // Bypass validation to write an out-of-range depth, as a foreign writer might.
@@ -355,7 +354,7 @@ fn out_of_range_values_in_a_valid_file_are_rejected() {
 /// other case must be an error.
 #[test]
 fn decoder_never_panics_on_arbitrary_bytes() {
-    let ds = random_dataset(5, "block_in_bowl", 3, 1);
+    let ds = random_dataset(5, TaskKind::BlockInBowl, 3, 1);
     let ep = &ds.episodes()[0];
     let good = encode_episode(ep).unwrap();
     let steps = ep.len();
@@ -412,7 +411,7 @@ fn decoder_never_panics_on_arbitrary_bytes() {
 #[test]
 fn reader_never_panics_on_corrupt_files() {
     let dir = TempDir::new("fuzzdisk");
-    let (path, _) = write_sample(&dir, "ds", "block_in_bowl", 3);
+    let (path, _) = write_sample(&dir, "ds", TaskKind::BlockInBowl, 3);
     let mut rng = ChaCha8Rng::seed_from_u64(7);
     let targets = [
         "data/metadata.json",

@@ -3,10 +3,10 @@
 
 use std::time::Instant;
 
+use crate::SimError;
 use crate::env::EnvConfig;
 use crate::tasks::TaskKind;
 use crate::vector::{VecEnv, expert_policy, run_episodes};
-use crate::SimError;
 
 /// One measured configuration.
 #[derive(Debug, Clone, PartialEq)]
@@ -53,10 +53,20 @@ pub fn bench_sim(
     for &obs_size in sizes {
         for &threads in &thread_counts {
             for task in TaskKind::ALL {
-                let config = EnvConfig { task, obs_size, ..base.clone() };
+                let config = EnvConfig {
+                    task,
+                    obs_size,
+                    ..base.clone()
+                };
                 let mut envs = VecEnv::new(config.clone(), threads, threads)?;
                 let start = Instant::now();
-                let eps = run_episodes(&mut envs, &seeds, false, expert_policy(&config, threads), |_, _| {})?;
+                let eps = run_episodes(
+                    &mut envs,
+                    &seeds,
+                    false,
+                    expert_policy(&config, threads),
+                    |_, _| {},
+                )?;
                 let row = BenchRow {
                     task,
                     obs_size,

@@ -4,13 +4,13 @@ use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
+use crate::SimError;
 use crate::gripper::{FingerModel, Gripper, GripperState, wrap_angle};
 use crate::layout::SceneLayout;
 use crate::render::{self, MAX_SIZE, MIN_SIZE, View};
 use crate::scene::Scene;
 use crate::spaces::{Action, Observation};
 use crate::tasks::{self, GRIPPER_START, TaskKind, TaskObjects, WORKSPACE};
-use crate::SimError;
 
 /// Everything that defines an environment. Serialized in run configs, so unknown fields are
 /// rejected.
@@ -56,32 +56,65 @@ impl Default for EnvConfig {
 impl EnvConfig {
     /// The default configuration for `task`.
     pub fn for_task(task: TaskKind) -> Self {
-        Self { task, ..Self::default() }
+        Self {
+            task,
+            ..Self::default()
+        }
     }
 
     /// Checks every field's range.
     pub fn validate(&self) -> Result<(), SimError> {
-        let bad = |field, value: String, expected| Err(SimError::InvalidConfig { field, value, expected });
+        let bad = |field, value: String, expected| {
+            Err(SimError::InvalidConfig {
+                field,
+                value,
+                expected,
+            })
+        };
         if !(MIN_SIZE..=MAX_SIZE).contains(&self.obs_size) {
-            return bad("obs_size", self.obs_size.to_string(), "an image side of 24 to 1024 pixels");
+            return bad(
+                "obs_size",
+                self.obs_size.to_string(),
+                "an image side of 24 to 1024 pixels",
+            );
         }
         if !(self.drot.is_finite() && self.drot > 0.0 && self.drot <= std::f32::consts::PI) {
-            return bad("drot", self.drot.to_string(), "a rotation step in (0, π] radians");
+            return bad(
+                "drot",
+                self.drot.to_string(),
+                "a rotation step in (0, π] radians",
+            );
         }
         if self.max_steps == 0 {
             return bad("max_steps", "0".into(), "at least 1 step");
         }
         if self.move_substeps == 0 || self.move_substeps > 240 {
-            return bad("move_substeps", self.move_substeps.to_string(), "1 to 240 sub-steps");
+            return bad(
+                "move_substeps",
+                self.move_substeps.to_string(),
+                "1 to 240 sub-steps",
+            );
         }
         if self.grip_substeps == 0 || self.grip_substeps > 240 {
-            return bad("grip_substeps", self.grip_substeps.to_string(), "1 to 240 sub-steps");
+            return bad(
+                "grip_substeps",
+                self.grip_substeps.to_string(),
+                "1 to 240 sub-steps",
+            );
         }
         if self.settle_substeps > 2400 {
-            return bad("settle_substeps", self.settle_substeps.to_string(), "0 to 2400 sub-steps");
+            return bad(
+                "settle_substeps",
+                self.settle_substeps.to_string(),
+                "0 to 2400 sub-steps",
+            );
         }
         if self.solver_iterations == 0 || self.solver_iterations > 64 {
-            return bad("solver_iterations", self.solver_iterations.to_string(), "1 to 64 iterations");
+            return bad(
+                "solver_iterations",
+                self.solver_iterations.to_string(),
+                "1 to 64 iterations",
+            );
         }
         Ok(())
     }
@@ -170,7 +203,11 @@ impl Env {
         let (objects, drawer_extension) = tasks::sample(self.config.task, &mut self.rng);
         let layout = SceneLayout {
             task: self.config.task,
-            gripper: GripperState { position: GRIPPER_START, yaw: 0.0, open_ratio: 1.0 },
+            gripper: GripperState {
+                position: GRIPPER_START,
+                yaw: 0.0,
+                open_ratio: 1.0,
+            },
             objects,
             drawer_extension,
         };
@@ -188,10 +225,23 @@ impl Env {
 
     fn build(&mut self, layout: &SceneLayout) {
         let mut scene = Scene::new(self.config.solver_iterations);
-        let objects = TaskObjects::build(layout.task, &mut scene, &layout.objects, layout.drawer_extension);
+        let objects = TaskObjects::build(
+            layout.task,
+            &mut scene,
+            &layout.objects,
+            layout.drawer_extension,
+        );
         let gripper = Gripper::insert(&mut scene, layout.gripper, self.config.finger_model);
         let graspable = objects.graspable();
-        self.live = Some(Live { scene, gripper, objects, graspable, step: 0, done: false, success: false });
+        self.live = Some(Live {
+            scene,
+            gripper,
+            objects,
+            graspable,
+            step: 0,
+            done: false,
+            success: false,
+        });
     }
 
     /// Applies `action` for one env step: the palm moves by (dx, dy, dz)·0.05 m (target
@@ -210,13 +260,22 @@ impl Env {
             target[i] = (pos[i] + cmd.delta[i]).clamp(WORKSPACE[i][0], WORKSPACE[i][1]);
         }
         let yaw = wrap_angle(live.gripper.yaw() + cmd.dyaw);
-        live.gripper.move_to(&mut live.scene, target, yaw, config.move_substeps);
         live.gripper
-            .actuate(&mut live.scene, cmd.open_ratio, config.grip_substeps, &live.graspable);
+            .move_to(&mut live.scene, target, yaw, config.move_substeps);
+        live.gripper.actuate(
+            &mut live.scene,
+            cmd.open_ratio,
+            config.grip_substeps,
+            &live.graspable,
+        );
         live.step += 1;
         self.check_finite()?;
         let live = self.live.as_mut().ok_or(SimError::NotReset)?;
-        live.success = live.objects.success(&mut live.scene, &mut live.gripper, self.config.settle_substeps);
+        live.success = live.objects.success(
+            &mut live.scene,
+            &mut live.gripper,
+            self.config.settle_substeps,
+        );
         let terminated = live.success;
         let truncated = !terminated && live.step >= self.config.max_steps;
         live.done = terminated || truncated;
@@ -258,14 +317,22 @@ impl Env {
         let n = self.config.obs_size;
         let mut depth = vec![0.0; n * n];
         self.render_into(&mut depth);
-        Observation { size: n, depth, holding: self.holding() }
+        Observation {
+            size: n,
+            depth,
+            holding: self.holding(),
+        }
     }
 
     /// Renders the current depth image into `out` (`H·H`).
     pub fn render_into(&self, out: &mut [f32]) {
         let live = self.live();
         let view = View::new(self.config.obs_size, live.gripper.position());
-        let hidden = [live.gripper.palm, live.gripper.fingers[0], live.gripper.fingers[1]];
+        let hidden = [
+            live.gripper.palm,
+            live.gripper.fingers[0],
+            live.gripper.fingers[1],
+        ];
         render::render_depth(&live.scene, &view, &hidden, out);
         let offsets = live.gripper.finger_offsets(&live.scene);
         render::paint_fingers(&view, live.gripper.yaw(), offsets, out);
@@ -276,7 +343,11 @@ impl Env {
         let size = self.config.obs_size;
         let live = self.live.as_mut().expect("environment used before reset");
         let view = View::new(size, live.gripper.position());
-        let hidden = [live.gripper.palm, live.gripper.fingers[0], live.gripper.fingers[1]];
+        let hidden = [
+            live.gripper.palm,
+            live.gripper.fingers[0],
+            live.gripper.fingers[1],
+        ];
         crate::raycast::raycast_depth(&mut live.scene, &view, &hidden)
     }
 
@@ -286,7 +357,11 @@ impl Env {
         let live = self.live();
         let n = self.config.obs_size;
         let view = View::new(n, live.gripper.position());
-        let hidden = [live.gripper.palm, live.gripper.fingers[0], live.gripper.fingers[1]];
+        let hidden = [
+            live.gripper.palm,
+            live.gripper.fingers[0],
+            live.gripper.fingers[1],
+        ];
         let mut out = vec![0.0; n * n];
         render::render_depth(&live.scene, &view, &hidden, &mut out);
         out

@@ -234,18 +234,72 @@ impl Gripper {
         // Turn the short way round, as the commanded delta is at most drot.
         let dyaw = wrap_angle(target_yaw - yaw0);
         let n = substeps.max(1);
+        let mut pose = *scene.world.bodies[self.palm].position();
+        let mut reached = 1.0;
         for k in 1..=n {
             let s = smooth(k as f32 / n as f32);
-            let pose = Pose::from_parts(start.lerp(end, s), yaw_rotation(yaw0 + dyaw * s));
+            if reached >= 1.0 {
+                let next = Pose::from_parts(start.lerp(end, s), yaw_rotation(yaw0 + dyaw * s));
+                if self.blocked(scene, &pose, &next) {
+                    // Stopped by the cabinet: stay where the last free sub-step ended.
+                    reached = smooth((k - 1) as f32 / n as f32);
+                } else {
+                    pose = next;
+                }
+            }
             self.drive(scene, pose);
             scene.step();
         }
-        self.state.position = target;
-        self.state.yaw = wrap_angle(yaw0 + dyaw);
+        if reached >= 1.0 {
+            self.state.position = target;
+            self.state.yaw = wrap_angle(yaw0 + dyaw);
+        } else {
+            self.state.position = start.lerp(end, reached).into();
+            self.state.yaw = wrap_angle(yaw0 + dyaw * reached);
+        }
+    }
+
+    /// Whether moving the palm from `from` to `to` would sweep a pad into one of the scene's
+    /// blockers.
+    fn blocked(&self, scene: &Scene, from: &Pose, to: &Pose) -> bool {
+        if scene.blockers.is_empty() {
+            return false;
+        }
+        let shape = Cuboid::new(Vector::from(PAD_HALF));
+        let blockers = &scene.blockers;
+        let predicate = |h: ColliderHandle, _: &Collider| blockers.contains(&h);
+        let query = scene
+            .world
+            .query_pipeline_with_filter(QueryFilter::default().predicate(&predicate));
+        let offsets = self.finger_offsets(scene);
+        [1.0f32, -1.0].into_iter().enumerate().any(|(i, sign)| {
+            let local = Pose::from_translation(Vector::new(0.0, sign * offsets[i], 0.0));
+            let (a, b) = (*from * local, *to * local);
+            let options = ShapeCastOptions {
+                max_time_of_impact: 1.0,
+                target_distance: 0.0,
+                stop_at_penetration: false,
+                compute_impact_geometry_on_penetration: false,
+            };
+            query
+                .cast_shape(
+                    &Pose::from_parts(a.translation, b.rotation),
+                    b.translation - a.translation,
+                    &shape,
+                    options,
+                )
+                .is_some()
+        })
     }
 
     /// Commands the opening and steps the scene `substeps` times with the palm still.
-    pub fn actuate(&mut self, scene: &mut Scene, ratio: f32, substeps: u32, graspable: &[RigidBodyHandle]) {
+    pub fn actuate(
+        &mut self,
+        scene: &mut Scene,
+        ratio: f32,
+        substeps: u32,
+        graspable: &[RigidBodyHandle],
+    ) {
         let ratio = ratio.clamp(0.0, 1.0);
         let opening = ratio > self.state.open_ratio;
         self.state.open_ratio = ratio;
@@ -255,7 +309,12 @@ impl Gripper {
             FingerModel::Dynamic => {
                 for joint in self.joints.iter().flatten() {
                     if let Some(j) = scene.world.impulse_joints.get_mut(*joint, true) {
-                        j.data.set_motor_position(JointAxis::LinX, target, MOTOR_STIFFNESS, MOTOR_DAMPING);
+                        j.data.set_motor_position(
+                            JointAxis::LinX,
+                            target,
+                            MOTOR_STIFFNESS,
+                            MOTOR_DAMPING,
+                        );
                     }
                 }
                 for _ in 0..substeps {
@@ -301,7 +360,12 @@ impl Gripper {
             let current = self.kin_offsets[i];
             let delta = (target - current).clamp(-KINEMATIC_SPEED, KINEMATIC_SPEED);
             if delta >= 0.0 || self.grasp.is_some() {
-                self.kin_offsets[i] = current + if self.grasp.is_some() { delta.max(0.0) } else { delta };
+                self.kin_offsets[i] = current
+                    + if self.grasp.is_some() {
+                        delta.max(0.0)
+                    } else {
+                        delta
+                    };
                 continue;
             }
             let pose = palm_pose * Pose::from_translation(Vector::new(0.0, sign * current, 0.0));
@@ -362,6 +426,9 @@ impl Gripper {
         if let Some((_, body)) = self.grasp {
             return Some(body);
         }
-        graspable.iter().copied().find(|&b| self.pads_touch(scene, b))
+        graspable
+            .iter()
+            .copied()
+            .find(|&b| self.pads_touch(scene, b))
     }
 }

@@ -98,7 +98,10 @@ impl SceneLayout {
     pub fn validate(&self, task: TaskKind) -> Result<(), crate::SimError> {
         let bad = |reason: String| Err(crate::SimError::InvalidLayout { reason });
         if self.task != task {
-            return bad(format!("layout is for task {}, environment runs {task}", self.task));
+            return bad(format!(
+                "layout is for task {}, environment runs {task}",
+                self.task
+            ));
         }
         let expected = task.num_objects();
         if self.objects.len() != expected {
@@ -112,12 +115,17 @@ impl SceneLayout {
             return bad(format!("non-finite gripper state {g:?}"));
         }
         if !(0.0..=1.0).contains(&g.open_ratio) {
-            return bad(format!("gripper open ratio {}: expected [0, 1]", g.open_ratio));
+            return bad(format!(
+                "gripper open ratio {}: expected [0, 1]",
+                g.open_ratio
+            ));
         }
         for (i, o) in self.objects.iter().enumerate() {
             let norm: f32 = o.rotation.iter().map(|v| v * v).sum();
             if !(o.position.iter().all(|v| v.is_finite()) && (norm - 1.0).abs() < 1e-3) {
-                return bad(format!("object {i} pose {o:?}: expected finite numbers and a unit quaternion"));
+                return bad(format!(
+                    "object {i} pose {o:?}: expected finite numbers and a unit quaternion"
+                ));
             }
         }
         if !(0.0..=crate::tasks::drawer::MAX_EXTENSION).contains(&self.drawer_extension) {

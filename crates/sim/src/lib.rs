@@ -70,4 +70,6 @@ pub use layout::{ObjectPose, SceneLayout};
 pub use planners::{ExpertPlanner, RandomPolicy};
 pub use spaces::{Action, Observation};
 pub use tasks::TaskKind;
-pub use vector::{Episode, PolicyInput, VecEnv, VecStep, expert_policy, run_episodes, stack_observations};
+pub use vector::{
+    Episode, PolicyInput, VecEnv, VecStep, expert_policy, run_episodes, stack_observations,
+};

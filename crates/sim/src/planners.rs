@@ -51,7 +51,13 @@ pub struct ExpertPlanner {
 impl ExpertPlanner {
     /// A planner for `task` turning at most `drot` rad per step (use the env's drot).
     pub fn new(task: TaskKind, drot: f32) -> Self {
-        Self { task, drot, stage: 0, target: None, bowl_plan: None }
+        Self {
+            task,
+            drot,
+            stage: 0,
+            target: None,
+            bowl_plan: None,
+        }
     }
 
     /// A planner matching `env`'s task and drot.
@@ -103,7 +109,12 @@ impl ExpertPlanner {
             target.moving.unwrap_or(if holding { CLOSED } else { OPEN })
         };
         let clipped = delta.map(|d| d.clamp(-DPOS, DPOS));
-        Action::encode(opening, clipped, dyaw.clamp(-self.drot, self.drot), self.drot)
+        Action::encode(
+            opening,
+            clipped,
+            dyaw.clamp(-self.drot, self.drot),
+            self.drot,
+        )
     }
 
     fn next_waypoint(&mut self, layout: &SceneLayout) -> Waypoint {
@@ -135,7 +146,12 @@ impl ExpertPlanner {
             _ => [grasp[0] - 0.2 * c, grasp[1] - 0.2 * s, grasp[2]],
         };
         self.stage = (self.stage + 1) % 3;
-        Waypoint { position, yaw: grip_yaw, moving: Some(CLOSED), arrival: CLOSED }
+        Waypoint {
+            position,
+            yaw: grip_yaw,
+            moving: Some(CLOSED),
+            arrival: CLOSED,
+        }
     }
 
     /// Above the cube (+0.1 m, open) → the cube (close on arrival) → lift (+0.1 m) → above
@@ -149,10 +165,30 @@ impl ExpertPlanner {
             let b = bowl.position;
             let up = |p: [f32; 3]| [p[0], p[1], p[2] + HOVER];
             self.bowl_plan = Some([
-                Waypoint { position: up(c), yaw, moving: Some(OPEN), arrival: OPEN },
-                Waypoint { position: c, yaw, moving: Some(OPEN), arrival: CLOSED },
-                Waypoint { position: up(c), yaw, moving: Some(CLOSED), arrival: CLOSED },
-                Waypoint { position: up(b), yaw, moving: Some(CLOSED), arrival: OPEN },
+                Waypoint {
+                    position: up(c),
+                    yaw,
+                    moving: Some(OPEN),
+                    arrival: OPEN,
+                },
+                Waypoint {
+                    position: c,
+                    yaw,
+                    moving: Some(OPEN),
+                    arrival: CLOSED,
+                },
+                Waypoint {
+                    position: up(c),
+                    yaw,
+                    moving: Some(CLOSED),
+                    arrival: CLOSED,
+                },
+                Waypoint {
+                    position: up(b),
+                    yaw,
+                    moving: Some(CLOSED),
+                    arrival: OPEN,
+                },
             ]);
         }
         let plan = self.bowl_plan.expect("bowl plan is set at stage 0");
@@ -186,7 +222,12 @@ impl ExpertPlanner {
             _ => (up(b.position, HOVER), aligned(b), OPEN),
         };
         self.stage = (self.stage + 1) % 6;
-        Waypoint { position, yaw, moving: None, arrival }
+        Waypoint {
+            position,
+            yaw,
+            moving: None,
+            arrival,
+        }
     }
 }
 
@@ -199,11 +240,15 @@ pub struct RandomPolicy {
 impl RandomPolicy {
     /// A policy drawing from a generator seeded with `seed`.
     pub fn new(seed: u64) -> Self {
-        Self { rng: ChaCha8Rng::seed_from_u64(seed) }
+        Self {
+            rng: ChaCha8Rng::seed_from_u64(seed),
+        }
     }
 
     /// The next random action.
     pub fn act(&mut self) -> Action {
-        Action(std::array::from_fn(|_| self.rng.random_range(-1.0f32..=1.0)))
+        Action(std::array::from_fn(|_| {
+            self.rng.random_range(-1.0f32..=1.0)
+        }))
     }
 }

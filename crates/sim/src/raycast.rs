@@ -12,7 +12,8 @@ pub fn raycast_depth(scene: &mut Scene, view: &View, hidden: &[RigidBodyHandle])
     scene.world.detect_collisions(&(), &());
     let n = view.size;
     let mut out = vec![0.0; n * n];
-    let predicate = |_: ColliderHandle, c: &Collider| c.parent().is_some_and(|p| !hidden.contains(&p));
+    let predicate =
+        |_: ColliderHandle, c: &Collider| c.parent().is_some_and(|p| !hidden.contains(&p));
     let filter = QueryFilter::default().predicate(&predicate);
     let query = scene.world.query_pipeline_with_filter(filter);
     let start = view.camera_z + 1.0;

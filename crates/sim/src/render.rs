@@ -81,9 +81,18 @@ impl View {
 
 /// The highest z at which the vertical line through world `(x, y)` meets a solid, or `None`.
 enum TopSurface {
-    Cuboid { pose: Pose, half: Vector },
-    Cylinder { pose: Pose, half_height: f32, radius: f32 },
-    Other { pose: Pose },
+    Cuboid {
+        pose: Pose,
+        half: Vector,
+    },
+    Cylinder {
+        pose: Pose,
+        half_height: f32,
+        radius: f32,
+    },
+    Other {
+        pose: Pose,
+    },
 }
 
 /// Intersects `lo..hi` with the `t` range where `|a + t d| ≤ h`; false if empty.
@@ -112,9 +121,13 @@ impl TopSurface {
                 (slab(a.x, d.x, half.x, &mut lo, &mut hi)
                     && slab(a.y, d.y, half.y, &mut lo, &mut hi)
                     && slab(a.z, d.z, half.z, &mut lo, &mut hi))
-                    .then_some(hi)
+                .then_some(hi)
             }
-            Self::Cylinder { pose, half_height, radius } => {
+            Self::Cylinder {
+                pose,
+                half_height,
+                radius,
+            } => {
                 let a = pose.inverse_transform_point(Vector::new(x, y, 0.0));
                 let d = pose.inverse_transform_vector(Vector::Z);
                 let (mut lo, mut hi) = (f32::NEG_INFINITY, f32::INFINITY);
@@ -152,7 +165,9 @@ pub fn render_depth(scene: &Scene, view: &View, hidden: &[RigidBodyHandle], out:
     assert_eq!(out.len(), n * n, "depth buffer must hold H·H values");
     out.fill(view.camera_z.clamp(0.0, MAX_DEPTH));
     for (_, collider) in scene.world.colliders.iter() {
-        let Some(parent) = collider.parent() else { continue };
+        let Some(parent) = collider.parent() else {
+            continue;
+        };
         if parent == scene.table || hidden.contains(&parent) {
             continue;
         }
@@ -162,9 +177,16 @@ pub fn render_depth(scene: &Scene, view: &View, hidden: &[RigidBodyHandle], out:
             continue;
         };
         let surface = if let Some(c) = shape.as_cuboid() {
-            TopSurface::Cuboid { pose, half: c.half_extents }
+            TopSurface::Cuboid {
+                pose,
+                half: c.half_extents,
+            }
         } else if let Some(c) = shape.as_cylinder() {
-            TopSurface::Cylinder { pose, half_height: c.half_height, radius: c.radius }
+            TopSurface::Cylinder {
+                pose,
+                half_height: c.half_height,
+                radius: c.radius,
+            }
         } else {
             TopSurface::Other { pose }
         };
@@ -195,10 +217,20 @@ pub fn paint_fingers(view: &View, yaw: f32, offsets: [f32; 2], out: &mut [f32]) 
     for (i, sign) in [1.0f32, -1.0].into_iter().enumerate() {
         let (fx, fy) = (-s * sign * offsets[i], c * sign * offsets[i]);
         let reach = half * std::f32::consts::SQRT_2;
-        let cols = (((fx - reach) / view.res + 0.5 * n as f32 - 0.5).ceil().max(0.0) as usize)
-            ..=(((fx + reach) / view.res + 0.5 * n as f32 - 0.5).floor().min(n as f32 - 1.0).max(0.0) as usize);
-        let rows = ((0.5 * n as f32 - 0.5 - (fy + reach) / view.res).ceil().max(0.0) as usize)
-            ..=((0.5 * n as f32 - 0.5 - (fy - reach) / view.res).floor().min(n as f32 - 1.0).max(0.0) as usize);
+        let cols = (((fx - reach) / view.res + 0.5 * n as f32 - 0.5)
+            .ceil()
+            .max(0.0) as usize)
+            ..=(((fx + reach) / view.res + 0.5 * n as f32 - 0.5)
+                .floor()
+                .min(n as f32 - 1.0)
+                .max(0.0) as usize);
+        let rows = ((0.5 * n as f32 - 0.5 - (fy + reach) / view.res)
+            .ceil()
+            .max(0.0) as usize)
+            ..=((0.5 * n as f32 - 0.5 - (fy - reach) / view.res)
+                .floor()
+                .min(n as f32 - 1.0)
+                .max(0.0) as usize);
         for row in rows {
             let v = view.row_offset(row) - fy;
             for col in cols.clone() {

@@ -73,6 +73,9 @@ pub struct Scene {
     pub hooks: GraspFilter,
     /// The table body (fixed).
     pub table: RigidBodyHandle,
+    /// Colliders the palm cannot push the fingers into (the cabinet and drawer box): a real
+    /// arm is stopped by them, while a kinematic palm would drag the fingers through.
+    pub blockers: Vec<ColliderHandle>,
 }
 
 impl Scene {
@@ -85,9 +88,8 @@ impl Scene {
         world.integration_parameters.dt = DT;
         world.integration_parameters.length_unit = LENGTH_UNIT;
         world.integration_parameters.num_solver_iterations = solver_iterations.max(1);
-        let table = world.insert_body(
-            RigidBodyBuilder::fixed().translation(Vector::new(0.45, 0.0, -0.05)),
-        );
+        let table =
+            world.insert_body(RigidBodyBuilder::fixed().translation(Vector::new(0.45, 0.0, -0.05)));
         world.insert_collider(
             ColliderBuilder::cuboid(1.0, 1.0, 0.05)
                 .friction(0.8)
@@ -98,6 +100,7 @@ impl Scene {
             world,
             hooks: GraspFilter::default(),
             table,
+            blockers: Vec::new(),
         }
     }
 

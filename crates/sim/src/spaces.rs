@@ -111,6 +111,9 @@ impl Observation {
 
     /// The depth channel in the reference 8-bit encoding ([`crate::render::encode_depth`]).
     pub fn depth_u8(&self) -> Vec<u8> {
-        self.depth.iter().map(|&d| crate::render::encode_depth(d)).collect()
+        self.depth
+            .iter()
+            .map(|&d| crate::render::encode_depth(d))
+            .collect()
     }
 }

@@ -7,9 +7,9 @@
 
 use rayon::prelude::*;
 
+use crate::SimError;
 use crate::env::{Env, EnvConfig, Info, Step};
 use crate::spaces::{Action, Observation};
-use crate::SimError;
 
 /// The batched result of one [`VecEnv::step`].
 #[derive(Debug, Clone, PartialEq)]
@@ -33,7 +33,9 @@ pub struct VecStep {
 
 /// Observations stacked as `N × 2 × H × H` (docs/conventions.md layout).
 pub fn stack_observations(obs: &[Observation]) -> Vec<f32> {
-    let Some(first) = obs.first() else { return Vec::new() };
+    let Some(first) = obs.first() else {
+        return Vec::new();
+    };
     let per = 2 * first.size * first.size;
     let mut out = vec![0.0; per * obs.len()];
     for (o, chunk) in obs.iter().zip(out.chunks_mut(per)) {
@@ -83,7 +85,12 @@ impl VecEnv {
                 value: format!("{threads} ({e})"),
                 expected: "a thread count the system can start",
             })?;
-        Ok(Self { envs, pool, base_seed: 0, next_episode: 0 })
+        Ok(Self {
+            envs,
+            pool,
+            base_seed: 0,
+            next_episode: 0,
+        })
     }
 
     /// Number of environments.
@@ -125,7 +132,11 @@ impl VecEnv {
     /// the next episode's seed, and reports the finished episode in `final_obs`/`final_info`.
     pub fn step(&mut self, actions: &[Action]) -> Result<VecStep, SimError> {
         if actions.len() != self.envs.len() {
-            return Err(SimError::BatchSize { what: "actions", got: actions.len(), expected: self.envs.len() });
+            return Err(SimError::BatchSize {
+                what: "actions",
+                got: actions.len(),
+                expected: self.envs.len(),
+            });
         }
         let steps: Vec<Result<Step, SimError>> = self.pool.install(|| {
             self.envs
@@ -253,7 +264,8 @@ where
 {
     let n_slots = vec_env.len();
     let mut episodes: Vec<Option<Episode>> = vec![None; seeds.len()];
-    let mut playing: Vec<Option<(usize, Episode, Observation)>> = (0..n_slots).map(|_| None).collect();
+    let mut playing: Vec<Option<(usize, Episode, Observation)>> =
+        (0..n_slots).map(|_| None).collect();
     let mut next = 0usize;
     let mut done = 0usize;
     let pool = &vec_env.pool;
@@ -297,14 +309,24 @@ where
         let actions = {
             let input = PolicyInput {
                 slots: &slots,
-                episodes: &slots.iter().map(|&k| playing[k].as_ref().map_or(0, |p| p.0)).collect::<Vec<_>>(),
+                episodes: &slots
+                    .iter()
+                    .map(|&k| playing[k].as_ref().map_or(0, |p| p.0))
+                    .collect::<Vec<_>>(),
                 envs: slots.iter().map(|&k| &envs[k]).collect(),
-                obs: slots.iter().map(|&k| &playing[k].as_ref().expect("playing slot").2).collect(),
+                obs: slots
+                    .iter()
+                    .map(|&k| &playing[k].as_ref().expect("playing slot").2)
+                    .collect(),
             };
             policy(&input)?
         };
         if actions.len() != slots.len() {
-            return Err(SimError::BatchSize { what: "policy actions", got: actions.len(), expected: slots.len() });
+            return Err(SimError::BatchSize {
+                what: "policy actions",
+                got: actions.len(),
+                expected: slots.len(),
+            });
         }
         let mut slot_action = vec![None; n_slots];
         for (&k, a) in slots.iter().zip(actions) {
@@ -320,7 +342,8 @@ where
             let Some(s) = s else { continue };
             let s = s?;
             let (e, mut ep, _) = playing[k].take().expect("stepped slot is playing");
-            ep.actions.push(slot_action[k].expect("stepped slot has an action"));
+            ep.actions
+                .push(slot_action[k].expect("stepped slot has an action"));
             ep.rewards.push(s.reward);
             ep.infos.push(s.info);
             if record_observations {
@@ -337,11 +360,17 @@ where
             }
         }
     }
-    Ok(episodes.into_iter().map(|e| e.expect("every seed played")).collect())
+    Ok(episodes
+        .into_iter()
+        .map(|e| e.expect("every seed played"))
+        .collect())
 }
 
 /// A policy for [`run_episodes`] that runs one [`crate::ExpertPlanner`] per slot.
-pub fn expert_policy(config: &EnvConfig, num_slots: usize) -> impl FnMut(&PolicyInput<'_>) -> Result<Vec<Action>, SimError> + use<> {
+pub fn expert_policy(
+    config: &EnvConfig,
+    num_slots: usize,
+) -> impl FnMut(&PolicyInput<'_>) -> Result<Vec<Action>, SimError> + use<> {
     let mut planners: Vec<_> = (0..num_slots)
         .map(|_| crate::ExpertPlanner::new(config.task, config.drot))
         .collect();

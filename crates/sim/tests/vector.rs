@@ -1,19 +1,31 @@
 //! The vector environment and the episode runner: independence of the thread count, seed
 //! order, SAME_STEP auto-reset.
 
-use equirl_sim::{Action, Env, EnvConfig, ExpertPlanner, TaskKind, VecEnv, expert_policy, run_episodes, stack_observations};
+use equirl_sim::{
+    Action, Env, EnvConfig, ExpertPlanner, TaskKind, VecEnv, expert_policy, run_episodes,
+    stack_observations,
+};
 
 #[test]
 fn run_episodes_is_independent_of_threads_and_slots() {
-    let config = EnvConfig { obs_size: 32, ..EnvConfig::for_task(TaskKind::BlockStacking) };
+    let config = EnvConfig {
+        obs_size: 32,
+        ..EnvConfig::for_task(TaskKind::BlockStacking)
+    };
     let seeds: Vec<u64> = (100..106).collect();
     let run = |slots: usize, threads: usize| {
         let mut envs = VecEnv::new(config.clone(), slots, threads).unwrap();
         let mut calls = 0;
-        let eps = run_episodes(&mut envs, &seeds, true, expert_policy(&config, slots), |done, total| {
-            calls += 1;
-            assert!(done <= total);
-        })
+        let eps = run_episodes(
+            &mut envs,
+            &seeds,
+            true,
+            expert_policy(&config, slots),
+            |done, total| {
+                calls += 1;
+                assert!(done <= total);
+            },
+        )
         .unwrap();
         assert_eq!(calls, seeds.len());
         eps
@@ -40,7 +52,11 @@ fn run_episodes_is_independent_of_threads_and_slots() {
 
 #[test]
 fn vec_env_auto_resets_in_the_same_step() {
-    let config = EnvConfig { obs_size: 24, max_steps: 2, ..EnvConfig::for_task(TaskKind::BlockInBowl) };
+    let config = EnvConfig {
+        obs_size: 24,
+        max_steps: 2,
+        ..EnvConfig::for_task(TaskKind::BlockInBowl)
+    };
     let run = |threads: usize| {
         let mut envs = VecEnv::new(config.clone(), 3, threads).unwrap();
         let (obs0, _) = envs.reset(40);
@@ -62,5 +78,9 @@ fn vec_env_auto_resets_in_the_same_step() {
         assert_ne!(s2.final_obs[k].as_ref().unwrap(), &s2.obs[k]);
     }
     assert_eq!(stack_observations(&s2.obs).len(), 3 * 2 * 24 * 24);
-    assert_eq!(run(3), (obs0, s1, s2), "VecEnv results depend on the thread count");
+    assert_eq!(
+        run(3),
+        (obs0, s1, s2),
+        "VecEnv results depend on the thread count"
+    );
 }

@@ -46,7 +46,11 @@ pub fn sample(rng: &mut ChaCha8Rng) -> [ObjectPose; 2] {
 pub fn build(scene: &mut Scene, pose: &ObjectPose) -> RigidBodyHandle {
     let object = interaction(groups::OBJECT);
     let world = &mut scene.world;
-    let body = world.insert_body(RigidBodyBuilder::dynamic().pose(to_pose(pose)).can_sleep(false));
+    let body = world.insert_body(
+        RigidBodyBuilder::dynamic()
+            .pose(to_pose(pose))
+            .can_sleep(false),
+    );
     let pieces = 1 + WALL_SEGMENTS;
     let piece_mass = BOWL_MASS / pieces as f32;
     world.insert_collider(

@@ -17,7 +17,7 @@ pub const CABINET_HALF: [f32; 3] = [0.1065, 0.114, 0.054];
 pub const DRAWER_HALF: [f32; 3] = [0.095, 0.1, 0.042];
 /// Height of the drawer box centre (m).
 pub const DRAWER_Z: f32 = 0.054;
-/// Handle bar radius (m, Ø 1.5 cm) and half length (m, 10 cm long).
+/// Handle bar half thickness (m): a 1.5 cm square bar.
 pub const HANDLE_RADIUS: f32 = 0.0075;
 /// Handle bar half length (m).
 pub const HANDLE_HALF_LENGTH: f32 = 0.05;
@@ -33,7 +33,7 @@ pub const MAX_EXTENSION: f32 = 0.2;
 pub const SUCCESS_EXTENSION: f32 = 0.15;
 /// Drawer mass (kg) and slide damping (N·s/m), a stand-in for the runners' friction.
 const DRAWER_MASS: f32 = 0.5;
-const SLIDE_DAMPING: f32 = 2.0;
+const SLIDE_DAMPING: f32 = 20.0;
 
 /// The drawer task's bodies.
 #[derive(Debug, Clone)]
@@ -72,7 +72,11 @@ impl Drawer {
 
 /// Handle-bar centre relative to the drawer body.
 fn handle_offset() -> Vector {
-    Vector::new(-DRAWER_HALF[0] - HANDLE_PROTRUSION, 0.0, HANDLE_Z - DRAWER_Z)
+    Vector::new(
+        -DRAWER_HALF[0] - HANDLE_PROTRUSION,
+        0.0,
+        HANDLE_Z - DRAWER_Z,
+    )
 }
 
 /// Reset distribution: cabinet yaw ~ U[0, 2π); its centre 0.15–0.20 m from the workspace
@@ -93,7 +97,7 @@ pub fn build(scene: &mut Scene, cabinet_pose: &ObjectPose, extension: f32) -> Dr
     let cab_pose = to_pose(cabinet_pose);
     let world = &mut scene.world;
     let cabinet = world.insert_body(RigidBodyBuilder::fixed().pose(cab_pose));
-    world.insert_collider(
+    let cabinet_box = world.insert_collider(
         ColliderBuilder::cuboid(CABINET_HALF[0], CABINET_HALF[1], CABINET_HALF[2])
             .translation(Vector::new(0.0, 0.0, CABINET_HALF[2]))
             .friction(0.5)
@@ -107,7 +111,7 @@ pub fn build(scene: &mut Scene, cabinet_pose: &ObjectPose, extension: f32) -> Dr
             .pose(drawer_pose)
             .can_sleep(false),
     );
-    world.insert_collider(
+    let drawer_box = world.insert_collider(
         ColliderBuilder::cuboid(DRAWER_HALF[0], DRAWER_HALF[1], DRAWER_HALF[2])
             .mass(DRAWER_MASS)
             .friction(0.5)
@@ -115,9 +119,10 @@ pub fn build(scene: &mut Scene, cabinet_pose: &ObjectPose, extension: f32) -> Dr
         Some(drawer),
     );
     let bar = handle_offset();
-    // The bar's axis is the cabinet's y; parry cylinders are along their local y already.
+    // A square bar along the cabinet's y (parry's ray casts against a cylinder lying on its
+    // side are off by up to a millimetre, which would leave the ray-cast oracle unusable).
     world.insert_collider(
-        ColliderBuilder::cylinder(HANDLE_HALF_LENGTH, HANDLE_RADIUS)
+        ColliderBuilder::cuboid(HANDLE_RADIUS, HANDLE_HALF_LENGTH, HANDLE_RADIUS)
             .translation(bar)
             .mass(0.02)
             .friction(0.8)
@@ -142,6 +147,7 @@ pub fn build(scene: &mut Scene, cabinet_pose: &ObjectPose, extension: f32) -> Dr
         .motor_velocity(0.0, SLIDE_DAMPING)
         .contacts_enabled(false);
     world.insert_impulse_joint(cabinet, drawer, slide);
+    scene.blockers = vec![cabinet_box, drawer_box];
     Drawer { cabinet, drawer }
 }
 

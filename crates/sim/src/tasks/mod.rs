@@ -115,7 +115,12 @@ pub enum TaskObjects {
 
 impl TaskObjects {
     /// Inserts the task's bodies at `objects` (validated layout order) into `scene`.
-    pub fn build(task: TaskKind, scene: &mut Scene, objects: &[ObjectPose], extension: f32) -> Self {
+    pub fn build(
+        task: TaskKind,
+        scene: &mut Scene,
+        objects: &[ObjectPose],
+        extension: f32,
+    ) -> Self {
         match task {
             TaskKind::DrawerOpening => Self::Drawer(drawer::build(scene, &objects[0], extension)),
             TaskKind::BlockInBowl => {
@@ -124,7 +129,10 @@ impl TaskObjects {
                 Self::Bowl { cube, bowl }
             }
             TaskKind::BlockStacking => Self::Stacking {
-                cubes: [insert_cube(scene, &objects[0]), insert_cube(scene, &objects[1])],
+                cubes: [
+                    insert_cube(scene, &objects[0]),
+                    insert_cube(scene, &objects[1]),
+                ],
             },
         }
     }
@@ -141,8 +149,13 @@ impl TaskObjects {
     /// Current object poses in layout order, and the drawer extension.
     pub fn poses(&self, scene: &Scene) -> (Vec<ObjectPose>, f32) {
         match self {
-            Self::Drawer(d) => (vec![body_pose(scene, d.cabinet)], d.extension(scene)),
-            Self::Bowl { cube, bowl } => (vec![body_pose(scene, *cube), body_pose(scene, *bowl)], 0.0),
+            Self::Drawer(d) => (
+                vec![body_pose(scene, d.cabinet)],
+                d.extension(scene).clamp(0.0, drawer::MAX_EXTENSION),
+            ),
+            Self::Bowl { cube, bowl } => {
+                (vec![body_pose(scene, *cube), body_pose(scene, *bowl)], 0.0)
+            }
             Self::Stacking { cubes } => (cubes.iter().map(|&c| body_pose(scene, c)).collect(), 0.0),
         }
     }
@@ -158,7 +171,12 @@ impl TaskObjects {
                 if !stacking::success(scene, gripper, *cubes, &graspable) {
                     return false;
                 }
-                gripper.actuate(scene, gripper.commanded_ratio(), settle_substeps, &graspable);
+                gripper.actuate(
+                    scene,
+                    gripper.commanded_ratio(),
+                    settle_substeps,
+                    &graspable,
+                );
                 stacking::success(scene, gripper, *cubes, &graspable)
             }
         }
@@ -185,9 +203,11 @@ pub fn to_pose(o: &ObjectPose) -> Pose {
 /// Inserts a dynamic 5 cm, 0.1 kg cube at `pose`.
 pub fn insert_cube(scene: &mut Scene, pose: &ObjectPose) -> RigidBodyHandle {
     let h = 0.5 * CUBE_SIZE;
-    let body = scene
-        .world
-        .insert_body(RigidBodyBuilder::dynamic().pose(to_pose(pose)).can_sleep(false));
+    let body = scene.world.insert_body(
+        RigidBodyBuilder::dynamic()
+            .pose(to_pose(pose))
+            .can_sleep(false),
+    );
     scene.world.insert_collider(
         ColliderBuilder::cuboid(h, h, h)
             .mass(CUBE_MASS)
@@ -217,17 +237,20 @@ pub fn sample_xy(rng: &mut ChaCha8Rng, padding: f32) -> [f32; 2] {
 /// Draws positions one after the other, each at least `min_distance[i]` (m) from those
 /// before it and inside its padded workspace; restarts from scratch after 100 failed draws
 /// of one position, as the reference benchmark does.
-pub fn sample_separated(rng: &mut ChaCha8Rng, paddings: &[f32], min_distance: &[f32]) -> Vec<[f32; 2]> {
+pub fn sample_separated(
+    rng: &mut ChaCha8Rng,
+    paddings: &[f32],
+    min_distance: &[f32],
+) -> Vec<[f32; 2]> {
     'restart: loop {
         let mut out: Vec<[f32; 2]> = Vec::with_capacity(paddings.len());
         for (i, &pad) in paddings.iter().enumerate() {
             let mut placed = false;
             for _ in 0..100 {
                 let p = sample_xy(rng, pad);
-                if out
-                    .iter()
-                    .all(|q| ((p[0] - q[0]).powi(2) + (p[1] - q[1]).powi(2)).sqrt() > min_distance[i])
-                {
+                if out.iter().all(|q| {
+                    ((p[0] - q[0]).powi(2) + (p[1] - q[1]).powi(2)).sqrt() > min_distance[i]
+                }) {
                     out.push(p);
                     placed = true;
                     break;

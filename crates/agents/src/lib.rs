@@ -1,1 +1,37 @@
-//! placeholder
+//! Networks and offline RL algorithms for equirl.
+//!
+//! - [`config`]: the run configuration (presets `paper`, `cpu`, `tiny` and overrides).
+//! - [`nets`]: actor, twin critic and value networks behind kind-agnostic
+//!   enums (CNN today; the equivariant variants slot in beside it).
+//! - [`dist`]: the tanh-squashed Gaussian policy distribution.
+//! - [`target`]: soft target updates for any module.
+//! - [`algos`]: CQL, IQL and BC — configs, loss functions, `update` — and
+//!   the [`Agent`] enum a training loop drives.
+//! - [`batch`]: the tensor batch the algorithms consume, built from plain slices.
+//! - [`policy`]: batched greedy inference for evaluation.
+//! - [`checkpoint`]: atomic, exactly-resumable checkpoints.
+//! - [`metrics`]: namespaced scalars to JSONL and CSV.
+//!
+//! Devices are chosen by the caller: pass a plain device (`Device::default()`
+//! is Flex on CPU); agents train on its autodiff form.
+
+pub mod algos;
+pub mod batch;
+pub mod checkpoint;
+pub mod config;
+pub mod dist;
+pub mod error;
+pub mod io;
+pub mod metrics;
+pub mod nets;
+pub mod policy;
+pub mod rng;
+pub mod target;
+
+pub use algos::{Agent, UpdateMetrics};
+pub use batch::{BatchSlices, TensorBatch};
+pub use checkpoint::{Checkpoints, LoadedCheckpoint, load_checkpoint};
+pub use config::{RunConfig, load_config};
+pub use error::{AgentError, ConfigError};
+pub use metrics::MetricsWriter;
+pub use policy::GreedyPolicy;

@@ -1,0 +1,131 @@
+//! Behaviour cloning, the reference floor (SPEC §4).
+//!
+//! The paper does not spell its BC baseline out. The default, `mse`, is the
+//! mean squared error between the greedy action tanh(μ(s)) and the dataset
+//! action — the same objective as the behaviour-cloning term of SACfD
+//! (SPEC §4), and the usual continuous-action BC. `nll` maximises the
+//! tanh-Gaussian log-likelihood of the dataset action instead (IQL's actor
+//! loss with all weights 1). The actor is IQL's: means plus a learnable
+//! state-independent log-std (only trained by `nll`).
+
+use burn::tensor::{Device, Tensor};
+use serde::{Deserialize, Serialize};
+
+use super::{LazyMetrics, Trained, UpdateMetrics, check_finite, mean_of, read_metrics};
+use crate::batch::TensorBatch;
+use crate::checkpoint::{PartReader, PartWriter};
+use crate::config::RunConfig;
+use crate::dist::TanhGaussian;
+use crate::error::AgentError;
+use crate::nets::{Actor, ActorStd, NetShape, build_actor};
+use crate::rng::AgentRng;
+
+/// Which behaviour-cloning objective.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum BcLoss {
+    /// E‖tanh(μ(s)) − a‖² averaged over components (default).
+    Mse,
+    /// −E log π(a|s) through atanh of the clamped action.
+    Nll,
+}
+
+/// BC hyper-parameters (`[bc]` in the presets).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct BcConfig {
+    /// Objective (default: `mse`).
+    pub loss: BcLoss,
+    /// Initial state-independent log-std (default: −1, as IQL).
+    pub log_std_init: f64,
+}
+
+/// Scalars a BC update reports, in order.
+pub const METRICS: &[&str] = &["losses/actor", "bc/mse", "policy/log_prob_mean"];
+
+/// Mean squared error between the greedy actions and the dataset actions.
+///
+/// # Shapes
+/// - greedy, actions: `[B, 5]`
+/// - output: `[1]`
+pub fn mse_loss(greedy: Tensor<2>, actions: Tensor<2>) -> Tensor<1> {
+    (greedy - actions).powi_scalar(2).mean()
+}
+
+/// Negative log-likelihood −E log π(a|s).
+///
+/// # Shapes
+/// - log_prob: `[B]`
+/// - output: `[1]`
+pub fn nll_loss(log_prob: Tensor<1>) -> Tensor<1> {
+    log_prob.mean().neg()
+}
+
+/// The BC objective and its scalars (MSE and log-likelihood are always reported).
+pub fn actor_loss(dist: &TanhGaussian, actions: Tensor<2>, loss: BcLoss) -> (Tensor<1>, LazyMetrics) {
+    let mse = mse_loss(dist.greedy(), actions.clone());
+    let log_prob = dist.log_prob(actions);
+    let metrics = vec![
+        ("bc/mse", mse.clone().detach()),
+        ("policy/log_prob_mean", mean_of(&log_prob)),
+    ];
+    let objective = match loss {
+        BcLoss::Mse => mse,
+        BcLoss::Nll => nll_loss(log_prob),
+    };
+    (objective, metrics)
+}
+
+/// A BC agent: one actor.
+#[derive(Clone)]
+pub struct Bc {
+    cfg: BcConfig,
+    pub(crate) actor: Trained<Actor>,
+    pub(crate) rng: AgentRng,
+    pub(crate) step: u64,
+}
+
+impl Bc {
+    /// Builds the actor for `config` on the autodiff `device`.
+    pub fn new(
+        config: &RunConfig,
+        shape: NetShape,
+        mut rng: AgentRng,
+        device: &Device,
+    ) -> Result<Self, AgentError> {
+        let cfg = config.bc.clone();
+        let std = ActorStd::Learned {
+            init: cfg.log_std_init,
+        };
+        let actor = build_actor(config.nets.actor, shape, std, &mut rng, device)?;
+        Ok(Self {
+            actor: Trained::new(actor, config.train.lr),
+            rng,
+            step: 0,
+            cfg,
+        })
+    }
+
+    /// One BC update; nothing changes on a non-finite loss.
+    pub fn update(&mut self, batch: &TensorBatch) -> Result<UpdateMetrics, AgentError> {
+        let step = self.step + 1;
+        let dist = TanhGaussian::new(self.actor.net.forward(batch.obs.clone()));
+        let (loss, metrics) = actor_loss(&dist, batch.actions.clone(), self.cfg.loss);
+        let losses = read_metrics(vec![("losses/actor", loss.clone())]);
+        check_finite(&losses, step)?;
+        self.actor.step(loss.backward());
+        self.step = step;
+        let mut out = losses;
+        out.extend(read_metrics(metrics));
+        Ok(out)
+    }
+
+    pub(crate) fn save_parts(&self, w: &mut PartWriter) -> Result<(), AgentError> {
+        self.actor.save(w, "actor")
+    }
+
+    pub(crate) fn load_parts(mut self, r: &PartReader) -> Result<Self, AgentError> {
+        self.actor = self.actor.load(r, "actor")?;
+        Ok(self)
+    }
+}

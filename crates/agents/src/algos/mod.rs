@@ -1,0 +1,266 @@
+//! The offline RL algorithms and the [`Agent`] a training loop drives.
+//!
+//! Each algorithm file (`cql.rs`, `iql.rs`, `bc.rs`) holds its config and
+//! pure loss functions named for the paper's terms, returning the loss and
+//! the scalars worth logging; its `update` only sequences them: target
+//! quantities without autodiff, every loss from the pre-update networks, a
+//! finiteness check of every loss, then one Adam step per network and the
+//! soft target update. Nothing is changed when a loss is not finite, so a
+//! training loop can stop with the last good state intact.
+//!
+//! A `train.rs` drives an agent as: sample a batch → augment →
+//! [`Agent::update`] → record the returned scalars → every K updates
+//! evaluate with [`Agent::policy`] (batched greedy inference) → checkpoint
+//! with [`crate::checkpoint::Checkpoints`].
+
+pub mod bc;
+pub mod cql;
+pub mod iql;
+#[cfg(test)]
+pub(crate) mod testutil;
+
+use burn::module::{Module, Param};
+use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
+use burn::tensor::{Device, Gradients, Tensor};
+
+use crate::batch::TensorBatch;
+use crate::checkpoint::{PartReader, PartWriter};
+use crate::config::{AlgoKind, RunConfig};
+use crate::error::AgentError;
+use crate::nets::{Actor, Critic, NetShape};
+use crate::policy::GreedyPolicy;
+use crate::rng::AgentRng;
+
+/// The scalars one update reports, by namespaced name (`losses/critic`, `q/mean`, ...).
+pub type UpdateMetrics = Vec<(&'static str, f64)>;
+
+/// A loss-side scalar not read yet: reading every scalar once, after all
+/// losses are built, keeps the update free of intermediate synchronisation.
+pub type LazyMetrics = Vec<(&'static str, Tensor<1>)>;
+
+/// Reads lazily computed scalars (each a one-element tensor).
+pub fn read_metrics(metrics: LazyMetrics) -> UpdateMetrics {
+    metrics
+        .into_iter()
+        .map(|(name, t)| (name, f64::from(t.into_scalar::<f32>())))
+        .collect()
+}
+
+/// Fails with [`AgentError::NonFiniteLoss`] naming the first non-finite loss.
+pub(crate) fn check_finite(losses: &UpdateMetrics, step: u64) -> Result<(), AgentError> {
+    match losses.iter().find(|(_, v)| !v.is_finite()) {
+        Some(&(loss, value)) => Err(AgentError::NonFiniteLoss {
+            loss,
+            value,
+            step,
+            previous: step - 1,
+        }),
+        None => Ok(()),
+    }
+}
+
+/// The optimizer every network uses: Adam with PyTorch's defaults
+/// (β = (0.9, 0.999), ε = 1e-8), as the reference implementation did; burn's
+/// own default ε is 1e-5.
+pub(crate) fn adam() -> ModuleOptimizer {
+    AdamConfig::new().with_epsilon(1e-8).init()
+}
+
+/// A network together with its own optimizer and learning rate.
+#[derive(Clone)]
+pub(crate) struct Trained<M: Module> {
+    pub(crate) net: M,
+    optim: ModuleOptimizer,
+    lr: f64,
+}
+
+impl<M: Module> Trained<M> {
+    pub(crate) fn new(net: M, lr: f64) -> Self {
+        Self {
+            net,
+            optim: adam(),
+            lr,
+        }
+    }
+
+    /// One Adam step on the gradients of a loss this network contributed to;
+    /// gradients of other networks in `grads` are ignored.
+    pub(crate) fn step(&mut self, grads: Gradients) {
+        let grads = GradientsParams::from_grads(grads, &self.net);
+        self.net = self.optim.step(self.lr, self.net.clone(), grads);
+    }
+
+    pub(crate) fn save(&self, w: &mut PartWriter, name: &str) -> Result<(), AgentError> {
+        w.module(name, &self.net)?;
+        w.optimizer(name, &self.optim)
+    }
+
+    pub(crate) fn load(self, r: &PartReader, name: &str) -> Result<Self, AgentError> {
+        Ok(Self {
+            net: r.module(name, self.net)?,
+            optim: r.optimizer(name, self.optim)?,
+            lr: self.lr,
+        })
+    }
+}
+
+/// A learnable scalar kept as its logarithm (the entropy temperature α, the
+/// CQL Lagrange multiplier α'), so it stays positive under gradient steps.
+#[derive(Module, Debug)]
+pub struct LogScalar {
+    /// log of the scalar, shape `[1]`.
+    pub log_value: Param<Tensor<1>>,
+}
+
+impl LogScalar {
+    /// A scalar starting at `value` (> 0).
+    pub fn new(value: f64, device: &Device) -> Self {
+        Self {
+            log_value: Param::from_tensor(Tensor::from_floats([value.ln() as f32], device)),
+        }
+    }
+
+    /// The scalar exp(log_value), read out.
+    pub fn value(&self) -> f64 {
+        f64::from(self.log_value.val().exp().into_scalar::<f32>())
+    }
+}
+
+/// An agent of any algorithm: what training, evaluation and checkpoints handle.
+#[derive(Clone)]
+pub enum Agent {
+    /// Conservative Q-Learning.
+    Cql(cql::Cql),
+    /// Implicit Q-Learning.
+    Iql(iql::Iql),
+    /// Behaviour cloning.
+    Bc(bc::Bc),
+}
+
+impl Agent {
+    /// A fresh agent for `config.algo`, its networks initialised from
+    /// `config.seed`. Training runs on `device.autodiff()`.
+    pub fn new(config: &RunConfig, device: &Device) -> Result<Self, AgentError> {
+        let device = device.clone().autodiff();
+        let rng = AgentRng::seed_from_u64(config.seed);
+        let shape = NetShape::new(config.env.obs_size, &config.nets);
+        Ok(match config.algo {
+            AlgoKind::Cql => Agent::Cql(cql::Cql::new(config, shape, rng, &device)?),
+            AlgoKind::Iql => Agent::Iql(iql::Iql::new(config, shape, rng, &device)?),
+            AlgoKind::Bc => Agent::Bc(bc::Bc::new(config, shape, rng, &device)?),
+        })
+    }
+
+    /// One gradient update on `batch` (already augmented). On a non-finite
+    /// loss nothing is changed and [`AgentError::NonFiniteLoss`] is returned.
+    pub fn update(&mut self, batch: &TensorBatch) -> Result<UpdateMetrics, AgentError> {
+        match self {
+            Agent::Cql(a) => a.update(batch),
+            Agent::Iql(a) => a.update(batch),
+            Agent::Bc(a) => a.update(batch),
+        }
+    }
+
+    /// Which algorithm this is.
+    pub fn algo(&self) -> AlgoKind {
+        match self {
+            Agent::Cql(_) => AlgoKind::Cql,
+            Agent::Iql(_) => AlgoKind::Iql,
+            Agent::Bc(_) => AlgoKind::Bc,
+        }
+    }
+
+    /// Updates applied so far.
+    pub fn step(&self) -> u64 {
+        match self {
+            Agent::Cql(a) => a.step,
+            Agent::Iql(a) => a.step,
+            Agent::Bc(a) => a.step,
+        }
+    }
+
+    /// Names of the scalars [`update`](Self::update) returns, in order (the
+    /// metrics writer's columns).
+    pub fn metric_names(&self) -> &'static [&'static str] {
+        match self {
+            Agent::Cql(a) => a.metric_names(),
+            Agent::Iql(_) => iql::METRICS,
+            Agent::Bc(_) => bc::METRICS,
+        }
+    }
+
+    /// The policy network (with autodiff).
+    pub fn actor(&self) -> &Actor {
+        match self {
+            Agent::Cql(a) => &a.actor.net,
+            Agent::Iql(a) => &a.actor.net,
+            Agent::Bc(a) => &a.actor.net,
+        }
+    }
+
+    /// The Q network, if the algorithm has one (for the invariance analysis).
+    pub fn critic(&self) -> Option<&Critic> {
+        match self {
+            Agent::Cql(a) => Some(&a.critic.net),
+            Agent::Iql(a) => Some(&a.critic.net),
+            Agent::Bc(_) => None,
+        }
+    }
+
+    /// A snapshot of the current policy for batched greedy inference, without autodiff.
+    pub fn policy(&self) -> GreedyPolicy {
+        GreedyPolicy::new(self.actor().valid())
+    }
+
+    /// The agent's random generator (checkpoints save its state).
+    pub(crate) fn rng(&self) -> &AgentRng {
+        match self {
+            Agent::Cql(a) => &a.rng,
+            Agent::Iql(a) => &a.rng,
+            Agent::Bc(a) => &a.rng,
+        }
+    }
+
+    /// Restores the step counter and generator of a checkpoint.
+    pub(crate) fn set_progress(&mut self, step: u64, rng: AgentRng) {
+        match self {
+            Agent::Cql(a) => (a.step, a.rng) = (step, rng),
+            Agent::Iql(a) => (a.step, a.rng) = (step, rng),
+            Agent::Bc(a) => (a.step, a.rng) = (step, rng),
+        }
+    }
+
+    /// Writes every network, target and optimizer state.
+    pub(crate) fn save_parts(&self, w: &mut PartWriter) -> Result<(), AgentError> {
+        match self {
+            Agent::Cql(a) => a.save_parts(w),
+            Agent::Iql(a) => a.save_parts(w),
+            Agent::Bc(a) => a.save_parts(w),
+        }
+    }
+
+    /// Replaces every network, target and optimizer state by the saved ones.
+    pub(crate) fn load_parts(self, r: &PartReader) -> Result<Self, AgentError> {
+        Ok(match self {
+            Agent::Cql(a) => Agent::Cql(a.load_parts(r)?),
+            Agent::Iql(a) => Agent::Iql(a.load_parts(r)?),
+            Agent::Bc(a) => Agent::Bc(a.load_parts(r)?),
+        })
+    }
+}
+
+/// Moves a tensor computed without autodiff (a target-network output) into
+/// the autodiff context as a constant, so it can meet tracked tensors.
+pub(crate) fn constant<const D: usize>(t: Tensor<D>) -> Tensor<D> {
+    t.autodiff()
+}
+
+/// Element-wise minimum of the twin heads.
+pub(crate) fn min_q(q1: Tensor<1>, q2: Tensor<1>) -> Tensor<1> {
+    q1.min_pair(q2)
+}
+
+/// Mean of a tensor as a `[1]` tensor metric.
+pub(crate) fn mean_of<const D: usize>(t: &Tensor<D>) -> Tensor<1> {
+    t.clone().detach().mean()
+}

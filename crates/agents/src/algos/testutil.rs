@@ -1,0 +1,123 @@
+//! Shared helpers of the algorithm tests: tiny configs, fixed batches and
+//! an independent f64 implementation of the tanh-Gaussian log-density.
+
+use burn::tensor::{Device, Tensor, TensorData};
+
+use crate::batch::{BatchSlices, TensorBatch};
+use crate::config::{AlgoKind, RunConfig, load_config};
+use crate::rng::AgentRng;
+
+/// The `tiny` preset for `algo` with CNN networks and extra overrides.
+pub(crate) fn tiny_config(algo: AlgoKind, extra: &[&str]) -> RunConfig {
+    let mut overrides: Vec<String> = vec![
+        format!("algo={}", algo.name()),
+        "nets.actor=cnn".into(),
+        "nets.critic=cnn".into(),
+        "nets.value=cnn".into(),
+    ];
+    overrides.extend(extra.iter().map(|s| s.to_string()));
+    load_config("tiny", &overrides).unwrap()
+}
+
+/// The raw arrays of a batch.
+pub(crate) struct RawBatch {
+    pub obs: Vec<f32>,
+    pub actions: Vec<f32>,
+    pub rewards: Vec<f32>,
+    pub next_obs: Vec<f32>,
+    pub terminated: Vec<f32>,
+}
+
+/// A reproducible batch of `b` transitions of side `h`: depth in [0, 0.32],
+/// a holding flag, actions in [−1, 1] with one component at the boundary,
+/// one success (reward 1, terminated).
+pub(crate) fn fixed_batch(seed: u64, b: usize, h: usize, device: &Device) -> (TensorBatch, RawBatch) {
+    let mut rng = AgentRng::seed_from_u64(seed);
+    let image = |rng: &mut AgentRng| {
+        let mut v = Vec::with_capacity(b * 2 * h * h);
+        for i in 0..b {
+            v.extend(rng.uniform_vec(h * h, 0.0, 0.32));
+            v.extend(std::iter::repeat_n((i % 2) as f32, h * h));
+        }
+        v
+    };
+    let obs = image(&mut rng);
+    let next_obs = image(&mut rng);
+    let mut actions = rng.uniform_vec(b * 5, -1.0, 1.0);
+    actions[0] = 1.0;
+    let mut rewards = vec![0.0; b];
+    let mut terminated = vec![0.0; b];
+    rewards[1] = 1.0;
+    terminated[1] = 1.0;
+    let raw = RawBatch {
+        obs,
+        actions,
+        rewards,
+        next_obs,
+        terminated,
+    };
+    let batch = TensorBatch::from_slices(
+        BatchSlices {
+            obs: &raw.obs,
+            actions: &raw.actions,
+            rewards: &raw.rewards,
+            next_obs: &raw.next_obs,
+            terminated: &raw.terminated,
+        },
+        b,
+        h,
+        device,
+    )
+    .unwrap();
+    (batch, raw)
+}
+
+/// A `[rows, 5]` tensor from row-major values.
+pub(crate) fn tensor2(values: &[f64], rows: usize, device: &Device) -> Tensor<2> {
+    let v: Vec<f32> = values.iter().map(|&x| x as f32).collect();
+    Tensor::from_data(TensorData::new(v, [rows, values.len() / rows]), device)
+}
+
+/// A tensor's values as f64.
+pub(crate) fn values<const D: usize>(t: Tensor<D>) -> Vec<f64> {
+    t.into_data()
+        .try_to_vec::<f32>()
+        .unwrap()
+        .into_iter()
+        .map(f64::from)
+        .collect()
+}
+
+/// log N(u; μ, σ) − Σ log(1 − tanh² u) for one state, log σ clamped to [−20, 2],
+/// in the naive form (valid away from |u| → ∞).
+pub(crate) fn tanh_gaussian_log_prob(mean: &[f64], log_std: &[f64], u: &[f64]) -> f64 {
+    (0..mean.len())
+        .map(|i| {
+            let ls = log_std[i].clamp(-20.0, 2.0);
+            let z = (u[i] - mean[i]) / ls.exp();
+            -0.5 * z * z - ls - 0.5 * (2.0 * std::f64::consts::PI).ln() - (1.0 - u[i].tanh().powi(2)).ln()
+        })
+        .sum()
+}
+
+/// atanh of an action component clamped to ±(1 − 1e-6), in f32 as the network sees it.
+pub(crate) fn atanh_clamped(a: f64) -> f64 {
+    let c = (a as f32).clamp(-(1.0 - 1e-6), 1.0 - 1e-6);
+    f64::from(c).atanh()
+}
+
+/// Asserts |got − expected| ≤ tol · max(1, |expected|).
+pub(crate) fn assert_close(got: f64, expected: f64, tol: f64, what: &str) {
+    assert!(
+        (got - expected).abs() <= tol * expected.abs().max(1.0),
+        "{what}: got {got}, expected {expected}"
+    );
+}
+
+/// The value of metric `name`.
+pub(crate) fn metric(m: &[(&'static str, f64)], name: &str) -> f64 {
+    m.iter()
+        .find(|(n, _)| *n == name)
+        .unwrap_or_else(|| panic!("no metric {name} in {m:?}"))
+        .1
+}

@@ -1,0 +1,159 @@
+//! The tensor form of a batch of transitions, as the algorithms consume it.
+//!
+//! Built from plain row-major `f32` slices plus the batch size and observation
+//! side, so the data crate's array `Batch` (and any other source) converts
+//! without the data crate knowing about burn.
+
+use burn::tensor::{Device, Tensor, TensorData};
+
+use crate::error::AgentError;
+use crate::nets::{ACTION_DIM, OBS_CHANNELS};
+
+/// Plain-array views of B transitions.
+#[derive(Debug, Clone, Copy)]
+pub struct BatchSlices<'a> {
+    /// Observations `[B, 2, H, H]`, row-major.
+    pub obs: &'a [f32],
+    /// Actions in network space `[B, 5]` (p, dx, dy, dz, dθ).
+    pub actions: &'a [f32],
+    /// Rewards `[B]`.
+    pub rewards: &'a [f32],
+    /// Next observations `[B, 2, H, H]` (the true final observation for a
+    /// transition that ended its episode).
+    pub next_obs: &'a [f32],
+    /// 1.0 where the episode terminated (success) at this transition, else 0.0.
+    /// Truncation is *not* termination: a truncated transition bootstraps.
+    pub terminated: &'a [f32],
+}
+
+/// A batch of transitions on a device.
+#[derive(Debug, Clone)]
+pub struct TensorBatch {
+    /// `[B, 2, H, H]`.
+    pub obs: Tensor<4>,
+    /// `[B, 5]`.
+    pub actions: Tensor<2>,
+    /// `[B]`.
+    pub rewards: Tensor<1>,
+    /// `[B, 2, H, H]`.
+    pub next_obs: Tensor<4>,
+    /// `[B]`, 0.0 or 1.0.
+    pub terminated: Tensor<1>,
+}
+
+impl TensorBatch {
+    /// Uploads `batch` transitions of side `h`, checking every length and that
+    /// `terminated` holds only 0 and 1.
+    pub fn from_slices(
+        slices: BatchSlices<'_>,
+        batch: usize,
+        h: usize,
+        device: &Device,
+    ) -> Result<Self, AgentError> {
+        let obs_len = batch * OBS_CHANNELS * h * h;
+        let check = |what: &str, got: usize, expected: usize| {
+            if got == expected {
+                Ok(())
+            } else {
+                Err(AgentError::Shape {
+                    what: format!("batch {what}"),
+                    expected: format!("{expected} values ({batch} transitions, H = {h})"),
+                    got: format!("{got} values"),
+                })
+            }
+        };
+        check("obs", slices.obs.len(), obs_len)?;
+        check("next_obs", slices.next_obs.len(), obs_len)?;
+        check("actions", slices.actions.len(), batch * ACTION_DIM)?;
+        check("rewards", slices.rewards.len(), batch)?;
+        check("terminated", slices.terminated.len(), batch)?;
+        if let Some(bad) = slices.terminated.iter().find(|&&x| x != 0.0 && x != 1.0) {
+            return Err(AgentError::Shape {
+                what: "batch terminated flag".into(),
+                expected: "0.0 or 1.0".into(),
+                got: bad.to_string(),
+            });
+        }
+        let obs_shape = [batch, OBS_CHANNELS, h, h];
+        Ok(Self {
+            obs: Tensor::from_data(TensorData::new(slices.obs.to_vec(), obs_shape), device),
+            actions: Tensor::from_data(
+                TensorData::new(slices.actions.to_vec(), [batch, ACTION_DIM]),
+                device,
+            ),
+            rewards: Tensor::from_data(TensorData::new(slices.rewards.to_vec(), [batch]), device),
+            next_obs: Tensor::from_data(
+                TensorData::new(slices.next_obs.to_vec(), obs_shape),
+                device,
+            ),
+            terminated: Tensor::from_data(
+                TensorData::new(slices.terminated.to_vec(), [batch]),
+                device,
+            ),
+        })
+    }
+
+    /// Number of transitions B.
+    pub fn len(&self) -> usize {
+        self.rewards.dims()[0]
+    }
+
+    /// Whether the batch is empty.
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+
+    /// Observation side H.
+    pub fn obs_size(&self) -> usize {
+        self.obs.dims()[2]
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn uploads_and_checks_lengths() {
+        let device = Device::default();
+        let (b, h) = (2, 8);
+        let obs: Vec<f32> = (0..b * 2 * h * h).map(|i| i as f32).collect();
+        let actions = vec![0.5; b * 5];
+        let slices = BatchSlices {
+            obs: &obs,
+            actions: &actions,
+            rewards: &[0.0, 1.0],
+            next_obs: &obs,
+            terminated: &[0.0, 1.0],
+        };
+        let batch = TensorBatch::from_slices(slices, b, h, &device).unwrap();
+        assert_eq!(batch.len(), 2);
+        assert_eq!(batch.obs.dims(), [2, 2, 8, 8]);
+        let back = batch.obs.into_data().try_to_vec::<f32>().unwrap();
+        assert_eq!(back, obs);
+        let e = TensorBatch::from_slices(
+            BatchSlices {
+                actions: &actions[1..],
+                ..slices
+            },
+            b,
+            h,
+            &device,
+        )
+        .unwrap_err()
+        .to_string();
+        assert!(e.contains("actions") && e.contains("10 values") && e.contains("9"), "{e}");
+        let e = TensorBatch::from_slices(
+            BatchSlices {
+                terminated: &[0.0, 0.5],
+                ..slices
+            },
+            b,
+            h,
+            &device,
+        )
+        .unwrap_err()
+        .to_string();
+        assert!(e.contains("0.5"), "{e}");
+    }
+}

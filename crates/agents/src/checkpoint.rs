@@ -1,0 +1,408 @@
+//! Checkpoints: everything a run needs to continue exactly where it stopped.
+//!
+//! A run directory holds `checkpoints/step-NNNNNNNNN/` folders and a
+//! `checkpoints/latest` file naming the newest. Each folder has
+//!
+//! - `<net>.safetensors` for every network and target network (burn-store's
+//!   SafeTensors store, readable from Python), and `<net>.optim.bpk` with its
+//!   Adam state (burn's optimizer record: moments and step count);
+//! - `state.json`: format version, algorithm, update step, the agent's RNG
+//!   state, each parameter's id, and the training loop's own state (`extra`:
+//!   batch sampler RNG, evaluation history...);
+//! - `config.json`: the resolved run configuration.
+//!
+//! burn keys optimizer state by parameter id and SafeTensors cannot carry the
+//! ids, so `state.json` records them by parameter path and loading gives the
+//! rebuilt networks their old ids back — without that, Adam's moments would
+//! silently be dropped on resume.
+//!
+//! A checkpoint is written into `step-N.tmp/`, renamed to `step-N/` only when
+//! complete, and only then is `latest` replaced (itself atomically): a crash
+//! at any point leaves the previous checkpoint as the latest, whole.
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+use burn::module::{Module, ModuleMapper, ModuleVisitor, Param, ParamId};
+use burn::optim::ModuleOptimizer;
+use burn::store::{ModuleSnapshot, SafetensorsStore};
+use burn::tensor::{Device, Tensor};
+use serde::{Deserialize, Serialize};
+
+use crate::algos::Agent;
+use crate::config::{AlgoKind, RunConfig};
+use crate::error::AgentError;
+use crate::io::write_atomic;
+use crate::rng::{AgentRng, RngState};
+
+/// Version of the checkpoint layout written by this build.
+pub const FORMAT_VERSION: u32 = 1;
+
+const STATE_FILE: &str = "state.json";
+const CONFIG_FILE: &str = "config.json";
+const LATEST_FILE: &str = "latest";
+
+/// Parameter ids per network, by parameter path.
+type IdTable = BTreeMap<String, BTreeMap<String, u64>>;
+
+/// `state.json` of a checkpoint.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct CheckpointState {
+    format: u32,
+    algo: AlgoKind,
+    step: u64,
+    rng: RngState,
+    param_ids: IdTable,
+    extra: serde_json::Value,
+}
+
+/// Writes an agent's parts into a checkpoint folder (used by the algorithms).
+pub struct PartWriter {
+    dir: PathBuf,
+    ids: IdTable,
+}
+
+impl PartWriter {
+    /// Saves a network's weights as `<name>.safetensors` and records its ids.
+    pub(crate) fn module<M: Module>(&mut self, name: &str, module: &M) -> Result<(), AgentError> {
+        let path = self.dir.join(format!("{name}.safetensors"));
+        let mut store = SafetensorsStore::from_file(&path).overwrite(true);
+        module
+            .save_into(&mut store)
+            .map_err(|e| AgentError::store("save weights to", &path, e))?;
+        let mut reader = IdReader::default();
+        module.visit(&mut reader);
+        self.ids.insert(name.to_string(), reader.ids);
+        Ok(())
+    }
+
+    /// Saves an optimizer's state as `<name>.optim.bpk`.
+    pub(crate) fn optimizer(
+        &mut self,
+        name: &str,
+        optim: &ModuleOptimizer,
+    ) -> Result<(), AgentError> {
+        let path = self.dir.join(format!("{name}.optim.bpk"));
+        optim
+            .save(&path)
+            .map_err(|e| AgentError::store("save optimizer state to", &path, e))
+    }
+}
+
+/// Reads an agent's parts from a checkpoint folder (used by the algorithms).
+pub struct PartReader {
+    dir: PathBuf,
+    ids: IdTable,
+}
+
+impl PartReader {
+    /// Loads `<name>.safetensors` into `module` (same architecture) and
+    /// restores its parameter ids.
+    pub(crate) fn module<M: Module>(&self, name: &str, module: M) -> Result<M, AgentError> {
+        let path = self.dir.join(format!("{name}.safetensors"));
+        let mut module = module;
+        let mut store = SafetensorsStore::from_file(&path);
+        let result = module
+            .load_from(&mut store)
+            .map_err(|e| AgentError::store("load weights from", &path, e))?;
+        if !result.unused.is_empty() {
+            return Err(AgentError::Corrupt {
+                path,
+                message: format!(
+                    "tensors the network does not have (a different architecture?): {:?}",
+                    result.unused
+                ),
+            });
+        }
+        let ids = self.ids.get(name).ok_or_else(|| AgentError::Corrupt {
+            path: self.dir.join(STATE_FILE),
+            message: format!("no parameter ids for `{name}`"),
+        })?;
+        let mut assign = IdAssigner {
+            ids,
+            path: Vec::new(),
+            missing: Vec::new(),
+        };
+        let module = module.map(&mut assign);
+        if !assign.missing.is_empty() {
+            return Err(AgentError::Corrupt {
+                path: self.dir.join(STATE_FILE),
+                message: format!("no ids for parameters {:?} of `{name}`", assign.missing),
+            });
+        }
+        Ok(module)
+    }
+
+    /// Loads `<name>.optim.bpk` into a fresh optimizer.
+    pub(crate) fn optimizer(
+        &self,
+        name: &str,
+        optim: ModuleOptimizer,
+    ) -> Result<ModuleOptimizer, AgentError> {
+        let path = self.dir.join(format!("{name}.optim.bpk"));
+        optim
+            .load(&path)
+            .map_err(|e| AgentError::store("load optimizer state from", &path, e))
+    }
+}
+
+#[derive(Default)]
+struct IdReader {
+    path: Vec<String>,
+    ids: BTreeMap<String, u64>,
+}
+
+impl ModuleVisitor for IdReader {
+    fn enter_module(&mut self, name: &str, _container_type: &str) {
+        self.path.push(name.to_string());
+    }
+
+    fn exit_module(&mut self, _name: &str, _container_type: &str) {
+        self.path.pop();
+    }
+
+    fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
+        self.ids.insert(self.path.join("."), param.id.val());
+    }
+}
+
+struct IdAssigner<'a> {
+    ids: &'a BTreeMap<String, u64>,
+    path: Vec<String>,
+    missing: Vec<String>,
+}
+
+impl ModuleMapper for IdAssigner<'_> {
+    fn enter_module(&mut self, name: &str, _container_type: &str) {
+        self.path.push(name.to_string());
+    }
+
+    fn exit_module(&mut self, _name: &str, _container_type: &str) {
+        self.path.pop();
+    }
+
+    fn map_float<const D: usize>(&mut self, param: Param<Tensor<D>>) -> Param<Tensor<D>> {
+        let path = self.path.join(".");
+        match self.ids.get(&path) {
+            Some(&id) => {
+                let (_, value, mapper) = param.consume();
+                Param::from_mapped_value(ParamId::from(id), value, mapper)
+            }
+            None => {
+                self.missing.push(path);
+                param
+            }
+        }
+    }
+}
+
+/// A checkpoint read back.
+pub struct LoadedCheckpoint {
+    /// The folder it was read from.
+    pub dir: PathBuf,
+    /// The run's resolved configuration.
+    pub config: RunConfig,
+    /// The agent, exactly as it was saved (networks, optimizers, step, RNG).
+    pub agent: Agent,
+    /// The training loop's own state, as passed to [`Checkpoints::save`].
+    pub extra: serde_json::Value,
+}
+
+/// Writes an agent into `dir` (which must not exist yet).
+fn write_dir(
+    dir: &Path,
+    agent: &Agent,
+    config: &RunConfig,
+    extra: &serde_json::Value,
+) -> Result<(), AgentError> {
+    std::fs::create_dir_all(dir).map_err(|e| AgentError::io("create", dir, e))?;
+    let mut writer = PartWriter {
+        dir: dir.to_path_buf(),
+        ids: IdTable::new(),
+    };
+    agent.save_parts(&mut writer)?;
+    let state = CheckpointState {
+        format: FORMAT_VERSION,
+        algo: agent.algo(),
+        step: agent.step(),
+        rng: agent.rng().state(),
+        param_ids: writer.ids,
+        extra: extra.clone(),
+    };
+    let path = dir.join(STATE_FILE);
+    let json = serde_json::to_vec_pretty(&state).map_err(|e| AgentError::Json {
+        action: "serialise",
+        path: path.clone(),
+        source: e,
+    })?;
+    write_atomic(&path, &json)?;
+    let json = config.to_json()?;
+    write_atomic(&dir.join(CONFIG_FILE), json.as_bytes())
+}
+
+/// Reads a checkpoint folder (`…/checkpoints/step-N`) onto `device`.
+pub fn load_checkpoint(dir: &Path, device: &Device) -> Result<LoadedCheckpoint, AgentError> {
+    let read = |name: &str| {
+        let path = dir.join(name);
+        std::fs::read_to_string(&path)
+            .map_err(|e| AgentError::io("read", &path, e))
+            .map(|text| (path, text))
+    };
+    let (path, text) = read(STATE_FILE)?;
+    let state: CheckpointState = serde_json::from_str(&text).map_err(|e| AgentError::Json {
+        action: "parse",
+        path: path.clone(),
+        source: e,
+    })?;
+    if state.format != FORMAT_VERSION {
+        return Err(AgentError::Corrupt {
+            path,
+            message: format!(
+                "checkpoint format {} (this build reads format {FORMAT_VERSION})",
+                state.format
+            ),
+        });
+    }
+    let (config_path, text) = read(CONFIG_FILE)?;
+    let config = RunConfig::from_json(&text).map_err(|e| AgentError::Corrupt {
+        path: config_path.clone(),
+        message: e.to_string(),
+    })?;
+    if config.algo != state.algo {
+        return Err(AgentError::Corrupt {
+            path: config_path,
+            message: format!(
+                "config says algo {:?} but the checkpoint holds a {:?} agent",
+                config.algo, state.algo
+            ),
+        });
+    }
+    let rng = AgentRng::from_state(&state.rng).ok_or_else(|| AgentError::Corrupt {
+        path: path.clone(),
+        message: "malformed RNG state".into(),
+    })?;
+    let reader = PartReader {
+        dir: dir.to_path_buf(),
+        ids: state.param_ids,
+    };
+    let mut agent = Agent::new(&config, device)?.load_parts(&reader)?;
+    agent.set_progress(state.step, rng);
+    Ok(LoadedCheckpoint {
+        dir: dir.to_path_buf(),
+        config,
+        agent,
+        extra: state.extra,
+    })
+}
+
+/// The checkpoints of one run directory.
+#[derive(Debug, Clone)]
+pub struct Checkpoints {
+    dir: PathBuf,
+    keep_last: usize,
+}
+
+impl Checkpoints {
+    /// The checkpoints under `run_dir/checkpoints`, keeping the newest
+    /// `keep_last` (at least 1) when saving.
+    pub fn new(run_dir: &Path, keep_last: usize) -> Self {
+        Self {
+            dir: run_dir.join("checkpoints"),
+            keep_last: keep_last.max(1),
+        }
+    }
+
+    /// The folder holding the checkpoints.
+    pub fn dir(&self) -> &Path {
+        &self.dir
+    }
+
+    /// Saves `agent` as the latest checkpoint and returns its folder.
+    pub fn save(
+        &self,
+        agent: &Agent,
+        config: &RunConfig,
+        extra: &serde_json::Value,
+    ) -> Result<PathBuf, AgentError> {
+        std::fs::create_dir_all(&self.dir).map_err(|e| AgentError::io("create", &self.dir, e))?;
+        let name = format!("step-{:09}", agent.step());
+        let final_dir = self.dir.join(&name);
+        let tmp_dir = self.dir.join(format!("{name}.tmp"));
+        remove_dir_if_exists(&tmp_dir)?;
+        write_dir(&tmp_dir, agent, config, extra)?;
+        // A folder of the same step exists when a run resumed from an older
+        // checkpoint reaches this step again: swap it out only after the new
+        // one is complete.
+        let old_dir = self.dir.join(format!("{name}.old"));
+        let replaced = final_dir.exists();
+        if replaced {
+            remove_dir_if_exists(&old_dir)?;
+            std::fs::rename(&final_dir, &old_dir)
+                .map_err(|e| AgentError::io("move aside", &final_dir, e))?;
+        }
+        std::fs::rename(&tmp_dir, &final_dir)
+            .map_err(|e| AgentError::io("rename into place", &final_dir, e))?;
+        write_atomic(&self.dir.join(LATEST_FILE), name.as_bytes())?;
+        if replaced {
+            remove_dir_if_exists(&old_dir)?;
+        }
+        self.prune(&name)?;
+        Ok(final_dir)
+    }
+
+    /// The folder `latest` names, if a checkpoint was ever completed.
+    pub fn latest(&self) -> Result<Option<PathBuf>, AgentError> {
+        let path = self.dir.join(LATEST_FILE);
+        match std::fs::read_to_string(&path) {
+            Ok(name) => {
+                let dir = self.dir.join(name.trim());
+                if dir.join(STATE_FILE).is_file() {
+                    Ok(Some(dir))
+                } else {
+                    Err(AgentError::Corrupt {
+                        path,
+                        message: format!("names {} which holds no checkpoint", dir.display()),
+                    })
+                }
+            }
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(None),
+            Err(e) => Err(AgentError::io("read", &path, e)),
+        }
+    }
+
+    /// Loads the latest checkpoint, if any.
+    pub fn load_latest(&self, device: &Device) -> Result<Option<LoadedCheckpoint>, AgentError> {
+        self.latest()?
+            .map(|dir| load_checkpoint(&dir, device))
+            .transpose()
+    }
+
+    /// Removes all but the newest `keep_last` complete checkpoints (never `keep`).
+    fn prune(&self, keep: &str) -> Result<(), AgentError> {
+        let entries =
+            std::fs::read_dir(&self.dir).map_err(|e| AgentError::io("list", &self.dir, e))?;
+        let mut steps: Vec<(u64, PathBuf)> = entries
+            .filter_map(|entry| {
+                let entry = entry.ok()?;
+                let name = entry.file_name().into_string().ok()?;
+                let step = name.strip_prefix("step-")?.parse::<u64>().ok()?;
+                (name != keep).then(|| (step, entry.path()))
+            })
+            .collect();
+        steps.sort();
+        let excess = (steps.len() + 1).saturating_sub(self.keep_last);
+        for (_, dir) in steps.into_iter().take(excess) {
+            remove_dir_if_exists(&dir)?;
+        }
+        Ok(())
+    }
+}
+
+fn remove_dir_if_exists(dir: &Path) -> Result<(), AgentError> {
+    match std::fs::remove_dir_all(dir) {
+        Ok(()) => Ok(()),
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(()),
+        Err(e) => Err(AgentError::io("remove", dir, e)),
+    }
+}

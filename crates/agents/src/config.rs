@@ -1,0 +1,566 @@
+//! Run configuration: the schema of `configs/presets/*.toml` and its loader.
+//!
+//! A run is described by one [`RunConfig`]: environment, networks, the shared
+//! training hyper-parameters, one section per algorithm, augmentation,
+//! evaluation and the seed. Presets (`paper`, `cpu`, `tiny`) are TOML files in
+//! `configs/presets/`, embedded into the binary with `include_str!` so it works
+//! from any directory; any other TOML file of the same schema can be loaded by
+//! path. Command-line style `dotted.key=value` overrides are applied on top,
+//! typed by the schema.
+//!
+//! Every section denies unknown keys and has no code-side defaults: the preset
+//! files are the single source of the numbers (each field's doc gives the
+//! paper's value), and a misspelt key is an error naming the key and the file
+//! rather than a silently ignored setting.
+//!
+//! # Example
+//!
+//! ```
+//! use equirl_agents::config::{load_config, AlgoKind, NetKind};
+//!
+//! let cfg = load_config("paper", &["algo=cql".into(), "nets.actor=cnn".into()]).unwrap();
+//! assert_eq!(cfg.algo, AlgoKind::Cql);
+//! assert_eq!(cfg.nets.actor, NetKind::Cnn);
+//! assert_eq!(cfg.env.obs_size, 128);
+//! assert!(load_config("paper", &["train.lrr=1".into()]).is_err());
+//! ```
+
+use std::path::Path;
+
+use serde::{Deserialize, Serialize};
+
+use crate::algos::bc::BcConfig;
+use crate::algos::cql::CqlConfig;
+use crate::algos::iql::IqlConfig;
+use crate::error::ConfigError;
+
+/// The embedded presets: (name, TOML text).
+pub const PRESETS: &[(&str, &str)] = &[
+    ("paper", include_str!("../../../configs/presets/paper.toml")),
+    ("cpu", include_str!("../../../configs/presets/cpu.toml")),
+    ("tiny", include_str!("../../../configs/presets/tiny.toml")),
+];
+
+/// Which offline RL algorithm a run trains.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum AlgoKind {
+    /// Conservative Q-Learning on SAC (SPEC §4).
+    Cql,
+    /// Implicit Q-Learning (SPEC §4).
+    Iql,
+    /// Behaviour cloning, the reference floor.
+    Bc,
+}
+
+impl AlgoKind {
+    /// The lower-case name used in configs, run names and metrics.
+    pub fn name(self) -> &'static str {
+        match self {
+            AlgoKind::Cql => "cql",
+            AlgoKind::Iql => "iql",
+            AlgoKind::Bc => "bc",
+        }
+    }
+}
+
+/// Whether a network is C_N-equivariant (steerable, from `equirl-nn`) or a plain CNN.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum NetKind {
+    /// Steerable C_N network: equivariant actor, invariant critic / value.
+    Equivariant,
+    /// Plain CNN with about the same parameter count.
+    Cnn,
+}
+
+/// The three tabletop tasks (SPEC §2).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum TaskName {
+    /// Pull a drawer open by its handle.
+    DrawerOpening,
+    /// Put a cube into a bowl.
+    BlockInBowl,
+    /// Stack one cube on another.
+    BlockStacking,
+}
+
+/// How the simulated fingers grasp (SPEC §2, "Finger models").
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum FingerModel {
+    /// Dynamic fingers on force-based prismatic motors, friction grasp (faithful).
+    Dynamic,
+    /// Kinematic fingers with a fixed-joint grasp constraint (fast).
+    Kinematic,
+}
+
+/// How each sampled transition is rotated.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum RotationKind {
+    /// A uniform angle in [0, 2π), bilinear resampling (the paper).
+    So2,
+    /// A uniform element of C_N (N = `nets.group_order`); exact on pixels for N = 4.
+    Cn,
+}
+
+/// The environment a run evaluates in; plain values that `sim`'s `EnvConfig` is built from.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct EnvSection {
+    /// Task (default: `block_in_bowl`; the dataset's task should match).
+    pub task: TaskName,
+    /// Observation side H in pixels, 8·2^s for s ≤ 4 (paper: 128).
+    pub obs_size: usize,
+    /// Rotation step scale in radians: dθ ∈ [−1, 1] maps to ±drot (paper text: π/8;
+    /// the authors' code used π/4).
+    pub drot: f64,
+    /// Finger model (default: `dynamic`).
+    pub finger_model: FingerModel,
+    /// Time limit in steps; hitting it truncates (SPEC: 50).
+    pub max_steps: usize,
+}
+
+/// Network sizes and, per network, equivariant or CNN.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct NetsConfig {
+    /// Width n of the encoder's last layers, in regular fields for the equivariant
+    /// nets (paper: 64); a multiple of 8. The CNN widths scale with it (see `nets`).
+    pub n_hidden: usize,
+    /// Order N of the rotation group C_N (paper: 8).
+    pub group_order: usize,
+    /// Actor kind (paper's Equi-*: `equivariant`).
+    pub actor: NetKind,
+    /// Critic kind (paper's Equi-*: `equivariant`, i.e. invariant Q).
+    pub critic: NetKind,
+    /// IQL value-network kind (paper's Equi-IQL: `equivariant`, i.e. invariant V).
+    pub value: NetKind,
+}
+
+/// Hyper-parameters shared by every algorithm (SPEC §4 "Shared").
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TrainConfig {
+    /// Adam learning rate of actor, critic and value (paper: 1e-4).
+    pub lr: f64,
+    /// Discount γ (paper: 0.99).
+    pub gamma: f64,
+    /// Soft target-update rate τ, applied after every update (paper: 0.005).
+    pub tau: f64,
+    /// Transitions per gradient update (paper: 8).
+    pub batch_size: usize,
+    /// Gradient updates per run (paper: 100 000; 200–300 k for CNN-CQL).
+    pub updates: u64,
+    /// Record training scalars every this many updates (default: 100).
+    pub log_every: u64,
+    /// Write a checkpoint every this many updates (default: 1000, with each evaluation).
+    pub checkpoint_every: u64,
+}
+
+/// Batch augmentation (SPEC §4: on by default for every method).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct AugmentConfig {
+    /// Rotate every sampled transition (obs, next obs and (dx, dy) together) (paper: true).
+    pub enabled: bool,
+    /// Which rotations (paper: `so2`).
+    pub rotation: RotationKind,
+    /// Baseline variant: expand each batch N× by the C_N rotations (paper's baseline: N = 8;
+    /// default: false).
+    pub expand_cn: bool,
+}
+
+/// Periodic greedy evaluation in the simulator (SPEC §6).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct EvalConfig {
+    /// Evaluate every this many updates (paper: 1000).
+    pub every: u64,
+    /// Greedy episodes per evaluation (paper: 100).
+    pub episodes: usize,
+    /// Episode i resets with seed `seed_base + i`, the same at every evaluation (default:
+    /// 1 000 000, away from collection seeds).
+    pub seed_base: u64,
+    /// Parallel environments stepped with batched inference (default: 10).
+    pub envs: usize,
+}
+
+/// Everything a training run needs, as resolved from a preset plus overrides.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RunConfig {
+    /// Algorithm (the CLI's `--algo` sets it).
+    pub algo: AlgoKind,
+    /// Master seed: network initialisation, sampling noise, batch sampling (default: 0).
+    pub seed: u64,
+    /// Environment.
+    pub env: EnvSection,
+    /// Networks.
+    pub nets: NetsConfig,
+    /// Shared training hyper-parameters.
+    pub train: TrainConfig,
+    /// CQL hyper-parameters.
+    pub cql: CqlConfig,
+    /// IQL hyper-parameters.
+    pub iql: IqlConfig,
+    /// BC hyper-parameters.
+    pub bc: BcConfig,
+    /// Augmentation.
+    pub augment: AugmentConfig,
+    /// Evaluation.
+    pub eval: EvalConfig,
+}
+
+/// Loads a preset (by name) or a TOML file (by path), applies `key=value`
+/// overrides and validates the result.
+///
+/// `source` is taken as a path when it contains a path separator or ends in
+/// `.toml`, otherwise as a preset name.
+pub fn load_config(source: &str, overrides: &[String]) -> Result<RunConfig, ConfigError> {
+    let (origin, text) = if source.contains(['/', '\\']) || source.ends_with(".toml") {
+        let path = Path::new(source);
+        let text = std::fs::read_to_string(path).map_err(|e| ConfigError::Read {
+            path: path.to_path_buf(),
+            source: e,
+        })?;
+        (path.display().to_string(), text)
+    } else {
+        let text = preset_text(source)?;
+        (format!("preset `{source}`"), text.to_string())
+    };
+    RunConfig::from_toml_str(&text, &origin)?.with_overrides(overrides)
+}
+
+/// The TOML text of an embedded preset.
+pub fn preset_text(name: &str) -> Result<&'static str, ConfigError> {
+    PRESETS
+        .iter()
+        .find(|(n, _)| *n == name)
+        .map(|(_, text)| *text)
+        .ok_or_else(|| ConfigError::UnknownPreset {
+            name: name.to_string(),
+            known: PRESETS
+                .iter()
+                .map(|(n, _)| *n)
+                .collect::<Vec<_>>()
+                .join(", "),
+        })
+}
+
+impl RunConfig {
+    /// Parses and validates a complete TOML document; `origin` names it in errors.
+    pub fn from_toml_str(text: &str, origin: &str) -> Result<Self, ConfigError> {
+        let cfg: RunConfig = toml::from_str(text).map_err(|e| ConfigError::Parse {
+            origin: origin.to_string(),
+            message: e.to_string(),
+        })?;
+        cfg.validate()?;
+        Ok(cfg)
+    }
+
+    /// Returns a copy with `dotted.key=value` overrides applied, in order, then validated.
+    ///
+    /// The value is read as a TOML literal (`1e-4`, `true`, `"x"`); anything that
+    /// is not a literal is taken as a bare string, so `nets.actor=cnn` works. Each key
+    /// must exist in the schema and the value must have the field's type.
+    pub fn with_overrides(&self, overrides: &[String]) -> Result<Self, ConfigError> {
+        if overrides.is_empty() {
+            return Ok(self.clone());
+        }
+        let mut root = toml::Value::try_from(self).map_err(|e| ConfigError::Parse {
+            origin: "resolved config".into(),
+            message: e.to_string(),
+        })?;
+        let mut cfg = self.clone();
+        for text in overrides {
+            let (key, raw) = text
+                .split_once('=')
+                .map(|(k, v)| (k.trim(), v.trim()))
+                .filter(|(k, _)| !k.is_empty())
+                .ok_or_else(|| ConfigError::OverrideSyntax { text: text.clone() })?;
+            let reject = |message: String| ConfigError::Override {
+                key: key.to_string(),
+                value: raw.to_string(),
+                message,
+            };
+            let value = parse_literal(raw);
+            set_dotted(&mut root, key, value).map_err(reject)?;
+            cfg = root
+                .clone()
+                .try_into()
+                .map_err(|e: toml::de::Error| reject(e.message().trim().to_string()))?;
+        }
+        cfg.validate()?;
+        Ok(cfg)
+    }
+
+    /// Checks the ranges the schema's types cannot express.
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        fn check(
+            ok: bool,
+            key: &'static str,
+            value: impl std::fmt::Display,
+            expected: &str,
+        ) -> Result<(), ConfigError> {
+            if ok {
+                Ok(())
+            } else {
+                Err(ConfigError::Invalid {
+                    key,
+                    value: value.to_string(),
+                    expected: expected.to_string(),
+                })
+            }
+        }
+        let h = self.env.obs_size;
+        check(
+            crate::nets::pooled_stages(h).is_some(),
+            "env.obs_size",
+            h,
+            "8·2^s pixels with s ≤ 4 (8, 16, 32, 64 or 128)",
+        )?;
+        check(
+            self.env.drot > 0.0 && self.env.drot.is_finite(),
+            "env.drot",
+            self.env.drot,
+            "a positive angle in radians",
+        )?;
+        check(
+            self.env.max_steps > 0,
+            "env.max_steps",
+            self.env.max_steps,
+            "at least 1",
+        )?;
+        let n = self.nets.n_hidden;
+        check(
+            n >= 8 && n % 8 == 0,
+            "nets.n_hidden",
+            n,
+            "a positive multiple of 8",
+        )?;
+        check(
+            self.nets.group_order >= 1,
+            "nets.group_order",
+            self.nets.group_order,
+            "at least 1",
+        )?;
+        let t = &self.train;
+        check(
+            t.lr > 0.0 && t.lr.is_finite(),
+            "train.lr",
+            t.lr,
+            "a positive number",
+        )?;
+        check(
+            (0.0..1.0).contains(&t.gamma),
+            "train.gamma",
+            t.gamma,
+            "0 ≤ γ < 1",
+        )?;
+        check(
+            t.tau > 0.0 && t.tau <= 1.0,
+            "train.tau",
+            t.tau,
+            "0 < τ ≤ 1",
+        )?;
+        check(
+            t.batch_size >= 1,
+            "train.batch_size",
+            t.batch_size,
+            "at least 1",
+        )?;
+        check(
+            t.log_every >= 1,
+            "train.log_every",
+            t.log_every,
+            "at least 1",
+        )?;
+        check(
+            t.checkpoint_every >= 1,
+            "train.checkpoint_every",
+            t.checkpoint_every,
+            "at least 1",
+        )?;
+        check(
+            self.eval.every >= 1,
+            "eval.every",
+            self.eval.every,
+            "at least 1",
+        )?;
+        check(
+            self.eval.envs >= 1,
+            "eval.envs",
+            self.eval.envs,
+            "at least 1",
+        )?;
+        self.cql.validate()?;
+        self.iql.validate()?;
+        Ok(())
+    }
+
+    /// The resolved configuration as pretty JSON (stored next to every checkpoint).
+    pub fn to_json(&self) -> Result<String, ConfigError> {
+        Ok(serde_json::to_string_pretty(self)?)
+    }
+
+    /// Parses a configuration written by [`to_json`](Self::to_json).
+    pub fn from_json(text: &str) -> Result<Self, ConfigError> {
+        let cfg: RunConfig = serde_json::from_str(text)?;
+        cfg.validate()?;
+        Ok(cfg)
+    }
+}
+
+/// Reads an override value as a TOML literal, falling back to a bare string.
+fn parse_literal(raw: &str) -> toml::Value {
+    #[derive(Deserialize)]
+    struct Wrapper {
+        v: toml::Value,
+    }
+    toml::from_str::<Wrapper>(&format!("v = {raw}"))
+        .map(|w| w.v)
+        .unwrap_or_else(|_| toml::Value::String(raw.to_string()))
+}
+
+/// Sets `root[a][b]...[z] = value`; every section on the way must already exist,
+/// so a misspelt section is reported here and a misspelt leaf by the schema.
+fn set_dotted(root: &mut toml::Value, key: &str, value: toml::Value) -> Result<(), String> {
+    let parts: Vec<&str> = key.split('.').collect();
+    let (leaf, sections) = parts.split_last().expect("split yields at least one part");
+    let mut node = root;
+    let mut walked = String::new();
+    for part in sections {
+        let table = node
+            .as_table_mut()
+            .ok_or_else(|| format!("`{walked}` is a value, not a section"))?;
+        if !walked.is_empty() {
+            walked.push('.');
+        }
+        walked.push_str(part);
+        node = table
+            .get_mut(*part)
+            .ok_or_else(|| format!("unknown section `{walked}`"))?;
+    }
+    let table = node
+        .as_table_mut()
+        .ok_or_else(|| format!("`{walked}` is a value, not a section"))?;
+    if let Some(old) = table.get(*leaf)
+        && old.is_table()
+    {
+        return Err(format!("`{key}` is a section; set one of its keys instead"));
+    }
+    table.insert((*leaf).to_string(), value);
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn every_preset_parses_and_round_trips_through_json() {
+        for (name, _) in PRESETS {
+            let cfg = load_config(name, &[]).unwrap_or_else(|e| panic!("{name}: {e}"));
+            let back = RunConfig::from_json(&cfg.to_json().unwrap()).unwrap();
+            assert_eq!(cfg, back, "{name}");
+        }
+    }
+
+    #[test]
+    fn paper_preset_has_the_paper_numbers() {
+        let c = load_config("paper", &[]).unwrap();
+        assert_eq!(c.env.obs_size, 128);
+        assert_eq!(c.nets.n_hidden, 64);
+        assert_eq!(c.nets.group_order, 8);
+        assert_eq!(c.train.batch_size, 8);
+        assert_eq!(c.train.lr, 1e-4);
+        assert_eq!(c.train.gamma, 0.99);
+        assert_eq!(c.train.tau, 0.005);
+        assert_eq!(c.train.updates, 100_000);
+        assert_eq!(c.cql.alpha_init, 0.01);
+        assert_eq!(c.cql.alpha_lr, 1e-3);
+        assert_eq!(c.cql.target_entropy, -5.0);
+        assert_eq!((c.cql.n_random, c.cql.n_policy), (10, 10));
+        assert_eq!((c.cql.weight, c.cql.temperature), (1.0, 1.0));
+        assert!(!c.cql.lagrange);
+        assert_eq!((c.iql.expectile, c.iql.beta), (0.8, 0.5));
+        assert!(c.iql.clip_weights);
+        assert_eq!((c.iql.weight_clip, c.iql.log_std_init), (100.0, -1.0));
+        assert!(c.augment.enabled && !c.augment.expand_cn);
+        assert_eq!((c.eval.every, c.eval.episodes), (1000, 100));
+        assert!((c.env.drot - std::f64::consts::FRAC_PI_8).abs() < 1e-12);
+        assert_eq!(c.env.max_steps, 50);
+        assert_eq!(c.nets.actor, NetKind::Equivariant);
+    }
+
+    #[test]
+    fn overrides_are_typed_by_the_schema() {
+        let c = load_config(
+            "tiny",
+            &[
+                "train.lr=3e-4".into(),
+                "algo=cql".into(),
+                "nets.critic=cnn".into(),
+                "iql.clip_weights=false".into(),
+                "cql.lagrange=true".into(),
+                "seed=42".into(),
+                "train.gamma = 0.9".into(),
+            ],
+        )
+        .unwrap();
+        assert_eq!(c.train.lr, 3e-4);
+        assert_eq!(c.algo, AlgoKind::Cql);
+        assert_eq!(c.nets.critic, NetKind::Cnn);
+        assert!(!c.iql.clip_weights);
+        assert!(c.cql.lagrange);
+        assert_eq!(c.seed, 42);
+        assert_eq!(c.train.gamma, 0.9);
+    }
+
+    fn override_error(text: &str) -> String {
+        load_config("tiny", &[text.to_string()])
+            .expect_err(text)
+            .to_string()
+    }
+
+    #[test]
+    fn bad_overrides_are_clear_errors() {
+        let e = override_error("train.lrr=1");
+        assert!(e.contains("train.lrr") && e.contains("lrr"), "{e}");
+        let e = override_error("trian.lr=1");
+        assert!(e.contains("unknown section `trian`"), "{e}");
+        let e = override_error("seed=abc");
+        assert!(e.contains("seed=abc") && e.contains("u64"), "{e}");
+        let e = override_error("nets.actor=mlp");
+        assert!(e.contains("mlp") && e.contains("equivariant"), "{e}");
+        let e = override_error("train=1");
+        assert!(e.contains("is a section"), "{e}");
+        let e = override_error("no_equals_sign");
+        assert!(e.contains("dotted.key=value"), "{e}");
+        let e = override_error("train.gamma=1.5");
+        assert!(e.contains("train.gamma") && e.contains("γ < 1"), "{e}");
+        let e = override_error("env.obs_size=100");
+        assert!(e.contains("env.obs_size") && e.contains("100"), "{e}");
+    }
+
+    #[test]
+    fn unknown_key_in_a_file_names_the_key_and_the_file() {
+        let dir = std::env::temp_dir().join(format!("equirl-config-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let path = dir.join("bad.toml");
+        let text = preset_text("tiny")
+            .unwrap()
+            .replace("[train]\n", "[train]\nlearning_rate = 1.0\n");
+        std::fs::write(&path, text).unwrap();
+        let e = load_config(path.to_str().unwrap(), &[])
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("learning_rate") && e.contains("bad.toml"), "{e}");
+        std::fs::remove_dir_all(&dir).unwrap();
+        let e = load_config("huge", &[]).unwrap_err().to_string();
+        assert!(e.contains("huge") && e.contains("paper"), "{e}");
+    }
+}

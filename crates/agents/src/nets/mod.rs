@@ -1,0 +1,360 @@
+//! The networks the algorithms use: actor, critic and value.
+//!
+//! Each network is a `#[derive(Module)]` enum over its implementations, so
+//! an algorithm holds an [`Actor`], a [`Critic`] and a [`Value`] and never
+//! knows which kind it has: the paper's ablations (equivariant actor + CNN
+//! critic and the reverse) are configurations, not code. Today each enum has
+//! the `Cnn` variant; the `Equivariant` variant (steerable C_N networks built
+//! on `equirl-nn`) is added next to it with the same methods, and
+//! `nets.{actor,critic,value} = "equivariant"` is refused with a clear error
+//! until then (see [`build_actor`]).
+//!
+//! # Interfaces
+//!
+//! - Actor: `forward(obs [B, 2, H, H]) -> ActorOutput { mean [B, 5], log_std [B, 5] }`
+//!   in network action order (p, dx, dy, dz, dθ). The SAC/CQL actor predicts
+//!   the log-std from the state; the IQL/BC actor has a learnable
+//!   state-independent log-std ([`ActorStd`]).
+//! - Critic (twin heads sharing one encoder): `encode(obs) -> CriticFeatures`
+//!   and `q_from_features(&features, actions [B·K, 5]) -> (q1, q2)` scoring K
+//!   actions per state, so CQL runs the encoder once per state for all of
+//!   its 1 + 30 actions.
+//! - Value: `forward(obs) -> [B]`.
+//!
+//! # Encoder shape rule (both kinds)
+//!
+//! At H = 128 the encoder is four (conv k3 p1, ReLU, max-pool 2) stages
+//! (128 → 8), then conv k3 p1 + ReLU (8), conv k3 p0 + ReLU + pool (6 → 3) and
+//! conv k3 p0 + ReLU (→ 1 × 1). For H = 8·2^s with s < 4 the *first* 4 − s
+//! pooled stages are dropped (the narrowest ones), so the map still ends at
+//! 1 × 1 and the wide, parameter-heavy layers are unchanged; the first kept
+//! stage takes the 2 input channels. [`encoder_layout`] implements the rule
+//! for any width ladder, so the equivariant encoder (widths in regular
+//! fields: n/8, n/4, n/2, n, 2n, n, n) and the CNN (n/4, n/2, n, 2n, 4n, 4n,
+//! 2n channels) follow it identically.
+
+pub mod cnn;
+pub(crate) mod init;
+
+use burn::module::Module;
+use burn::tensor::{Device, Tensor};
+
+use crate::config::{NetKind, NetsConfig};
+use crate::error::AgentError;
+use crate::rng::AgentRng;
+
+pub use cnn::{CnnActor, CnnCritic, CnnEncoder, CnnValue, QHead};
+
+/// Number of action components (p, dx, dy, dz, dθ).
+pub const ACTION_DIM: usize = 5;
+
+/// Number of observation channels (depth, holding flag).
+pub const OBS_CHANNELS: usize = 2;
+
+/// Number of pooled (conv, pool) stages for an observation side `h`:
+/// `Some(s)` when `h = 8·2^s` with `s ≤ 4`, else `None`.
+pub fn pooled_stages(h: usize) -> Option<usize> {
+    (0..=4).find(|&s| h == 8 << s)
+}
+
+/// One convolution of an encoder: k3, `padding` 1 or 0, optionally followed by max-pool 2.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct ConvSpec {
+    /// Input width (channels or fields).
+    pub in_width: usize,
+    /// Output width (channels or fields).
+    pub out_width: usize,
+    /// Zero padding of the 3 × 3 convolution.
+    pub padding: usize,
+    /// Whether a 2 × 2 max-pool follows the ReLU.
+    pub pool: bool,
+}
+
+/// The encoder's layers for observation side `h`, input width `in_width` and
+/// the H = 128 width ladder `widths` (see the module docs for the rule).
+pub fn encoder_layout(
+    h: usize,
+    in_width: usize,
+    widths: [usize; 7],
+) -> Result<Vec<ConvSpec>, AgentError> {
+    let stages = pooled_stages(h).ok_or_else(|| AgentError::Shape {
+        what: "observation side".into(),
+        expected: "8·2^s pixels with s ≤ 4".into(),
+        got: h.to_string(),
+    })?;
+    let mut specs = Vec::with_capacity(3 + stages);
+    let mut prev = in_width;
+    let mut push = |out: usize, padding: usize, pool: bool| {
+        specs.push(ConvSpec {
+            in_width: prev,
+            out_width: out,
+            padding,
+            pool,
+        });
+        prev = out;
+    };
+    for &w in &widths[4 - stages..4] {
+        push(w, 1, true);
+    }
+    push(widths[4], 1, false);
+    push(widths[5], 0, true);
+    push(widths[6], 0, false);
+    Ok(specs)
+}
+
+/// The CNN encoder's channel ladder for width `n`: n/4, n/2, n, 2n, 4n, 4n, 2n
+/// (SPEC §3's 16-32-64-128-256-256-128 at n = 64).
+pub fn cnn_widths(n: usize) -> [usize; 7] {
+    [n / 4, n / 2, n, 2 * n, 4 * n, 4 * n, 2 * n]
+}
+
+/// How an actor represents its standard deviation.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum ActorStd {
+    /// Predicted from the state alongside the mean (SAC / CQL).
+    StateDependent,
+    /// One learnable log-std per action component, independent of the state
+    /// (IQL, BC), initialised to the given value (paper: −1).
+    Learned {
+        /// Initial log-std.
+        init: f64,
+    },
+}
+
+/// What an actor predicts for a batch of states.
+#[derive(Debug, Clone)]
+pub struct ActorOutput {
+    /// Pre-tanh means, `[B, 5]`.
+    pub mean: Tensor<2>,
+    /// Log-stds before clamping, `[B, 5]`.
+    pub log_std: Tensor<2>,
+}
+
+/// A critic's per-state encoding, to be scored against one or many actions.
+///
+/// A plain `[B, F]` tensor: the equivariant critic's 1 × 1 map of regular
+/// fields flattens to the same shape, so both kinds share this type.
+#[derive(Debug, Clone)]
+pub struct CriticFeatures {
+    /// `[B, F]`.
+    pub tensor: Tensor<2>,
+}
+
+impl CriticFeatures {
+    /// The same features cut from the autodiff graph (for losses that must not
+    /// train the encoder, like the CQL actor loss).
+    pub fn detach(&self) -> Self {
+        Self {
+            tensor: self.tensor.clone().detach(),
+        }
+    }
+
+    /// Number of states B.
+    pub fn batch(&self) -> usize {
+        self.tensor.dims()[0]
+    }
+}
+
+/// The policy network.
+#[derive(Module, Debug)]
+pub enum Actor {
+    /// Plain CNN actor.
+    Cnn(CnnActor),
+}
+
+impl Actor {
+    /// Means and log-stds of the pre-tanh Gaussian.
+    ///
+    /// # Shapes
+    /// - obs: `[B, 2, H, H]`
+    /// - output: mean and log_std `[B, 5]`
+    pub fn forward(&self, obs: Tensor<4>) -> ActorOutput {
+        match self {
+            Actor::Cnn(net) => net.forward(obs),
+        }
+    }
+
+    /// Greedy action tanh(mean), `[B, 5]` in [−1, 1].
+    pub fn greedy(&self, obs: Tensor<4>) -> Tensor<2> {
+        self.forward(obs).mean.tanh()
+    }
+}
+
+/// The twin-head Q network.
+#[derive(Module, Debug)]
+pub enum Critic {
+    /// Plain CNN critic.
+    Cnn(CnnCritic),
+}
+
+impl Critic {
+    /// Encodes each state once.
+    ///
+    /// # Shapes
+    /// - obs: `[B, 2, H, H]`
+    /// - output: `[B, F]`
+    pub fn encode(&self, obs: Tensor<4>) -> CriticFeatures {
+        match self {
+            Critic::Cnn(net) => net.encode(obs),
+        }
+    }
+
+    /// Scores `K = actions.rows / B` actions per state; row `b·K + k` of
+    /// `actions` belongs to state `b`.
+    ///
+    /// # Shapes
+    /// - features: `[B, F]`
+    /// - actions: `[B·K, 5]`
+    /// - output: `(q1, q2)`, each `[B·K]`
+    ///
+    /// # Panics
+    /// If the number of action rows is not a multiple of B.
+    pub fn q_from_features(
+        &self,
+        features: &CriticFeatures,
+        actions: Tensor<2>,
+    ) -> (Tensor<1>, Tensor<1>) {
+        match self {
+            Critic::Cnn(net) => net.q_from_features(features, actions),
+        }
+    }
+
+    /// Both heads for one action per state.
+    ///
+    /// # Shapes
+    /// - obs: `[B, 2, H, H]`, actions: `[B, 5]`
+    /// - output: `(q1, q2)`, each `[B]`
+    pub fn forward(&self, obs: Tensor<4>, actions: Tensor<2>) -> (Tensor<1>, Tensor<1>) {
+        let features = self.encode(obs);
+        self.q_from_features(&features, actions)
+    }
+}
+
+/// The state-value network (IQL).
+#[derive(Module, Debug)]
+pub enum Value {
+    /// Plain CNN value network.
+    Cnn(CnnValue),
+}
+
+impl Value {
+    /// V(s).
+    ///
+    /// # Shapes
+    /// - obs: `[B, 2, H, H]`
+    /// - output: `[B]`
+    pub fn forward(&self, obs: Tensor<4>) -> Tensor<1> {
+        match self {
+            Value::Cnn(net) => net.forward(obs),
+        }
+    }
+}
+
+/// Observation side and widths every network of a run shares.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct NetShape {
+    /// Observation side H.
+    pub obs_size: usize,
+    /// Width n (`nets.n_hidden`).
+    pub n_hidden: usize,
+    /// Group order N (`nets.group_order`), used by the equivariant nets.
+    pub group_order: usize,
+}
+
+impl NetShape {
+    /// The shape of a run's networks.
+    pub fn new(obs_size: usize, nets: &NetsConfig) -> Self {
+        Self {
+            obs_size,
+            n_hidden: nets.n_hidden,
+            group_order: nets.group_order,
+        }
+    }
+}
+
+fn equivariant_unavailable(which: &str) -> AgentError {
+    AgentError::Unsupported {
+        what: format!("an equivariant {which}"),
+        hint: format!(
+            "the steerable networks are not part of this build yet; set nets.{which}=cnn"
+        ),
+    }
+}
+
+/// Builds an actor of the given kind, initialised from `rng`.
+pub fn build_actor(
+    kind: NetKind,
+    shape: NetShape,
+    std: ActorStd,
+    rng: &mut AgentRng,
+    device: &Device,
+) -> Result<Actor, AgentError> {
+    match kind {
+        NetKind::Cnn => Ok(Actor::Cnn(CnnActor::new(shape, std, rng, device)?)),
+        NetKind::Equivariant => Err(equivariant_unavailable("actor")),
+    }
+}
+
+/// Builds a twin-head critic of the given kind, initialised from `rng`.
+pub fn build_critic(
+    kind: NetKind,
+    shape: NetShape,
+    rng: &mut AgentRng,
+    device: &Device,
+) -> Result<Critic, AgentError> {
+    match kind {
+        NetKind::Cnn => Ok(Critic::Cnn(CnnCritic::new(shape, rng, device)?)),
+        NetKind::Equivariant => Err(equivariant_unavailable("critic")),
+    }
+}
+
+/// Builds a value network of the given kind, initialised from `rng`.
+pub fn build_value(
+    kind: NetKind,
+    shape: NetShape,
+    rng: &mut AgentRng,
+    device: &Device,
+) -> Result<Value, AgentError> {
+    match kind {
+        NetKind::Cnn => Ok(Value::Cnn(CnnValue::new(shape, rng, device)?)),
+        NetKind::Equivariant => Err(equivariant_unavailable("value")),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn layout_ends_at_one_pixel_for_every_supported_size() {
+        for s in 0..=4 {
+            let h = 8 << s;
+            let specs = encoder_layout(h, 2, cnn_widths(64)).unwrap();
+            assert_eq!(specs.len(), s + 3);
+            assert_eq!(specs[0].in_width, 2);
+            let mut side = h;
+            for spec in &specs {
+                side = side + 2 * spec.padding - 2;
+                if spec.pool {
+                    side /= 2;
+                }
+            }
+            assert_eq!(side, 1, "H = {h}");
+            // The wide layers do not depend on H.
+            assert_eq!(specs[s].out_width, 256);
+            assert_eq!(specs[s + 2].out_width, 128);
+        }
+        assert!(encoder_layout(100, 2, cnn_widths(64)).is_err());
+        assert!(encoder_layout(256, 2, cnn_widths(64)).is_err());
+    }
+
+    #[test]
+    fn smaller_inputs_drop_the_narrowest_stages() {
+        let w: Vec<usize> = encoder_layout(32, 2, cnn_widths(64))
+            .unwrap()
+            .iter()
+            .map(|s| s.out_width)
+            .collect();
+        assert_eq!(w, vec![64, 128, 256, 256, 128]);
+    }
+}

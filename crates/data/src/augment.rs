@@ -130,14 +130,16 @@ pub fn rotate_batch(batch: &mut Batch, angles: &[f64]) -> Result<()> {
     let h = batch.obs_size;
     let hh = h * h;
     let frame = OBS_CHANNELS * hh;
-    let mut scratch = vec![0.0f32; hh];
+    let mut pads = [Vec::new(), Vec::new()];
     for (b, &theta) in angles.iter().enumerate() {
         let rot = Rotation::new(theta);
-        for images in [&mut batch.obs, &mut batch.next_obs] {
-            let depth = &mut images[b * frame..b * frame + hh];
-            rot.rotate_image(depth, h, &mut scratch);
-            depth.copy_from_slice(&scratch);
-        }
+        let range = b * frame..b * frame + hh;
+        // obs and next obs share the angle, so they share sample positions.
+        rot.rotate_in_place(
+            [&mut batch.obs[range.clone()], &mut batch.next_obs[range]],
+            h,
+            &mut pads,
+        );
         let a = &mut batch.actions[b * ACTION_DIM..(b + 1) * ACTION_DIM];
         let [dx, dy] = rot.rotate_vector([a[1], a[2]]);
         a[1] = dx.clamp(-1.0, 1.0);
@@ -211,38 +213,85 @@ impl Rotation {
     /// Output pixel centre p (x right, y up, origin at the image centre)
     /// samples the input at R(−θ)·p: with `u = c + ½ − h/2`, `v = h/2 − r − ½`,
     /// source column `cos θ·u + sin θ·v + h/2 − ½` and source row
-    /// `h/2 − ½ + sin θ·u − cos θ·v`.
+    /// `h/2 − ½ + sin θ·u − cos θ·v`, clamped to the image (edge extension).
     ///
     /// # Panics
     /// If `src` or `out` does not hold `h²` values.
     pub fn rotate_image(&self, src: &[f32], h: usize, out: &mut [f32]) {
         assert_eq!(src.len(), h * h, "source image size");
         assert_eq!(out.len(), h * h, "output image size");
+        let mut pad = Vec::new();
+        pad_edges(src, h, &mut pad);
+        self.resample([&pad], h, [out]);
+    }
+
+    /// Rotates `N` images of side `h` in place by the same angle; `pads` is
+    /// scratch space reused across calls.
+    ///
+    /// # Panics
+    /// If an image does not hold `h²` values.
+    pub fn rotate_in_place<const N: usize>(
+        &self,
+        images: [&mut [f32]; N],
+        h: usize,
+        pads: &mut [Vec<f32>; N],
+    ) {
+        for (img, pad) in images.iter().zip(pads.iter_mut()) {
+            assert_eq!(img.len(), h * h, "image size");
+            pad_edges(img, h, pad);
+        }
+        let pads: [&[f32]; N] = std::array::from_fn(|k| pads[k].as_slice());
+        self.resample(pads, h, images);
+    }
+
+    /// The bilinear kernel over edge-padded sources (see [`pad_edges`]):
+    /// sample positions are computed once and applied to every image.
+    fn resample<const N: usize>(&self, pads: [&[f32]; N], h: usize, outs: [&mut [f32]; N]) {
         if h == 0 {
             return;
         }
+        let stride = h + 1;
         let half = h as f64 / 2.0 - 0.5;
         let max = (h - 1) as f32;
         let (cos, sin) = (self.cos as f32, self.sin as f32);
-        for (r, out_row) in out.chunks_exact_mut(h).enumerate() {
+        for r in 0..h {
             let v = half - r as f64;
-            let u0 = -half;
-            // Source coordinates of column 0; each column adds (cos, sin).
-            let x0 = (self.cos * u0 + self.sin * v + half) as f32;
-            let y0 = (half + self.sin * u0 - self.cos * v) as f32;
-            for (c, o) in out_row.iter_mut().enumerate() {
+            // Source coordinates of column 0 (in f64, so they are exact
+            // integers at right angles); each column adds (cos θ, sin θ).
+            let x0 = (-self.cos * half + self.sin * v + half) as f32;
+            let y0 = (half - self.sin * half - self.cos * v) as f32;
+            for c in 0..h {
                 let cf = c as f32;
                 let x = (x0 + cf * cos).clamp(0.0, max);
                 let y = (y0 + cf * sin).clamp(0.0, max);
+                // Non-negative and ≤ h − 1 after the clamp: the casts truncate exactly.
                 let (xi, yi) = (x as usize, y as usize);
                 let (fx, fy) = (x - xi as f32, y - yi as f32);
-                let x1 = (xi + 1).min(h - 1);
-                let y1 = (yi + 1).min(h - 1);
-                let top = src[yi * h + xi] * (1.0 - fx) + src[yi * h + x1] * fx;
-                let bottom = src[y1 * h + xi] * (1.0 - fx) + src[y1 * h + x1] * fx;
-                *o = top * (1.0 - fy) + bottom * fy;
+                let base = yi * stride + xi;
+                for k in 0..N {
+                    // The padding makes (xi + 1, yi + 1) valid even at the last pixel.
+                    let w = &pads[k][base..base + stride + 2];
+                    let top = w[0] + (w[1] - w[0]) * fx;
+                    let bottom = w[stride] + (w[stride + 1] - w[stride]) * fx;
+                    outs[k][r * h + c] = top + (bottom - top) * fy;
+                }
             }
         }
+    }
+}
+
+/// Copies an `h × h` image into `pad` as `(h + 1) × (h + 1)` with the last
+/// row and column repeated, so the bilinear kernel's right and lower
+/// neighbours always exist and equal the edge (edge extension).
+fn pad_edges(src: &[f32], h: usize, pad: &mut Vec<f32>) {
+    pad.clear();
+    if h == 0 {
+        return;
+    }
+    for r in 0..=h {
+        let row = &src[r.min(h - 1) * h..r.min(h - 1) * h + h];
+        pad.extend_from_slice(row);
+        pad.push(row[h - 1]);
     }
 }
 

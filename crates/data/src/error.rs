@@ -85,14 +85,8 @@ pub enum DataError {
     #[error("{0}")]
     Usage(String),
     /// The simulator failed while collecting episodes.
-    #[error("simulator failed while collecting episode {episode}")]
-    Sim {
-        /// The dataset index of the episode being collected.
-        episode: usize,
-        /// The simulator's error.
-        #[source]
-        source: Box<dyn std::error::Error + Send + Sync>,
-    },
+    #[error("the simulator failed while collecting episodes")]
+    Sim(#[from] equirl_sim::SimError),
 }
 
 impl DataError {

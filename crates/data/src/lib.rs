@@ -11,7 +11,9 @@
 //! them.
 
 pub mod augment;
+pub mod bench;
 pub mod buffer;
+pub mod collect;
 pub mod dataset;
 pub mod episode;
 pub mod error;
@@ -22,6 +24,7 @@ mod testutil;
 
 pub use augment::{AugmentConfig, Augmenter, Rotation, expand_cn, rotate_batch};
 pub use buffer::{Batch, ReplayBuffer, Sampler};
+pub use collect::{CollectConfig, Limit, collect, collect_expert};
 pub use dataset::{Dataset, DatasetMeta, Summary};
 pub use episode::{
     ACTION_DIM, DEPTH_MAX, Episode, EpisodeBuilder, EpisodeParts, Frame, GAMMA, OBS_CHANNELS,

@@ -26,7 +26,23 @@ pub struct Cli {
 }
 
 #[derive(Debug, Subcommand)]
-pub enum Command {}
+pub enum Command {
+    /// Simulator: roll out policies, render observations.
+    #[command(subcommand)]
+    Sim(cmd::sim::SimCommand),
+    /// Equivariant layers: inspect an R2Conv.
+    #[command(subcommand)]
+    Nn(cmd::nn::NnCommand),
+    /// Print speed figures of a crate.
+    #[command(subcommand)]
+    Bench(cmd::bench::BenchCommand),
+    /// Record datasets from the simulator (Minari-compatible directories).
+    #[command(subcommand)]
+    Collect(cmd::collect::CollectCommand),
+    /// Inspect datasets on disk.
+    #[command(subcommand)]
+    Data(cmd::data::DataCommand),
+}
 
 /// Parses `args` and runs the command; errors come back with their context chain.
 pub fn run<I, T>(args: I) -> anyhow::Result<()>
@@ -35,7 +51,13 @@ where
     T: Into<OsString> + Clone,
 {
     let cli = Cli::try_parse_from(args)?;
-    match cli.command {}
+    match cli.command {
+        Command::Sim(c) => cmd::sim::run(c),
+        Command::Nn(c) => cmd::nn::run(c),
+        Command::Bench(c) => cmd::bench::run(c),
+        Command::Collect(c) => cmd::collect::run(c),
+        Command::Data(c) => cmd::data::run(c),
+    }
 }
 
 /// Entry point of the binary: runs [`run`] on the process arguments, prints

@@ -1,1 +1,6 @@
 //! One module per subcommand; each turns parsed arguments into library calls.
+pub mod bench;
+pub mod collect;
+pub mod data;
+pub mod nn;
+pub mod sim;

@@ -1,0 +1,55 @@
+//! `equirl bench …`: print speed figures measured by the library crates' `bench` modules.
+
+use anyhow::{Context, Result};
+use clap::{Args, Subcommand};
+use equirl_sim::EnvConfig;
+
+/// Benchmarks, one per crate.
+#[derive(Debug, Subcommand)]
+pub enum BenchCommand {
+    /// Simulator env steps/s with the expert policy, rendering included.
+    Sim(SimBenchArgs),
+    /// Equivariant encoders: forward/backward time and GFLOP/s, paper-actor build time.
+    Nn(super::nn::NnBenchArgs),
+    /// Data path: sampling, SO(2) augmentation, C8 expansion, dataset write/read.
+    Data(super::data::DataBenchArgs),
+}
+
+/// Arguments of `bench sim`.
+#[derive(Debug, Args)]
+pub struct SimBenchArgs {
+    /// Expert episodes per task and configuration.
+    #[arg(long, default_value_t = 20)]
+    pub episodes: usize,
+    /// Observation sizes to measure.
+    #[arg(long, value_delimiter = ',', default_value = "64,128")]
+    pub sizes: Vec<usize>,
+    /// Threads of the "all threads" run (0: one per core).
+    #[arg(long, default_value_t = 0)]
+    pub threads: usize,
+    /// Finger model: dynamic or kinematic.
+    #[arg(long, default_value = "dynamic")]
+    pub finger_model: String,
+}
+
+/// Runs a bench subcommand.
+pub fn run(cmd: BenchCommand) -> Result<()> {
+    match cmd {
+        BenchCommand::Sim(args) => {
+            let threads = if args.threads == 0 { std::thread::available_parallelism().map_or(1, |n| n.get()) } else { args.threads };
+            let finger_model = args.finger_model.parse().context("--finger-model")?;
+            let base = EnvConfig { finger_model, ..EnvConfig::default() };
+            println!("{:<16} {:>5} {:>8} {:>8} {:>10} {:>14}", "task", "px", "threads", "steps", "steps/s", "steps/s/thread");
+            equirl_sim::bench::bench_sim(&base, &args.sizes, args.episodes, threads, |r| {
+                println!(
+                    "{:<16} {:>5} {:>8} {:>8} {:>10.0} {:>14.0}",
+                    r.task.name(), r.obs_size, r.threads, r.steps, r.steps_per_sec(), r.steps_per_sec_per_thread()
+                );
+            })
+            .context("benchmarking the simulator")?;
+            Ok(())
+        }
+        BenchCommand::Nn(args) => super::nn::bench(&args),
+        BenchCommand::Data(args) => super::data::bench(&args),
+    }
+}

@@ -1,0 +1,224 @@
+//! `equirl sim …`: roll out and render the simulator.
+
+use std::path::{Path, PathBuf};
+
+use anyhow::{Context, Result, bail};
+use clap::{Args, Subcommand, ValueEnum};
+use equirl_sim::{
+    EnvConfig, ExpertPlanner, FingerModel, Observation, PolicyInput, RandomPolicy, SimError,
+    TaskKind, VecEnv, expert_policy, run_episodes,
+};
+
+/// Simulator commands.
+#[derive(Debug, Subcommand)]
+pub enum SimCommand {
+    /// Play episodes with a policy and print success rate, lengths, return and speed.
+    Rollout(RolloutArgs),
+    /// Play one episode and write its observations as 8-bit PNGs plus a montage.
+    Render(RenderArgs),
+}
+
+/// Which policy acts.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum PolicyKind {
+    /// The scripted expert planner of the task.
+    Expert,
+    /// Uniform random actions in [-1, 1]^5.
+    Random,
+}
+
+/// Environment options shared by the sim commands.
+#[derive(Debug, Args)]
+pub struct EnvArgs {
+    /// Task: drawer_opening, block_in_bowl or block_stacking.
+    #[arg(long)]
+    pub task: String,
+    /// Observation side H in pixels.
+    #[arg(long, default_value_t = 128)]
+    pub obs_size: usize,
+    /// Rotation per unit dθ in radians; also accepts `pi/N`.
+    #[arg(long, default_value = "pi/8", value_parser = parse_angle)]
+    pub drot: f32,
+    /// Finger model: dynamic (faithful) or kinematic (fast).
+    #[arg(long, default_value = "dynamic")]
+    pub finger_model: String,
+}
+
+impl EnvArgs {
+    /// The validated environment configuration.
+    pub fn config(&self) -> Result<EnvConfig> {
+        let task: TaskKind = self.task.parse().context("--task")?;
+        let finger_model: FingerModel = self.finger_model.parse().context("--finger-model")?;
+        let config = EnvConfig { task, obs_size: self.obs_size, drot: self.drot, finger_model, ..EnvConfig::default() };
+        config.validate().context("environment options")?;
+        Ok(config)
+    }
+}
+
+/// Parses radians, or `pi/N` / `pi`.
+fn parse_angle(s: &str) -> Result<f32, String> {
+    let pi = std::f32::consts::PI;
+    let v = if s == "pi" {
+        pi
+    } else if let Some(d) = s.strip_prefix("pi/") {
+        pi / d.parse::<f32>().map_err(|e| format!("{s:?}: {e}"))?
+    } else {
+        s.parse::<f32>().map_err(|e| format!("{s:?}: expected radians or pi/N ({e})"))?
+    };
+    Ok(v)
+}
+
+/// Arguments of `sim rollout`.
+#[derive(Debug, Args)]
+pub struct RolloutArgs {
+    #[command(flatten)]
+    pub env: EnvArgs,
+    /// Policy that acts.
+    #[arg(long, value_enum, default_value = "expert")]
+    pub policy: PolicyKind,
+    /// Number of episodes (episode i is reset with seed + i).
+    #[arg(long, default_value_t = 100)]
+    pub episodes: usize,
+    /// Base seed.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Worker threads (0: one per core); results do not depend on it.
+    #[arg(long, default_value_t = 0)]
+    pub threads: usize,
+}
+
+/// Arguments of `sim render`.
+#[derive(Debug, Args)]
+pub struct RenderArgs {
+    #[command(flatten)]
+    pub env: EnvArgs,
+    /// Reset seed.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Expert steps to take after the reset (the episode may end earlier).
+    #[arg(long, default_value_t = 4)]
+    pub steps: usize,
+    /// Output folder (created if missing).
+    #[arg(long)]
+    pub out: PathBuf,
+}
+
+/// Runs a sim subcommand.
+pub fn run(cmd: SimCommand) -> Result<()> {
+    match cmd {
+        SimCommand::Rollout(args) => rollout(&args),
+        SimCommand::Render(args) => render(&args),
+    }
+}
+
+fn rollout(args: &RolloutArgs) -> Result<()> {
+    let config = args.env.config()?;
+    if args.episodes == 0 {
+        bail!("--episodes 0: expected at least 1 episode");
+    }
+    let threads = if args.threads == 0 { std::thread::available_parallelism().map_or(1, |n| n.get()) } else { args.threads };
+    let slots = threads.min(args.episodes);
+    let mut envs = VecEnv::new(config.clone(), slots, threads).context("creating environments")?;
+    let seeds: Vec<u64> = (0..args.episodes as u64).map(|i| args.seed.wrapping_add(i)).collect();
+    let bar = indicatif::ProgressBar::new(args.episodes as u64);
+    let start = std::time::Instant::now();
+    let episodes = match args.policy {
+        PolicyKind::Expert => run_episodes(&mut envs, &seeds, false, expert_policy(&config, slots), |d, _| bar.set_position(d as u64)),
+        PolicyKind::Random => {
+            // One generator per episode, seeded from the episode's seed, so the actions do
+            // not depend on which slot plays it.
+            let mut rngs: Vec<Option<RandomPolicy>> = vec![None; slots];
+            let policy = |input: &PolicyInput<'_>| -> Result<_, SimError> {
+                Ok(input
+                    .slots
+                    .iter()
+                    .zip(&input.envs)
+                    .zip(input.episodes)
+                    .map(|((&k, env), &e)| {
+                        if env.episode_step() == 0 || rngs[k].is_none() {
+                            rngs[k] = Some(RandomPolicy::new(seeds[e] ^ 0x5eed_0f_ac71_0e5));
+                        }
+                        rngs[k].as_mut().expect("set above").act()
+                    })
+                    .collect())
+            };
+            run_episodes(&mut envs, &seeds, false, policy, |d, _| bar.set_position(d as u64))
+        }
+    }
+    .context("rolling out")?;
+    let seconds = start.elapsed().as_secs_f64();
+    bar.finish_and_clear();
+    let n = episodes.len() as f64;
+    let successes = episodes.iter().filter(|e| e.terminated).count();
+    let mut lengths: Vec<usize> = episodes.iter().map(|e| e.len()).collect();
+    lengths.sort_unstable();
+    let total_steps: usize = lengths.iter().sum();
+    let median = if lengths.len() % 2 == 1 {
+        lengths[lengths.len() / 2] as f64
+    } else {
+        0.5 * (lengths[lengths.len() / 2 - 1] + lengths[lengths.len() / 2]) as f64
+    };
+    let mean_return = episodes.iter().map(|e| e.discounted_return(0.99)).sum::<f64>() / n;
+    println!("task {} | policy {:?} | drot {:.4} rad | {} px | {} fingers | seed {}", config.task, args.policy, config.drot, config.obs_size, config.finger_model, args.seed);
+    println!("success rate          {:.3} ({successes}/{})", successes as f64 / n, episodes.len());
+    println!("episode length        mean {:.2}, median {median}", total_steps as f64 / n);
+    println!("discounted return     mean {mean_return:.3} (gamma 0.99)");
+    println!("env steps/s           {:.0} ({} steps in {seconds:.2} s on {threads} threads)", total_steps as f64 / seconds, total_steps);
+    Ok(())
+}
+
+fn render(args: &RenderArgs) -> Result<()> {
+    let config = args.env.config()?;
+    std::fs::create_dir_all(&args.out).with_context(|| format!("creating {}", args.out.display()))?;
+    let mut env = equirl_sim::Env::new(config.clone())?;
+    let mut planner = ExpertPlanner::for_env(&env);
+    let (obs, _) = env.reset(Some(args.seed));
+    let mut frames = vec![obs];
+    for _ in 0..args.steps {
+        let step = env.step(&planner.act(&env)).context("stepping the expert")?;
+        frames.push(step.obs);
+        if step.terminated || step.truncated {
+            break;
+        }
+    }
+    for (i, f) in frames.iter().enumerate() {
+        let path = args.out.join(format!("{}_step{i:03}.png", config.task));
+        write_gray_png(&path, f.size, f.size, &f.depth_u8())?;
+    }
+    let (w, h, montage) = montage(&frames);
+    let path = args.out.join(format!("{}_montage.png", config.task));
+    write_gray_png(&path, w, h, &montage)?;
+    println!("wrote {} observations and a montage to {}", frames.len(), args.out.display());
+    Ok(())
+}
+
+/// Tiles the frames' 8-bit depth images in a grid with 2 px white gaps.
+fn montage(frames: &[Observation]) -> (usize, usize, Vec<u8>) {
+    let s = frames[0].size;
+    let cols = (frames.len() as f64).sqrt().ceil() as usize;
+    let rows = frames.len().div_ceil(cols);
+    let gap = 2;
+    let (w, h) = (cols * s + (cols - 1) * gap, rows * s + (rows - 1) * gap);
+    let mut out = vec![255u8; w * h];
+    for (i, f) in frames.iter().enumerate() {
+        let (r0, c0) = ((i / cols) * (s + gap), (i % cols) * (s + gap));
+        for (r, line) in f.depth_u8().chunks(s).enumerate() {
+            out[(r0 + r) * w + c0..(r0 + r) * w + c0 + s].copy_from_slice(line);
+        }
+    }
+    (w, h, out)
+}
+
+/// Writes an 8-bit grayscale PNG atomically (NAME.tmp, then rename).
+fn write_gray_png(path: &Path, width: usize, height: usize, pixels: &[u8]) -> Result<()> {
+    let tmp = path.with_extension("png.tmp");
+    let file = std::fs::File::create(&tmp).with_context(|| format!("creating {}", tmp.display()))?;
+    let mut encoder = png::Encoder::new(std::io::BufWriter::new(file), width as u32, height as u32);
+    encoder.set_color(png::ColorType::Grayscale);
+    encoder.set_depth(png::BitDepth::Eight);
+    let mut writer = encoder.write_header().with_context(|| format!("writing {}", tmp.display()))?;
+    writer.write_image_data(pixels).with_context(|| format!("writing {}", tmp.display()))?;
+    writer.finish().with_context(|| format!("finishing {}", tmp.display()))?;
+    std::fs::rename(&tmp, path).with_context(|| format!("renaming {} to {}", tmp.display(), path.display()))?;
+    Ok(())
+}

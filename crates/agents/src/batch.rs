@@ -142,7 +142,10 @@ mod tests {
         )
         .unwrap_err()
         .to_string();
-        assert!(e.contains("actions") && e.contains("10 values") && e.contains("9"), "{e}");
+        assert!(
+            e.contains("actions") && e.contains("10 values") && e.contains("9"),
+            "{e}"
+        );
         let e = TensorBatch::from_slices(
             BatchSlices {
                 terminated: &[0.0, 0.5],

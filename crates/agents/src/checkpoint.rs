@@ -406,3 +406,191 @@ fn remove_dir_if_exists(dir: &Path) -> Result<(), AgentError> {
         Err(e) => Err(AgentError::io("remove", dir, e)),
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::algos::testutil::{fixed_batch, tiny_config};
+    use crate::batch::TensorBatch;
+    use crate::config::AlgoKind;
+
+    fn temp_run_dir(tag: &str) -> PathBuf {
+        let dir = std::env::temp_dir().join(format!("equirl-ckpt-{tag}-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir_all(&dir).unwrap();
+        dir
+    }
+
+    /// Every tensor of every `.safetensors` file of a checkpoint folder, as
+    /// (file/tensor name → dtype, shape, raw bytes). Parsed by hand from the
+    /// format (u64 header length, JSON header, data): the header's key order
+    /// is not stable, the tensors are.
+    fn weight_tensors(dir: &Path) -> BTreeMap<String, (String, Vec<u64>, Vec<u8>)> {
+        let mut out = BTreeMap::new();
+        for path in std::fs::read_dir(dir).unwrap().map(|e| e.unwrap().path()) {
+            if path.extension().is_none_or(|e| e != "safetensors") {
+                continue;
+            }
+            let bytes = std::fs::read(&path).unwrap();
+            let n = u64::from_le_bytes(bytes[..8].try_into().unwrap()) as usize;
+            let header: serde_json::Value = serde_json::from_slice(&bytes[8..8 + n]).unwrap();
+            let data = &bytes[8 + n..];
+            let file = path.file_name().unwrap().to_string_lossy().into_owned();
+            for (name, info) in header.as_object().unwrap() {
+                if name == "__metadata__" {
+                    continue;
+                }
+                let offsets: Vec<usize> =
+                    serde_json::from_value(info["data_offsets"].clone()).unwrap();
+                out.insert(
+                    format!("{file}/{name}"),
+                    (
+                        info["dtype"].as_str().unwrap().to_string(),
+                        serde_json::from_value(info["shape"].clone()).unwrap(),
+                        data[offsets[0]..offsets[1]].to_vec(),
+                    ),
+                );
+            }
+        }
+        out
+    }
+
+    fn batches(cfg: &RunConfig, n: usize, device: &Device) -> Vec<TensorBatch> {
+        (0..n)
+            .map(|i| {
+                fixed_batch(
+                    100 + i as u64,
+                    cfg.train.batch_size,
+                    cfg.env.obs_size,
+                    device,
+                )
+                .0
+            })
+            .collect()
+    }
+
+    /// N updates straight vs N/2, save, load, N/2: identical weights (bitwise),
+    /// optimizer moments, RNG and losses.
+    #[test]
+    fn a_resumed_run_ends_with_the_same_weights() {
+        let cases: [(AlgoKind, &[&str]); 4] = [
+            (AlgoKind::Cql, &["cql.lagrange=true"]),
+            (AlgoKind::Cql, &[]),
+            (AlgoKind::Iql, &["iql.soft_update_value=true"]),
+            (AlgoKind::Bc, &["bc.loss=\"nll\""]),
+        ];
+        for (algo, extra) in cases {
+            let cfg = tiny_config(algo, extra);
+            let device = Device::default();
+            let data = batches(&cfg, 6, &device);
+            let run_dir = temp_run_dir(algo.name());
+
+            let mut straight = Agent::new(&cfg, &device).unwrap();
+            let mut straight_metrics = Vec::new();
+            for b in &data {
+                straight_metrics = straight.update(b).unwrap();
+            }
+
+            let mut first = Agent::new(&cfg, &device).unwrap();
+            for b in &data[..3] {
+                first.update(b).unwrap();
+            }
+            let checkpoints = Checkpoints::new(&run_dir, 2);
+            let extra_state = serde_json::json!({ "sampler": { "draws": 3 } });
+            checkpoints.save(&first, &cfg, &extra_state).unwrap();
+            drop(first);
+
+            let loaded = checkpoints
+                .load_latest(&device)
+                .unwrap()
+                .expect("a checkpoint");
+            assert_eq!(loaded.config, cfg);
+            assert_eq!(loaded.extra, extra_state);
+            assert_eq!(loaded.agent.step(), 3);
+            let mut resumed = loaded.agent;
+            let mut resumed_metrics = Vec::new();
+            for b in &data[3..] {
+                resumed_metrics = resumed.update(b).unwrap();
+            }
+            assert_eq!(resumed_metrics, straight_metrics, "{algo:?} {extra:?}");
+            assert_eq!(resumed.rng().state(), straight.rng().state());
+
+            let a = run_dir.join("a");
+            let b = run_dir.join("b");
+            write_dir(&a, &straight, &cfg, &serde_json::Value::Null).unwrap();
+            write_dir(&b, &resumed, &cfg, &serde_json::Value::Null).unwrap();
+            let (wa, wb) = (weight_tensors(&a), weight_tensors(&b));
+            let n_params: usize = wa.values().map(|(_, _, d)| d.len() / 4).sum();
+            assert!(n_params > 1000, "{n_params} parameters in {:?}", wa.keys());
+            assert_eq!(wa.keys().collect::<Vec<_>>(), wb.keys().collect::<Vec<_>>());
+            for (name, tensor) in &wa {
+                assert!(tensor == &wb[name], "{algo:?} {extra:?}: {name} differs");
+            }
+            std::fs::remove_dir_all(&run_dir).unwrap();
+        }
+    }
+
+    #[test]
+    fn latest_is_always_a_complete_checkpoint() {
+        let cfg = tiny_config(AlgoKind::Bc, &[]);
+        let device = Device::default();
+        let run_dir = temp_run_dir("atomic");
+        let checkpoints = Checkpoints::new(&run_dir, 2);
+        assert!(checkpoints.latest().unwrap().is_none());
+        let mut agent = Agent::new(&cfg, &device).unwrap();
+        let data = batches(&cfg, 4, &device);
+        agent.update(&data[0]).unwrap();
+        let first = checkpoints
+            .save(&agent, &cfg, &serde_json::Value::Null)
+            .unwrap();
+        assert_eq!(first.file_name().unwrap(), "step-000000001");
+
+        // A crash while writing the next one leaves a partial .tmp folder:
+        // latest still names the complete one, which loads.
+        let partial = checkpoints.dir().join("step-000000002.tmp");
+        std::fs::create_dir_all(&partial).unwrap();
+        std::fs::write(partial.join("actor.safetensors"), b"half a file").unwrap();
+        assert_eq!(checkpoints.latest().unwrap(), Some(first.clone()));
+        assert_eq!(
+            checkpoints
+                .load_latest(&device)
+                .unwrap()
+                .unwrap()
+                .agent
+                .step(),
+            1
+        );
+
+        // Saving again replaces the partial folder; older ones are pruned.
+        for b in &data[1..] {
+            agent.update(b).unwrap();
+            checkpoints
+                .save(&agent, &cfg, &serde_json::Value::Null)
+                .unwrap();
+        }
+        let mut names: Vec<String> = std::fs::read_dir(checkpoints.dir())
+            .unwrap()
+            .map(|e| e.unwrap().file_name().into_string().unwrap())
+            .collect();
+        names.sort();
+        assert_eq!(names, ["latest", "step-000000003", "step-000000004"]);
+        // Saving the same step twice (a resumed run passing it again) swaps it whole.
+        checkpoints
+            .save(&agent, &cfg, &serde_json::json!(7))
+            .unwrap();
+        assert_eq!(
+            checkpoints.load_latest(&device).unwrap().unwrap().extra,
+            serde_json::json!(7)
+        );
+
+        // A broken pointer or a damaged state file is an error naming the file.
+        std::fs::write(checkpoints.dir().join("latest"), "step-000000009").unwrap();
+        let e = checkpoints.latest().unwrap_err().to_string();
+        assert!(e.contains("latest") && e.contains("step-000000009"), "{e}");
+        let dir = checkpoints.dir().join("step-000000004");
+        std::fs::write(dir.join("state.json"), "{").unwrap();
+        let e = load_checkpoint(&dir, &device).err().unwrap().to_string();
+        assert!(e.contains("state.json"), "{e}");
+        std::fs::remove_dir_all(&run_dir).unwrap();
+    }
+}

@@ -336,7 +336,7 @@ impl RunConfig {
         )?;
         let n = self.nets.n_hidden;
         check(
-            n >= 8 && n % 8 == 0,
+            n >= 8 && n.is_multiple_of(8),
             "nets.n_hidden",
             n,
             "a positive multiple of 8",
@@ -360,12 +360,7 @@ impl RunConfig {
             t.gamma,
             "0 ≤ γ < 1",
         )?;
-        check(
-            t.tau > 0.0 && t.tau <= 1.0,
-            "train.tau",
-            t.tau,
-            "0 < τ ≤ 1",
-        )?;
+        check(t.tau > 0.0 && t.tau <= 1.0, "train.tau", t.tau, "0 < τ ≤ 1")?;
         check(
             t.batch_size >= 1,
             "train.batch_size",

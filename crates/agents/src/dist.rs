@@ -6,8 +6,8 @@
 //! in the overflow-free form log(1 − tanh² u) = 2 (log 2 − u + log σ(2u)) (σ the
 //! logistic function), which stays finite where 1 − tanh² u rounds to 0.
 
-use burn::tensor::activation::log_sigmoid;
 use burn::tensor::Tensor;
+use burn::tensor::activation::log_sigmoid;
 
 use crate::nets::ActorOutput;
 
@@ -133,7 +133,9 @@ mod tests {
                 let ls = (log_std[i] as f64).clamp(-20.0, 2.0);
                 let s = ls.exp();
                 let z = (u[i] - mean[i] as f64) / s;
-                -0.5 * z * z - ls - 0.5 * (2.0 * std::f64::consts::PI).ln()
+                -0.5 * z * z
+                    - ls
+                    - 0.5 * (2.0 * std::f64::consts::PI).ln()
                     - (1.0 - u[i].tanh().powi(2)).ln()
             })
             .sum()
@@ -164,7 +166,11 @@ mod tests {
                 assert!((a[b * 5 + i] as f64 - u[i].tanh()).abs() < 1e-6);
             }
             let expected = reference_log_prob(&MEANS[b], &LOG_STDS[b], &u);
-            assert!((lp[b] as f64 - expected).abs() < 1e-3 * expected.abs().max(1.0), "{} vs {expected}", lp[b]);
+            assert!(
+                (lp[b] as f64 - expected).abs() < 1e-3 * expected.abs().max(1.0),
+                "{} vs {expected}",
+                lp[b]
+            );
         }
     }
 
@@ -176,7 +182,11 @@ mod tests {
         for b in 0..2 {
             let u = actions[b].map(|x| (x as f64).atanh());
             let expected = reference_log_prob(&MEANS[b], &LOG_STDS[b], &u);
-            assert!((lp[b] as f64 - expected).abs() < 1e-3 * expected.abs().max(1.0), "{} vs {expected}", lp[b]);
+            assert!(
+                (lp[b] as f64 - expected).abs() < 1e-3 * expected.abs().max(1.0),
+                "{} vs {expected}",
+                lp[b]
+            );
         }
     }
 
@@ -193,7 +203,13 @@ mod tests {
         });
         let (a, lp) = d.rsample(t2(&[[0.0; 5]], &device));
         assert!(vec1(lp)[0].is_finite());
-        assert!(a.into_data().try_to_vec::<f32>().unwrap().iter().all(|&x| x == 1.0));
+        assert!(
+            a.into_data()
+                .try_to_vec::<f32>()
+                .unwrap()
+                .iter()
+                .all(|&x| x == 1.0)
+        );
     }
 
     #[test]

@@ -15,6 +15,8 @@
 //! Devices are chosen by the caller: pass a plain device (`Device::default()`
 //! is Flex on CPU); agents train on its autodiff form.
 
+#![warn(missing_docs)]
+
 pub mod algos;
 pub mod batch;
 pub mod checkpoint;

@@ -103,7 +103,11 @@ impl MetricsWriter {
         Self::open(jsonl_path, csv_path, columns)
     }
 
-    fn open(jsonl_path: PathBuf, csv_path: PathBuf, columns: Vec<String>) -> Result<Self, AgentError> {
+    fn open(
+        jsonl_path: PathBuf,
+        csv_path: PathBuf,
+        columns: Vec<String>,
+    ) -> Result<Self, AgentError> {
         let append = |path: &Path| {
             OpenOptions::new()
                 .append(true)
@@ -205,8 +209,10 @@ mod tests {
         let dir = temp_dir("rw");
         let cols = ["losses/critic", EVAL_RETURN, TIME_WALL];
         let mut w = MetricsWriter::create(&dir, &cols).unwrap();
-        w.record(100, &[("losses/critic", 0.5), (TIME_WALL, 1.25)]).unwrap();
-        w.record(200, &[(EVAL_RETURN, 0.75), ("losses/critic", f64::NAN)]).unwrap();
+        w.record(100, &[("losses/critic", 0.5), (TIME_WALL, 1.25)])
+            .unwrap();
+        w.record(200, &[(EVAL_RETURN, 0.75), ("losses/critic", f64::NAN)])
+            .unwrap();
         w.record(300, &[("losses/critic", 0.25)]).unwrap();
         let csv = std::fs::read_to_string(dir.join(CSV_FILE)).unwrap();
         assert_eq!(
@@ -214,13 +220,21 @@ mod tests {
             "step,losses/critic,eval/return,time/wall\n100,0.5,,1.25\n200,NaN,0.75,\n300,0.25,,\n"
         );
         let jsonl = std::fs::read_to_string(dir.join(JSONL_FILE)).unwrap();
-        let lines: Vec<serde_json::Value> =
-            jsonl.lines().map(|l| serde_json::from_str(l).unwrap()).collect();
+        let lines: Vec<serde_json::Value> = jsonl
+            .lines()
+            .map(|l| serde_json::from_str(l).unwrap())
+            .collect();
         assert_eq!(lines.len(), 3);
         assert_eq!(lines[1]["eval/return"], 0.75);
         assert!(lines[1]["losses/critic"].is_null());
-        let e = w.record(400, &[("losses/actor", 1.0)]).unwrap_err().to_string();
-        assert!(e.contains("losses/actor") && e.contains("losses/critic"), "{e}");
+        let e = w
+            .record(400, &[("losses/actor", 1.0)])
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("losses/actor") && e.contains("losses/critic"),
+            "{e}"
+        );
         drop(w);
 
         let mut w = MetricsWriter::resume(&dir, &cols, 200).unwrap();

@@ -1,5 +1,6 @@
 //! Batched greedy inference for evaluation and data collection.
 
+use burn::module::Module;
 use burn::tensor::{Device, Tensor, TensorData};
 
 use crate::error::AgentError;
@@ -13,12 +14,15 @@ use crate::nets::{ACTION_DIM, Actor, OBS_CHANNELS};
 #[derive(Debug, Clone)]
 pub struct GreedyPolicy {
     actor: Actor,
+    device: Device,
 }
 
 impl GreedyPolicy {
-    /// Wraps an actor (call `.valid()` on a training actor first).
+    /// Wraps an actor (call `.valid()` on a training actor first); inputs are
+    /// uploaded to the device its parameters live on.
     pub fn new(actor: Actor) -> Self {
-        Self { actor }
+        let device = actor.devices().into_iter().next().unwrap_or_default();
+        Self { actor, device }
     }
 
     /// The wrapped actor.
@@ -37,13 +41,7 @@ impl GreedyPolicy {
 
     /// Greedy actions for `batch` row-major observations of side `h`, as a
     /// row-major `[batch, 5]` vector.
-    pub fn act_slices(
-        &self,
-        obs: &[f32],
-        batch: usize,
-        h: usize,
-        device: &Device,
-    ) -> Result<Vec<f32>, AgentError> {
+    pub fn act_slices(&self, obs: &[f32], batch: usize, h: usize) -> Result<Vec<f32>, AgentError> {
         let expected = batch * OBS_CHANNELS * h * h;
         if obs.len() != expected || batch == 0 {
             return Err(AgentError::Shape {
@@ -54,7 +52,7 @@ impl GreedyPolicy {
         }
         let obs = Tensor::from_data(
             TensorData::new(obs.to_vec(), [batch, OBS_CHANNELS, h, h]),
-            device,
+            &self.device,
         );
         let actions = self.act(obs).into_data();
         let actions = actions.try_to_vec::<f32>().map_err(|e| AgentError::Shape {

@@ -105,7 +105,8 @@ mod tests {
         struct All(Vec<Vec<f32>>);
         impl ModuleVisitor for All {
             fn visit_float<const D: usize>(&mut self, p: &Param<Tensor<D>>) {
-                self.0.push(p.val().into_data().try_to_vec::<f32>().unwrap());
+                self.0
+                    .push(p.val().into_data().try_to_vec::<f32>().unwrap());
             }
         }
         let mut all = All::default();
@@ -170,6 +171,9 @@ mod tests {
             .map(|(a, b)| (a - b).abs())
             .fold(0.0, f32::max);
         // (1 − 0.05)^100 ≈ 0.0059.
-        assert!(gap <= gap0 * 0.0062 && gap >= gap0 * 0.0055, "{gap} vs {gap0}");
+        assert!(
+            gap <= gap0 * 0.0062 && gap >= gap0 * 0.0055,
+            "{gap} vs {gap0}"
+        );
     }
 }

@@ -62,7 +62,11 @@ pub fn nll_loss(log_prob: Tensor<1>) -> Tensor<1> {
 }
 
 /// The BC objective and its scalars (MSE and log-likelihood are always reported).
-pub fn actor_loss(dist: &TanhGaussian, actions: Tensor<2>, loss: BcLoss) -> (Tensor<1>, LazyMetrics) {
+pub fn actor_loss(
+    dist: &TanhGaussian,
+    actions: Tensor<2>,
+    loss: BcLoss,
+) -> (Tensor<1>, LazyMetrics) {
     let mse = mse_loss(dist.greedy(), actions.clone());
     let log_prob = dist.log_prob(actions);
     let metrics = vec![
@@ -127,5 +131,64 @@ impl Bc {
     pub(crate) fn load_parts(mut self, r: &PartReader) -> Result<Self, AgentError> {
         self.actor = self.actor.load(r, "actor")?;
         Ok(self)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::algos::testutil::*;
+    use crate::config::AlgoKind;
+
+    fn agent(extra: &[&str]) -> (Bc, RunConfig, Device) {
+        let device = Device::default().autodiff();
+        let cfg = tiny_config(AlgoKind::Bc, extra);
+        let shape = NetShape::new(cfg.env.obs_size, &cfg.nets);
+        let agent = Bc::new(&cfg, shape, AgentRng::seed_from_u64(cfg.seed), &device).unwrap();
+        (agent, cfg, device)
+    }
+
+    #[test]
+    fn losses_match_a_scalar_recomputation() {
+        for loss in ["mse", "nll"] {
+            let (mut agent, cfg, device) = agent(&[&format!("bc.loss={loss}")]);
+            let b = cfg.train.batch_size;
+            let (batch, raw) = fixed_batch(9, b, cfg.env.obs_size, &device);
+            let out = agent.actor.net.forward(batch.obs.clone());
+            let (mean, log_std) = (values(out.mean), values(out.log_std));
+            let (mut mse, mut nll) = (0.0, 0.0);
+            for i in 0..b {
+                let m = &mean[i * 5..i * 5 + 5];
+                let a = &raw.actions[i * 5..i * 5 + 5];
+                mse += (0..5)
+                    .map(|j| (m[j].tanh() - f64::from(a[j])).powi(2))
+                    .sum::<f64>();
+                let u: Vec<f64> = a.iter().map(|&x| atanh_clamped(x.into())).collect();
+                nll -= tanh_gaussian_log_prob(m, &log_std[i * 5..i * 5 + 5], &u) / b as f64;
+            }
+            mse /= (5 * b) as f64;
+            let m = agent.update(&batch).unwrap();
+            assert_close(metric(&m, "bc/mse"), mse, 1e-5, "mse");
+            assert_close(
+                metric(&m, "policy/log_prob_mean"),
+                -nll,
+                1e-3,
+                "log-likelihood",
+            );
+            let expected = if loss == "mse" { mse } else { nll };
+            assert_close(metric(&m, "losses/actor"), expected, 1e-3, loss);
+        }
+    }
+
+    #[test]
+    fn fits_a_fixed_batch() {
+        let (mut agent, cfg, device) = agent(&["train.lr=1e-3"]);
+        let (batch, _) = fixed_batch(8, cfg.train.batch_size, cfg.env.obs_size, &device);
+        let first = metric(&agent.update(&batch).unwrap(), "bc/mse");
+        let mut last = first;
+        for _ in 0..200 {
+            last = metric(&agent.update(&batch).unwrap(), "bc/mse");
+        }
+        assert!(last < 0.15 * first, "mse {first} → {last}");
     }
 }

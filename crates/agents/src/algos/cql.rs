@@ -90,7 +90,11 @@ impl CqlConfig {
         positive("cql.lagrange_init", self.lagrange_init)?;
         positive("cql.lagrange_lr", self.lagrange_lr)?;
         if !(self.weight >= 0.0 && self.weight.is_finite()) {
-            return Err(bad("cql.weight", self.weight.to_string(), "a finite number ≥ 0"));
+            return Err(bad(
+                "cql.weight",
+                self.weight.to_string(),
+                "a finite number ≥ 0",
+            ));
         }
         if !self.target_entropy.is_finite() || !self.target_action_gap.is_finite() {
             return Err(bad(
@@ -100,7 +104,11 @@ impl CqlConfig {
             ));
         }
         if self.n_random + 2 * self.n_policy == 0 {
-            return Err(bad("cql.n_random", "0".into(), "at least one sampled action"));
+            return Err(bad(
+                "cql.n_random",
+                "0".into(),
+                "at least one sampled action",
+            ));
         }
         Ok(())
     }
@@ -328,9 +336,9 @@ impl Cql {
         )?;
         let critic = build_critic(config.nets.critic, shape, &mut rng, device)?;
         let log_alpha = Trained::new(LogScalar::new(cfg.alpha_init, device), cfg.alpha_lr);
-        let log_alpha_prime = cfg.lagrange.then(|| {
-            Trained::new(LogScalar::new(cfg.lagrange_init, device), cfg.lagrange_lr)
-        });
+        let log_alpha_prime = cfg
+            .lagrange
+            .then(|| Trained::new(LogScalar::new(cfg.lagrange_init, device), cfg.lagrange_lr));
         Ok(Self {
             gamma: config.train.gamma,
             tau: config.train.tau,
@@ -414,7 +422,10 @@ impl Cql {
             1,
         )
         .reshape([b * k, ACTION_DIM]);
-        let (q1_all, q2_all) = self.critic.net.q_from_features(&features, constant(all_actions));
+        let (q1_all, q2_all) = self
+            .critic
+            .net
+            .q_from_features(&features, constant(all_actions));
         let cur_log_pi = constant(cur_log_pi.reshape([b, kp]));
         let nxt_log_pi = constant(nxt_log_pi.reshape([b, kp]));
         let split = |q: Tensor<1>| {
@@ -554,7 +565,12 @@ mod tests {
         let (l, _) = alpha_loss(t1(&[0.5f32.ln()], &d), t1(&[-3.0, 1.0], &d), -5.0);
         assert_close(values(l)[0], -(0.5f64.ln()) * -6.0, 1e-6, "alpha loss");
         let l = actor_loss(0.1, t1(&[-2.0, 4.0], &d), t1(&[1.0, 3.0], &d));
-        assert_close(values(l)[0], ((-0.2 - 1.0) + (0.4 - 3.0)) / 2.0, 1e-6, "actor loss");
+        assert_close(
+            values(l)[0],
+            ((-0.2 - 1.0) + (0.4 - 3.0)) / 2.0,
+            1e-6,
+            "actor loss",
+        );
         let y = td_target(
             t1(&[0.0, 1.0], &d),
             t1(&[0.0, 1.0], &d),
@@ -581,7 +597,12 @@ mod tests {
         let x = [1.0f32, 2.0, 3.0, 100.0, 101.0, 99.0];
         let s = values(soft_max_rows(t2(&x, 2, &d), 2.0));
         assert_close(s[0], 2.0 * logsumexp(&[0.5, 1.0, 1.5]), 1e-6, "lse row 0");
-        assert_close(s[1], 2.0 * logsumexp(&[50.0, 50.5, 49.5]), 1e-6, "lse row 1");
+        assert_close(
+            s[1],
+            2.0 * logsumexp(&[50.0, 50.5, 49.5]),
+            1e-6,
+            "lse row 1",
+        );
     }
 
     #[test]
@@ -641,7 +662,13 @@ mod tests {
         assert_close(values(td)[0], 1.5, 1e-6, "td");
         assert_close(values(total)[0], 1.75, 1e-6, "total");
         // −½ α' w Σ (p − gap), α' = 2, w = 3, gap = 1: −½·2·3·((4 − 1) + (0 − 1)).
-        let l = lagrange_loss(t1(&[2.0f32.ln()], &d), t1(&[4.0], &d), t1(&[0.0], &d), 3.0, 1.0);
+        let l = lagrange_loss(
+            t1(&[2.0f32.ln()], &d),
+            t1(&[4.0], &d),
+            t1(&[0.0], &d),
+            3.0,
+            1.0,
+        );
         assert_close(values(l)[0], -6.0, 1e-5, "lagrange loss");
     }
 
@@ -682,8 +709,16 @@ mod tests {
     fn update_losses_match_a_scalar_recomputation() {
         let cases: [&[&str]; 3] = [
             &[],
-            &["cql.weight=2.0", "cql.temperature=2.0", "cql.backup_entropy=false"],
-            &["cql.lagrange=true", "cql.target_action_gap=0.5", "cql.lagrange_init=3.0"],
+            &[
+                "cql.weight=2.0",
+                "cql.temperature=2.0",
+                "cql.backup_entropy=false",
+            ],
+            &[
+                "cql.lagrange=true",
+                "cql.target_action_gap=0.5",
+                "cql.lagrange_init=3.0",
+            ],
         ];
         for extra in cases {
             let (mut agent, cfg, device) = agent(extra);
@@ -720,10 +755,16 @@ mod tests {
                 (values(q1), values(q2))
             };
             let (qp1, qp2) = q_at(&a_pi);
-            let (qd1, qd2) = q_at(&raw.actions.iter().map(|&x| f64::from(x)).collect::<Vec<_>>());
-            let (tq1, tq2) = agent
-                .critic_target
-                .forward(batch.next_obs.clone().inner(), tensor2(&a_next, b, &device).inner());
+            let (qd1, qd2) = q_at(
+                &raw.actions
+                    .iter()
+                    .map(|&x| f64::from(x))
+                    .collect::<Vec<_>>(),
+            );
+            let (tq1, tq2) = agent.critic_target.forward(
+                batch.next_obs.clone().inner(),
+                tensor2(&a_next, b, &device).inner(),
+            );
             let (tq1, tq2) = (values(tq1), values(tq2));
             // Q at s of sample j of every state: gather row b·k + j for each b.
             let group = |acts: &[f64], k: usize, j: usize| -> Vec<f64> {
@@ -776,11 +817,21 @@ mod tests {
                 1e-4,
                 "penalty",
             );
-            assert_close(metric(&m, "losses/critic"), critic_total, 1e-4, "critic loss");
+            assert_close(
+                metric(&m, "losses/critic"),
+                critic_total,
+                1e-4,
+                "critic loss",
+            );
             assert_close(metric(&m, "alpha"), alpha, 1e-9, "alpha");
             if let Some(ap) = alpha_prime {
                 let expected = -0.5 * ap * c.weight * (penalty[0] - gap + penalty[1] - gap);
-                assert_close(metric(&m, "losses/lagrange"), expected, 1e-4, "lagrange loss");
+                assert_close(
+                    metric(&m, "losses/lagrange"),
+                    expected,
+                    1e-4,
+                    "lagrange loss",
+                );
                 assert_close(metric(&m, "lagrange/alpha_prime"), ap, 1e-9, "alpha'");
             }
             let names: Vec<&str> = m.iter().map(|(n, _)| *n).collect();
@@ -798,7 +849,10 @@ mod tests {
             last = agent.update(&batch).unwrap();
         }
         // The conservative gap shrinks and data actions outscore random ones.
-        let (p0, p1) = (metric(&first, "losses/cql_penalty"), metric(&last, "losses/cql_penalty"));
+        let (p0, p1) = (
+            metric(&first, "losses/cql_penalty"),
+            metric(&last, "losses/cql_penalty"),
+        );
         assert!(p1 < p0 - 0.5, "penalty {p0} → {p1}");
         assert!(
             metric(&last, "q/mean") > metric(&last, "q/random_mean"),

@@ -30,7 +30,9 @@ use crate::checkpoint::{PartReader, PartWriter};
 use crate::config::RunConfig;
 use crate::dist::TanhGaussian;
 use crate::error::{AgentError, ConfigError};
-use crate::nets::{Actor, ActorStd, Critic, NetShape, Value, build_actor, build_critic, build_value};
+use crate::nets::{
+    Actor, ActorStd, Critic, NetShape, Value, build_actor, build_critic, build_value,
+};
 use crate::rng::AgentRng;
 use crate::target::soft_update;
 
@@ -66,10 +68,18 @@ impl IqlConfig {
             return Err(bad("iql.beta", self.beta, "a finite β ≥ 0"));
         }
         if !(self.weight_clip > 0.0 && self.weight_clip.is_finite()) {
-            return Err(bad("iql.weight_clip", self.weight_clip, "a finite bound > 0"));
+            return Err(bad(
+                "iql.weight_clip",
+                self.weight_clip,
+                "a finite bound > 0",
+            ));
         }
         if !self.log_std_init.is_finite() {
-            return Err(bad("iql.log_std_init", self.log_std_init, "a finite number"));
+            return Err(bad(
+                "iql.log_std_init",
+                self.log_std_init,
+                "a finite number",
+            ));
         }
         Ok(())
     }
@@ -98,7 +108,9 @@ pub const METRICS: &[&str] = &[
 pub fn expectile_loss(diff: Tensor<1>, expectile: f64) -> Tensor<1> {
     // weight = τ where u ≥ 0, 1 − τ where u < 0.
     let negative = diff.clone().lower_elem(0.0).float();
-    let weight = negative.mul_scalar(1.0 - 2.0 * expectile).add_scalar(expectile);
+    let weight = negative
+        .mul_scalar(1.0 - 2.0 * expectile)
+        .add_scalar(expectile);
     (weight * diff.powi_scalar(2)).mean()
 }
 
@@ -108,7 +120,10 @@ pub fn expectile_loss(diff: Tensor<1>, expectile: f64) -> Tensor<1> {
 /// - target_q: `[B]` (no gradient), v: `[B]`
 /// - output: loss `[1]`
 pub fn value_loss(target_q: Tensor<1>, v: Tensor<1>, expectile: f64) -> (Tensor<1>, LazyMetrics) {
-    let metrics = vec![("v/mean", mean_of(&v)), ("q/target_mean", mean_of(&target_q))];
+    let metrics = vec![
+        ("v/mean", mean_of(&v)),
+        ("q/target_mean", mean_of(&target_q)),
+    ];
     (expectile_loss(target_q - v, expectile), metrics)
 }
 
@@ -221,7 +236,11 @@ impl Iql {
         let target_q = constant(min_q(tq1, tq2));
         let next_v = match &self.value_target {
             Some(v) => v.forward(batch.next_obs.clone().inner()),
-            None => self.value.net.valid().forward(batch.next_obs.clone().inner()),
+            None => self
+                .value
+                .net
+                .valid()
+                .forward(batch.next_obs.clone().inner()),
         };
         let next_v = constant(next_v);
 
@@ -325,18 +344,31 @@ mod tests {
         let (l, _) = value_loss(t1(&[2.0, 0.0], &d), t1(&[1.0, 1.0], &d), 0.8);
         assert_close(values(l)[0], (0.8 + 0.2) / 2.0, 1e-6, "value loss");
         // mse([1, 2], 1.5) = 0.25, mse([0, 1], 1.5) = 1.25.
-        let (l, _) = critic_loss(t1(&[1.0, 2.0], &d), t1(&[0.0, 1.0], &d), t1(&[1.5, 1.5], &d));
+        let (l, _) = critic_loss(
+            t1(&[1.0, 2.0], &d),
+            t1(&[0.0, 1.0], &d),
+            t1(&[1.5, 1.5], &d),
+        );
         assert_close(values(l)[0], 1.5, 1e-6, "critic loss");
-        let w = values(advantage_weights(t1(&[0.0, 2.0, 20.0], &d), 0.5, Some(100.0)));
+        let w = values(advantage_weights(
+            t1(&[0.0, 2.0, 20.0], &d),
+            0.5,
+            Some(100.0),
+        ));
         assert_close(w[0], 1.0, 1e-6, "w0");
         assert_close(w[1], std::f64::consts::E, 1e-6, "w1");
         assert_close(w[2], 100.0, 1e-6, "w2 clipped");
         let w = values(advantage_weights(t1(&[20.0], &d), 0.5, None));
         assert_close(w[0], 10f64.exp(), 1e-5, "unclipped");
         let (l, _) = actor_loss(t1(&[-1.0, 2.0], &d), t1(&[3.0, 0.5], &d));
-        assert_close(values(l)[0], -(3.0 * -1.0 + 0.5 * 2.0) / 2.0, 1e-6, "actor loss");
+        assert_close(values(l)[0], -(-3.0 + 0.5 * 2.0) / 2.0, 1e-6, "actor loss");
         // y = r + γ (1 − d) V(s'): the terminated transition does not bootstrap.
-        let y = values(q_target(t1(&[0.0, 1.0], &d), t1(&[0.0, 1.0], &d), t1(&[2.0, 5.0], &d), 0.9));
+        let y = values(q_target(
+            t1(&[0.0, 1.0], &d),
+            t1(&[0.0, 1.0], &d),
+            t1(&[2.0, 5.0], &d),
+            0.9,
+        ));
         assert_close(y[0], 1.8, 1e-6, "y0");
         assert_close(y[1], 1.0, 1e-6, "y1");
     }
@@ -353,7 +385,10 @@ mod tests {
     /// from the networks' raw outputs.
     #[test]
     fn update_losses_match_a_scalar_recomputation() {
-        for extra in [&["iql.beta=3.0"][..], &["iql.soft_update_value=true", "iql.clip_weights=false"]] {
+        for extra in [
+            &["iql.beta=3.0"][..],
+            &["iql.soft_update_value=true", "iql.clip_weights=false"],
+        ] {
             let (mut agent, cfg, device) = agent(extra);
             let (b, h) = (cfg.train.batch_size, cfg.env.obs_size);
             let (batch, raw) = fixed_batch(11, b, h, &device);
@@ -372,7 +407,10 @@ mod tests {
             };
             let out = agent.actor.net.forward(batch.obs.clone());
             let (mean, log_std) = (values(out.mean), values(out.log_std));
-            let (q1, q2) = agent.critic.net.forward(batch.obs.clone(), batch.actions.clone());
+            let (q1, q2) = agent
+                .critic
+                .net
+                .forward(batch.obs.clone(), batch.actions.clone());
             let (q1, q2) = (values(q1), values(q2));
 
             let (tau, beta) = (cfg.iql.expectile, cfg.iql.beta);
@@ -389,8 +427,11 @@ mod tests {
                     .iter()
                     .map(|&a| atanh_clamped(a.into()))
                     .collect();
-                let logp =
-                    tanh_gaussian_log_prob(&mean[i * 5..i * 5 + 5], &log_std[i * 5..i * 5 + 5], &pre);
+                let logp = tanh_gaussian_log_prob(
+                    &mean[i * 5..i * 5 + 5],
+                    &log_std[i * 5..i * 5 + 5],
+                    &pre,
+                );
                 la -= w * logp / b as f64;
                 let y = f64::from(raw.rewards[i])
                     + cfg.train.gamma * (1.0 - f64::from(raw.terminated[i])) * v_next[i];
@@ -445,7 +486,13 @@ mod tests {
             &device,
         )
         .unwrap();
-        let before = values(agent.critic.net.forward(batch.obs.clone(), batch.actions.clone()).0);
+        let before = values(
+            agent
+                .critic
+                .net
+                .forward(batch.obs.clone(), batch.actions.clone())
+                .0,
+        );
         let err = agent.update(&batch).unwrap_err();
         match &err {
             AgentError::NonFiniteLoss { loss, step, .. } => {
@@ -455,7 +502,13 @@ mod tests {
         }
         assert!(err.to_string().contains("losses/critic") && err.to_string().contains("update 1"));
         assert_eq!(agent.step, 0);
-        let after = values(agent.critic.net.forward(batch.obs.clone(), batch.actions.clone()).0);
+        let after = values(
+            agent
+                .critic
+                .net
+                .forward(batch.obs.clone(), batch.actions.clone())
+                .0,
+        );
         assert_eq!(before, after);
     }
 }

@@ -130,11 +130,11 @@ impl LogScalar {
 #[derive(Clone)]
 pub enum Agent {
     /// Conservative Q-Learning.
-    Cql(cql::Cql),
+    Cql(Box<cql::Cql>),
     /// Implicit Q-Learning.
-    Iql(iql::Iql),
+    Iql(Box<iql::Iql>),
     /// Behaviour cloning.
-    Bc(bc::Bc),
+    Bc(Box<bc::Bc>),
 }
 
 impl Agent {
@@ -145,9 +145,9 @@ impl Agent {
         let rng = AgentRng::seed_from_u64(config.seed);
         let shape = NetShape::new(config.env.obs_size, &config.nets);
         Ok(match config.algo {
-            AlgoKind::Cql => Agent::Cql(cql::Cql::new(config, shape, rng, &device)?),
-            AlgoKind::Iql => Agent::Iql(iql::Iql::new(config, shape, rng, &device)?),
-            AlgoKind::Bc => Agent::Bc(bc::Bc::new(config, shape, rng, &device)?),
+            AlgoKind::Cql => Agent::Cql(Box::new(cql::Cql::new(config, shape, rng, &device)?)),
+            AlgoKind::Iql => Agent::Iql(Box::new(iql::Iql::new(config, shape, rng, &device)?)),
+            AlgoKind::Bc => Agent::Bc(Box::new(bc::Bc::new(config, shape, rng, &device)?)),
         })
     }
 
@@ -242,9 +242,9 @@ impl Agent {
     /// Replaces every network, target and optimizer state by the saved ones.
     pub(crate) fn load_parts(self, r: &PartReader) -> Result<Self, AgentError> {
         Ok(match self {
-            Agent::Cql(a) => Agent::Cql(a.load_parts(r)?),
-            Agent::Iql(a) => Agent::Iql(a.load_parts(r)?),
-            Agent::Bc(a) => Agent::Bc(a.load_parts(r)?),
+            Agent::Cql(a) => Agent::Cql(Box::new(a.load_parts(r)?)),
+            Agent::Iql(a) => Agent::Iql(Box::new(a.load_parts(r)?)),
+            Agent::Bc(a) => Agent::Bc(Box::new(a.load_parts(r)?)),
         })
     }
 }
@@ -263,4 +263,50 @@ pub(crate) fn min_q(q1: Tensor<1>, q2: Tensor<1>) -> Tensor<1> {
 /// Mean of a tensor as a `[1]` tensor metric.
 pub(crate) fn mean_of<const D: usize>(t: &Tensor<D>) -> Tensor<1> {
     t.clone().detach().mean()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::testutil::*;
+    use super::*;
+
+    #[test]
+    fn equivariant_networks_are_refused_until_they_exist() {
+        let cfg = crate::config::load_config("tiny", &[]).unwrap();
+        let e = Agent::new(&cfg, &Device::default())
+            .err()
+            .unwrap()
+            .to_string();
+        assert!(
+            e.contains("equivariant actor") && e.contains("nets.actor=cnn"),
+            "{e}"
+        );
+    }
+
+    #[test]
+    fn agents_report_their_declared_metrics_and_act_greedily() {
+        let device = Device::default();
+        for algo in [AlgoKind::Cql, AlgoKind::Iql, AlgoKind::Bc] {
+            let cfg = tiny_config(algo, &[]);
+            let mut agent = Agent::new(&cfg, &device).unwrap();
+            assert_eq!(agent.algo(), algo);
+            let (b, h) = (cfg.train.batch_size, cfg.env.obs_size);
+            let (batch, raw) = fixed_batch(1, b, h, &device);
+            let m = agent.update(&batch).unwrap();
+            let names: Vec<&str> = m.iter().map(|(n, _)| *n).collect();
+            assert_eq!(names, agent.metric_names(), "{algo:?}");
+            assert_eq!(agent.step(), 1);
+            assert_eq!(agent.critic().is_some(), algo != AlgoKind::Bc);
+
+            let policy = agent.policy();
+            let acts = policy.act_slices(&raw.obs, b, h).unwrap();
+            let expected = values(agent.actor().forward(batch.obs.clone()).mean.tanh());
+            assert_eq!(acts.len(), b * 5);
+            for (a, e) in acts.iter().zip(&expected) {
+                assert!((f64::from(*a) - e).abs() < 1e-6);
+                assert!(a.abs() <= 1.0);
+            }
+            assert!(policy.act_slices(&raw.obs[1..], b, h).is_err());
+        }
+    }
 }

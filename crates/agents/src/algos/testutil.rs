@@ -31,7 +31,12 @@ pub(crate) struct RawBatch {
 /// A reproducible batch of `b` transitions of side `h`: depth in [0, 0.32],
 /// a holding flag, actions in [−1, 1] with one component at the boundary,
 /// one success (reward 1, terminated).
-pub(crate) fn fixed_batch(seed: u64, b: usize, h: usize, device: &Device) -> (TensorBatch, RawBatch) {
+pub(crate) fn fixed_batch(
+    seed: u64,
+    b: usize,
+    h: usize,
+    device: &Device,
+) -> (TensorBatch, RawBatch) {
     let mut rng = AgentRng::seed_from_u64(seed);
     let image = |rng: &mut AgentRng| {
         let mut v = Vec::with_capacity(b * 2 * h * h);
@@ -95,7 +100,10 @@ pub(crate) fn tanh_gaussian_log_prob(mean: &[f64], log_std: &[f64], u: &[f64]) -
         .map(|i| {
             let ls = log_std[i].clamp(-20.0, 2.0);
             let z = (u[i] - mean[i]) / ls.exp();
-            -0.5 * z * z - ls - 0.5 * (2.0 * std::f64::consts::PI).ln() - (1.0 - u[i].tanh().powi(2)).ln()
+            -0.5 * z * z
+                - ls
+                - 0.5 * (2.0 * std::f64::consts::PI).ln()
+                - (1.0 - u[i].tanh().powi(2)).ln()
         })
         .sum()
 }

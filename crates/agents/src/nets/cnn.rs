@@ -8,9 +8,9 @@
 //! is Linear(128 → 10) (means and log-stds).
 
 use burn::module::{Module, Param};
+use burn::nn::Linear;
 use burn::nn::conv::Conv2d;
 use burn::nn::pool::{MaxPool2d, MaxPool2dConfig};
-use burn::nn::Linear;
 use burn::tensor::activation::relu;
 use burn::tensor::{Device, Tensor};
 
@@ -245,8 +245,8 @@ impl CnnValue {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::nets::{build_actor, build_critic, build_value};
     use crate::config::NetKind;
+    use crate::nets::{build_actor, build_critic, build_value};
 
     fn paper_shape() -> NetShape {
         NetShape {
@@ -275,8 +275,14 @@ mod tests {
         assert_eq!(iql_actor.num_params(), 1_278_234);
         assert_eq!(critic.num_params(), 1_312_146);
         assert_eq!(value.num_params(), 1_294_225);
-        let sac_actor =
-            build_actor(NetKind::Cnn, shape, ActorStd::StateDependent, &mut rng, &device).unwrap();
+        let sac_actor = build_actor(
+            NetKind::Cnn,
+            shape,
+            ActorStd::StateDependent,
+            &mut rng,
+            &device,
+        )
+        .unwrap();
         assert_eq!(sac_actor.num_params(), 1_277_584 + 128 * 10 + 10);
     }
 
@@ -311,8 +317,8 @@ mod tests {
                 assert!((p2[b] - q2[b * 4 + k]).abs() < 1e-5);
             }
         }
-        let actor = CnnActor::new(shape, ActorStd::Learned { init: -1.0 }, &mut rng, &device)
-            .unwrap();
+        let actor =
+            CnnActor::new(shape, ActorStd::Learned { init: -1.0 }, &mut rng, &device).unwrap();
         let out = actor.forward(obs.clone());
         assert_eq!(out.mean.dims(), [3, 5]);
         let ls = out.log_std.into_data().try_to_vec::<f32>().unwrap();
@@ -333,8 +339,16 @@ mod tests {
         let b = CnnValue::new(shape, &mut AgentRng::seed_from_u64(5), &device).unwrap();
         let c = CnnValue::new(shape, &mut AgentRng::seed_from_u64(6), &device).unwrap();
         let obs = Tensor::<4>::ones([2, 2, 16, 16], &device);
-        let va = a.forward(obs.clone()).into_data().try_to_vec::<f32>().unwrap();
-        let vb = b.forward(obs.clone()).into_data().try_to_vec::<f32>().unwrap();
+        let va = a
+            .forward(obs.clone())
+            .into_data()
+            .try_to_vec::<f32>()
+            .unwrap();
+        let vb = b
+            .forward(obs.clone())
+            .into_data()
+            .try_to_vec::<f32>()
+            .unwrap();
         let vc = c.forward(obs).into_data().try_to_vec::<f32>().unwrap();
         assert_eq!(va, vb);
         assert_ne!(va, vc);

@@ -38,7 +38,9 @@ pub(crate) fn conv3x3(
     let fan_in = c_in * 9;
     let bound = 1.0 / (fan_in as f32).sqrt();
     let mut layer = Conv2dConfig::new([c_in, c_out], [3, 3])
-        .with_padding(PaddingConfig2d::Explicit(padding, padding, padding, padding))
+        .with_padding(PaddingConfig2d::Explicit(
+            padding, padding, padding, padding,
+        ))
         .init(device);
     layer.weight = Param::from_tensor(rng.uniform([c_out, c_in, 3, 3], -bound, bound, device));
     layer.bias = Some(Param::from_tensor(rng.uniform(

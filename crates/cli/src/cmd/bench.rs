@@ -36,14 +36,29 @@ pub struct SimBenchArgs {
 pub fn run(cmd: BenchCommand) -> Result<()> {
     match cmd {
         BenchCommand::Sim(args) => {
-            let threads = if args.threads == 0 { std::thread::available_parallelism().map_or(1, |n| n.get()) } else { args.threads };
+            let threads = if args.threads == 0 {
+                std::thread::available_parallelism().map_or(1, |n| n.get())
+            } else {
+                args.threads
+            };
             let finger_model = args.finger_model.parse().context("--finger-model")?;
-            let base = EnvConfig { finger_model, ..EnvConfig::default() };
-            println!("{:<16} {:>5} {:>8} {:>8} {:>10} {:>14}", "task", "px", "threads", "steps", "steps/s", "steps/s/thread");
+            let base = EnvConfig {
+                finger_model,
+                ..EnvConfig::default()
+            };
+            println!(
+                "{:<16} {:>5} {:>8} {:>8} {:>10} {:>14}",
+                "task", "px", "threads", "steps", "steps/s", "steps/s/thread"
+            );
             equirl_sim::bench::bench_sim(&base, &args.sizes, args.episodes, threads, |r| {
                 println!(
                     "{:<16} {:>5} {:>8} {:>8} {:>10.0} {:>14.0}",
-                    r.task.name(), r.obs_size, r.threads, r.steps, r.steps_per_sec(), r.steps_per_sec_per_thread()
+                    r.task.name(),
+                    r.obs_size,
+                    r.threads,
+                    r.steps,
+                    r.steps_per_sec(),
+                    r.steps_per_sec_per_thread()
                 );
             })
             .context("benchmarking the simulator")?;

@@ -49,7 +49,13 @@ impl EnvArgs {
     pub fn config(&self) -> Result<EnvConfig> {
         let task: TaskKind = self.task.parse().context("--task")?;
         let finger_model: FingerModel = self.finger_model.parse().context("--finger-model")?;
-        let config = EnvConfig { task, obs_size: self.obs_size, drot: self.drot, finger_model, ..EnvConfig::default() };
+        let config = EnvConfig {
+            task,
+            obs_size: self.obs_size,
+            drot: self.drot,
+            finger_model,
+            ..EnvConfig::default()
+        };
         config.validate().context("environment options")?;
         Ok(config)
     }
@@ -63,7 +69,8 @@ fn parse_angle(s: &str) -> Result<f32, String> {
     } else if let Some(d) = s.strip_prefix("pi/") {
         pi / d.parse::<f32>().map_err(|e| format!("{s:?}: {e}"))?
     } else {
-        s.parse::<f32>().map_err(|e| format!("{s:?}: expected radians or pi/N ({e})"))?
+        s.parse::<f32>()
+            .map_err(|e| format!("{s:?}: expected radians or pi/N ({e})"))?
     };
     Ok(v)
 }
@@ -116,14 +123,26 @@ fn rollout(args: &RolloutArgs) -> Result<()> {
     if args.episodes == 0 {
         bail!("--episodes 0: expected at least 1 episode");
     }
-    let threads = if args.threads == 0 { std::thread::available_parallelism().map_or(1, |n| n.get()) } else { args.threads };
+    let threads = if args.threads == 0 {
+        std::thread::available_parallelism().map_or(1, |n| n.get())
+    } else {
+        args.threads
+    };
     let slots = threads.min(args.episodes);
     let mut envs = VecEnv::new(config.clone(), slots, threads).context("creating environments")?;
-    let seeds: Vec<u64> = (0..args.episodes as u64).map(|i| args.seed.wrapping_add(i)).collect();
+    let seeds: Vec<u64> = (0..args.episodes as u64)
+        .map(|i| args.seed.wrapping_add(i))
+        .collect();
     let bar = indicatif::ProgressBar::new(args.episodes as u64);
     let start = std::time::Instant::now();
     let episodes = match args.policy {
-        PolicyKind::Expert => run_episodes(&mut envs, &seeds, false, expert_policy(&config, slots), |d, _| bar.set_position(d as u64)),
+        PolicyKind::Expert => run_episodes(
+            &mut envs,
+            &seeds,
+            false,
+            expert_policy(&config, slots),
+            |d, _| bar.set_position(d as u64),
+        ),
         PolicyKind::Random => {
             // One generator per episode, seeded from the episode's seed, so the actions do
             // not depend on which slot plays it.
@@ -142,7 +161,9 @@ fn rollout(args: &RolloutArgs) -> Result<()> {
                     })
                     .collect())
             };
-            run_episodes(&mut envs, &seeds, false, policy, |d, _| bar.set_position(d as u64))
+            run_episodes(&mut envs, &seeds, false, policy, |d, _| {
+                bar.set_position(d as u64)
+            })
         }
     }
     .context("rolling out")?;
@@ -158,24 +179,45 @@ fn rollout(args: &RolloutArgs) -> Result<()> {
     } else {
         0.5 * (lengths[lengths.len() / 2 - 1] + lengths[lengths.len() / 2]) as f64
     };
-    let mean_return = episodes.iter().map(|e| e.discounted_return(0.99)).sum::<f64>() / n;
-    println!("task {} | policy {:?} | drot {:.4} rad | {} px | {} fingers | seed {}", config.task, args.policy, config.drot, config.obs_size, config.finger_model, args.seed);
-    println!("success rate          {:.3} ({successes}/{})", successes as f64 / n, episodes.len());
-    println!("episode length        mean {:.2}, median {median}", total_steps as f64 / n);
+    let mean_return = episodes
+        .iter()
+        .map(|e| e.discounted_return(0.99))
+        .sum::<f64>()
+        / n;
+    println!(
+        "task {} | policy {:?} | drot {:.4} rad | {} px | {} fingers | seed {}",
+        config.task, args.policy, config.drot, config.obs_size, config.finger_model, args.seed
+    );
+    println!(
+        "success rate          {:.3} ({successes}/{})",
+        successes as f64 / n,
+        episodes.len()
+    );
+    println!(
+        "episode length        mean {:.2}, median {median}",
+        total_steps as f64 / n
+    );
     println!("discounted return     mean {mean_return:.3} (gamma 0.99)");
-    println!("env steps/s           {:.0} ({} steps in {seconds:.2} s on {threads} threads)", total_steps as f64 / seconds, total_steps);
+    println!(
+        "env steps/s           {:.0} ({} steps in {seconds:.2} s on {threads} threads)",
+        total_steps as f64 / seconds,
+        total_steps
+    );
     Ok(())
 }
 
 fn render(args: &RenderArgs) -> Result<()> {
     let config = args.env.config()?;
-    std::fs::create_dir_all(&args.out).with_context(|| format!("creating {}", args.out.display()))?;
+    std::fs::create_dir_all(&args.out)
+        .with_context(|| format!("creating {}", args.out.display()))?;
     let mut env = equirl_sim::Env::new(config.clone())?;
     let mut planner = ExpertPlanner::for_env(&env);
     let (obs, _) = env.reset(Some(args.seed));
     let mut frames = vec![obs];
     for _ in 0..args.steps {
-        let step = env.step(&planner.act(&env)).context("stepping the expert")?;
+        let step = env
+            .step(&planner.act(&env))
+            .context("stepping the expert")?;
         frames.push(step.obs);
         if step.terminated || step.truncated {
             break;
@@ -188,7 +230,11 @@ fn render(args: &RenderArgs) -> Result<()> {
     let (w, h, montage) = montage(&frames);
     let path = args.out.join(format!("{}_montage.png", config.task));
     write_gray_png(&path, w, h, &montage)?;
-    println!("wrote {} observations and a montage to {}", frames.len(), args.out.display());
+    println!(
+        "wrote {} observations and a montage to {}",
+        frames.len(),
+        args.out.display()
+    );
     Ok(())
 }
 
@@ -212,13 +258,21 @@ fn montage(frames: &[Observation]) -> (usize, usize, Vec<u8>) {
 /// Writes an 8-bit grayscale PNG atomically (NAME.tmp, then rename).
 fn write_gray_png(path: &Path, width: usize, height: usize, pixels: &[u8]) -> Result<()> {
     let tmp = path.with_extension("png.tmp");
-    let file = std::fs::File::create(&tmp).with_context(|| format!("creating {}", tmp.display()))?;
+    let file =
+        std::fs::File::create(&tmp).with_context(|| format!("creating {}", tmp.display()))?;
     let mut encoder = png::Encoder::new(std::io::BufWriter::new(file), width as u32, height as u32);
     encoder.set_color(png::ColorType::Grayscale);
     encoder.set_depth(png::BitDepth::Eight);
-    let mut writer = encoder.write_header().with_context(|| format!("writing {}", tmp.display()))?;
-    writer.write_image_data(pixels).with_context(|| format!("writing {}", tmp.display()))?;
-    writer.finish().with_context(|| format!("finishing {}", tmp.display()))?;
-    std::fs::rename(&tmp, path).with_context(|| format!("renaming {} to {}", tmp.display(), path.display()))?;
+    let mut writer = encoder
+        .write_header()
+        .with_context(|| format!("writing {}", tmp.display()))?;
+    writer
+        .write_image_data(pixels)
+        .with_context(|| format!("writing {}", tmp.display()))?;
+    writer
+        .finish()
+        .with_context(|| format!("finishing {}", tmp.display()))?;
+    std::fs::rename(&tmp, path)
+        .with_context(|| format!("renaming {} to {}", tmp.display(), path.display()))?;
     Ok(())
 }

@@ -255,10 +255,9 @@ impl Env {
             return Err(SimError::EpisodeOver { step: live.step });
         }
         let pos = live.gripper.position();
-        let mut target = [0.0; 3];
-        for i in 0..3 {
-            target[i] = (pos[i] + cmd.delta[i]).clamp(WORKSPACE[i][0], WORKSPACE[i][1]);
-        }
+        let target: [f32; 3] = std::array::from_fn(|i| {
+            (pos[i] + cmd.delta[i]).clamp(WORKSPACE[i][0], WORKSPACE[i][1])
+        });
         let yaw = wrap_angle(live.gripper.yaw() + cmd.dyaw);
         live.gripper
             .move_to(&mut live.scene, target, yaw, config.move_substeps);

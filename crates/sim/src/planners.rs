@@ -96,10 +96,7 @@ impl ExpertPlanner {
             }
         };
         let g = &layout.gripper;
-        let mut delta = [0.0; 3];
-        for i in 0..3 {
-            delta[i] = target.position[i] - g.position[i];
-        }
+        let delta: [f32; 3] = std::array::from_fn(|i| target.position[i] - g.position[i]);
         let dyaw = wrap_angle(target.yaw - g.yaw);
         let arrives = delta.iter().all(|d| d.abs() < DPOS) && dyaw.abs() < self.drot;
         let opening = if arrives {

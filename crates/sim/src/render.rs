@@ -75,7 +75,7 @@ impl View {
         let c1 = to_col(aabb.maxs.x).floor().min(self.size as f32 - 1.0);
         let r0 = to_row(aabb.maxs.y).ceil().max(0.0);
         let r1 = to_row(aabb.mins.y).floor().min(self.size as f32 - 1.0);
-        (c0 <= c1 && r0 <= r1).then(|| ([r0 as usize, r1 as usize], [c0 as usize, c1 as usize]))
+        (c0 <= c1 && r0 <= r1).then_some(([r0 as usize, r1 as usize], [c0 as usize, c1 as usize]))
     }
 }
 

@@ -28,9 +28,7 @@ pub mod groups {
 /// which a free-floating gripper at the workspace floor would otherwise dig into, and not each
 /// other); objects touch everything.
 pub fn interaction(role: Group) -> InteractionGroups {
-    let filter = if role == groups::GRIPPER {
-        groups::OBJECT
-    } else if role == groups::TABLE {
+    let filter = if role == groups::GRIPPER || role == groups::TABLE {
         groups::OBJECT
     } else {
         groups::TABLE | groups::GRIPPER | groups::OBJECT

@@ -13,7 +13,10 @@ fn config(task: TaskKind, size: usize) -> EnvConfig {
 
 /// Plays `steps` expert steps (or to the episode's end), recording every observation's bytes,
 /// rewards and flags.
-fn record(env: &mut Env, seed: u64, steps: usize) -> (Vec<u32>, Vec<f32>, Vec<(bool, bool, bool)>) {
+/// Observation bits, rewards and (terminated, truncated, holding) flags of an episode.
+type Recording = (Vec<u32>, Vec<f32>, Vec<(bool, bool, bool)>);
+
+fn record(env: &mut Env, seed: u64, steps: usize) -> Recording {
     let mut planner = ExpertPlanner::for_env(env);
     let (obs, _) = env.reset(Some(seed));
     let mut bits: Vec<u32> = obs.depth.iter().map(|v| v.to_bits()).collect();

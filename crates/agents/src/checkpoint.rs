@@ -23,7 +23,7 @@
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
-use burn::module::{Module, ModuleMapper, ModuleVisitor, Param, ParamId};
+use burn::module::{Module, Param, ParamId};
 use burn::optim::ModuleOptimizer;
 use burn::store::{ModuleSnapshot, SafetensorsStore};
 use burn::tensor::{Device, Tensor};
@@ -33,6 +33,7 @@ use crate::algos::Agent;
 use crate::config::{AlgoKind, RunConfig};
 use crate::error::AgentError;
 use crate::io::write_atomic;
+use crate::paths::{MapAtPath, ReadAtPath, map_by_path, read_by_path};
 use crate::rng::{AgentRng, RngState};
 
 /// Version of the checkpoint layout written by this build.
@@ -72,7 +73,7 @@ impl PartWriter {
             .save_into(&mut store)
             .map_err(|e| AgentError::store("save weights to", &path, e))?;
         let mut reader = IdReader::default();
-        module.visit(&mut reader);
+        read_by_path(module, &mut reader);
         self.ids.insert(name.to_string(), reader.ids);
         Ok(())
     }
@@ -121,10 +122,9 @@ impl PartReader {
         })?;
         let mut assign = IdAssigner {
             ids,
-            path: Vec::new(),
             missing: Vec::new(),
         };
-        let module = module.map(&mut assign);
+        let module = map_by_path(module, &mut assign);
         if !assign.missing.is_empty() {
             return Err(AgentError::Corrupt {
                 path: self.dir.join(STATE_FILE),
@@ -149,48 +149,29 @@ impl PartReader {
 
 #[derive(Default)]
 struct IdReader {
-    path: Vec<String>,
     ids: BTreeMap<String, u64>,
 }
 
-impl ModuleVisitor for IdReader {
-    fn enter_module(&mut self, name: &str, _container_type: &str) {
-        self.path.push(name.to_string());
-    }
-
-    fn exit_module(&mut self, _name: &str, _container_type: &str) {
-        self.path.pop();
-    }
-
-    fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
-        self.ids.insert(self.path.join("."), param.id.val());
+impl ReadAtPath for IdReader {
+    fn read<const D: usize>(&mut self, path: &str, param: &Param<Tensor<D>>) {
+        self.ids.insert(path.to_string(), param.id.val());
     }
 }
 
 struct IdAssigner<'a> {
     ids: &'a BTreeMap<String, u64>,
-    path: Vec<String>,
     missing: Vec<String>,
 }
 
-impl ModuleMapper for IdAssigner<'_> {
-    fn enter_module(&mut self, name: &str, _container_type: &str) {
-        self.path.push(name.to_string());
-    }
-
-    fn exit_module(&mut self, _name: &str, _container_type: &str) {
-        self.path.pop();
-    }
-
-    fn map_float<const D: usize>(&mut self, param: Param<Tensor<D>>) -> Param<Tensor<D>> {
-        let path = self.path.join(".");
-        match self.ids.get(&path) {
+impl MapAtPath for IdAssigner<'_> {
+    fn map<const D: usize>(&mut self, path: &str, param: Param<Tensor<D>>) -> Param<Tensor<D>> {
+        match self.ids.get(path) {
             Some(&id) => {
                 let (_, value, mapper) = param.consume();
                 Param::from_mapped_value(ParamId::from(id), value, mapper)
             }
             None => {
-                self.missing.push(path);
+                self.missing.push(path.to_string());
                 param
             }
         }
@@ -410,9 +391,9 @@ fn remove_dir_if_exists(dir: &Path) -> Result<(), AgentError> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::algos::testutil::{fixed_batch, tiny_config};
     use crate::batch::TensorBatch;
     use crate::config::AlgoKind;
+    use crate::testutil::{fixed_batch, tiny_config};
 
     fn temp_run_dir(tag: &str) -> PathBuf {
         let dir = std::env::temp_dir().join(format!("equirl-ckpt-{tag}-{}", std::process::id()));

@@ -115,6 +115,7 @@ impl TanhGaussian {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::testutil::{assert_close, tanh_gaussian_log_prob};
     use burn::tensor::{Device, TensorData};
 
     fn t2(rows: &[[f32; 5]], device: &Device) -> Tensor<2> {
@@ -126,19 +127,8 @@ mod tests {
         t.into_data().try_to_vec::<f32>().unwrap()
     }
 
-    /// Naive f64 reference: log N(u; μ, σ) − Σ log(1 − tanh(u)²).
-    fn reference_log_prob(mean: &[f32; 5], log_std: &[f32; 5], u: &[f64; 5]) -> f64 {
-        (0..5)
-            .map(|i| {
-                let ls = (log_std[i] as f64).clamp(-20.0, 2.0);
-                let s = ls.exp();
-                let z = (u[i] - mean[i] as f64) / s;
-                -0.5 * z * z
-                    - ls
-                    - 0.5 * (2.0 * std::f64::consts::PI).ln()
-                    - (1.0 - u[i].tanh().powi(2)).ln()
-            })
-            .sum()
+    fn widen(x: &[f32; 5]) -> [f64; 5] {
+        x.map(f64::from)
     }
 
     const MEANS: [[f32; 5]; 2] = [[0.1, -0.4, 0.8, 0.0, 1.5], [-1.0, 0.3, 0.2, -0.7, 0.05]];
@@ -165,12 +155,8 @@ mod tests {
                 u[i] = MEANS[b][i] as f64 + ls.exp() * noise[b][i] as f64;
                 assert!((a[b * 5 + i] as f64 - u[i].tanh()).abs() < 1e-6);
             }
-            let expected = reference_log_prob(&MEANS[b], &LOG_STDS[b], &u);
-            assert!(
-                (lp[b] as f64 - expected).abs() < 1e-3 * expected.abs().max(1.0),
-                "{} vs {expected}",
-                lp[b]
-            );
+            let expected = tanh_gaussian_log_prob(&widen(&MEANS[b]), &widen(&LOG_STDS[b]), &u);
+            assert_close(f64::from(lp[b]), expected, 1e-3, "log-prob");
         }
     }
 
@@ -181,12 +167,8 @@ mod tests {
         let lp = vec1(dist(&device).log_prob(t2(&actions, &device)));
         for b in 0..2 {
             let u = actions[b].map(|x| (x as f64).atanh());
-            let expected = reference_log_prob(&MEANS[b], &LOG_STDS[b], &u);
-            assert!(
-                (lp[b] as f64 - expected).abs() < 1e-3 * expected.abs().max(1.0),
-                "{} vs {expected}",
-                lp[b]
-            );
+            let expected = tanh_gaussian_log_prob(&widen(&MEANS[b]), &widen(&LOG_STDS[b]), &u);
+            assert_close(f64::from(lp[b]), expected, 1e-3, "log-prob");
         }
     }
 

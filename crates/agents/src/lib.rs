@@ -26,9 +26,12 @@ pub mod error;
 pub mod io;
 pub mod metrics;
 pub mod nets;
+pub(crate) mod paths;
 pub mod policy;
 pub mod rng;
 pub mod target;
+#[cfg(test)]
+pub(crate) mod testutil;
 
 pub use algos::{Agent, UpdateMetrics};
 pub use batch::{BatchSlices, TensorBatch};

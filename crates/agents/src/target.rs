@@ -1,15 +1,17 @@
 //! Soft (Polyak) target-network updates, θ' ← τ θ + (1 − τ) θ', for any module.
 //!
-//! Written once for every network: a [`ModuleVisitor`] reads the online
-//! network's float parameters by module path, then a [`ModuleMapper`] blends
+//! Written once for every network: a `ModuleVisitor` reads the online
+//! network's float parameters by module path, then a `ModuleMapper` blends
 //! them into the target's parameters with the same paths. Target networks are
 //! kept without autodiff (`module.valid()`), so the blend and every target
 //! forward pass record nothing on the tape.
 
 use std::collections::HashMap;
 
-use burn::module::{Module, ModuleMapper, ModuleVisitor, Param};
+use burn::module::{Module, Param};
 use burn::tensor::Tensor;
+
+use crate::paths::{MapAtPath, ReadAtPath, map_by_path, read_by_path};
 
 /// Blends `online` into `target`: every float parameter becomes
 /// `tau · online + (1 − tau) · target`. Parameters are matched by module path,
@@ -20,13 +22,12 @@ use burn::tensor::Tensor;
 /// modules differ in architecture — a programming error).
 pub fn soft_update<M: Module>(online: &M, target: M, tau: f64) -> M {
     let mut reader = ParamReader::default();
-    online.visit(&mut reader);
+    read_by_path(online, &mut reader);
     let mut blender = Blender {
         online: reader.params,
-        path: Vec::new(),
         tau,
     };
-    let target = target.map(&mut blender);
+    let target = map_by_path(target, &mut blender);
     assert!(
         blender.online.is_empty(),
         "soft_update: online parameters without a target counterpart: {:?}",
@@ -38,49 +39,30 @@ pub fn soft_update<M: Module>(online: &M, target: M, tau: f64) -> M {
 /// Collects every float parameter, flattened and without autodiff, by path.
 #[derive(Default)]
 struct ParamReader {
-    path: Vec<String>,
     params: HashMap<String, Tensor<1>>,
 }
 
-impl ModuleVisitor for ParamReader {
-    fn enter_module(&mut self, name: &str, _container_type: &str) {
-        self.path.push(name.to_string());
-    }
-
-    fn exit_module(&mut self, _name: &str, _container_type: &str) {
-        self.path.pop();
-    }
-
-    fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
+impl ReadAtPath for ParamReader {
+    fn read<const D: usize>(&mut self, path: &str, param: &Param<Tensor<D>>) {
         let value = param.val().inner();
         let n = value.shape().num_elements();
-        self.params.insert(self.path.join("."), value.reshape([n]));
+        self.params.insert(path.to_string(), value.reshape([n]));
     }
 }
 
 /// Replaces each target parameter by its blend with the online one.
 struct Blender {
     online: HashMap<String, Tensor<1>>,
-    path: Vec<String>,
     tau: f64,
 }
 
-impl ModuleMapper for Blender {
-    fn enter_module(&mut self, name: &str, _container_type: &str) {
-        self.path.push(name.to_string());
-    }
-
-    fn exit_module(&mut self, _name: &str, _container_type: &str) {
-        self.path.pop();
-    }
-
-    fn map_float<const D: usize>(&mut self, param: Param<Tensor<D>>) -> Param<Tensor<D>> {
-        let path = self.path.join(".");
+impl MapAtPath for Blender {
+    fn map<const D: usize>(&mut self, path: &str, param: Param<Tensor<D>>) -> Param<Tensor<D>> {
         let (id, target, mapper) = param.consume();
         let shape = target.shape();
         let online = self
             .online
-            .remove(&path)
+            .remove(path)
             .unwrap_or_else(|| panic!("soft_update: no online parameter `{path}`"));
         assert_eq!(
             online.shape().num_elements(),
@@ -101,17 +83,10 @@ mod tests {
     use burn::tensor::Device;
 
     fn params(m: &impl Module) -> Vec<Vec<f32>> {
-        #[derive(Default)]
-        struct All(Vec<Vec<f32>>);
-        impl ModuleVisitor for All {
-            fn visit_float<const D: usize>(&mut self, p: &Param<Tensor<D>>) {
-                self.0
-                    .push(p.val().into_data().try_to_vec::<f32>().unwrap());
-            }
-        }
-        let mut all = All::default();
-        m.visit(&mut all);
-        all.0
+        crate::paths::param_values(m)
+            .into_iter()
+            .map(|(_, v)| v)
+            .collect()
     }
 
     #[test]

@@ -137,8 +137,8 @@ impl Bc {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::algos::testutil::*;
     use crate::config::AlgoKind;
+    use crate::testutil::*;
 
     fn agent(extra: &[&str]) -> (Bc, RunConfig, Device) {
         let device = Device::default().autodiff();

@@ -26,17 +26,16 @@ use burn::tensor::{Device, Tensor};
 use serde::{Deserialize, Serialize};
 
 use super::{
-    LazyMetrics, LogScalar, Trained, UpdateMetrics, check_finite, constant, mean_of, min_q,
-    read_metrics,
+    CriticPair, LazyMetrics, LogScalar, Trained, UpdateMetrics, check_finite, constant, mean_of,
+    min_q, read_metrics,
 };
 use crate::batch::TensorBatch;
 use crate::checkpoint::{PartReader, PartWriter};
 use crate::config::RunConfig;
 use crate::dist::TanhGaussian;
 use crate::error::{AgentError, ConfigError};
-use crate::nets::{ACTION_DIM, Actor, ActorStd, Critic, NetShape, build_actor, build_critic};
+use crate::nets::{ACTION_DIM, Actor, ActorStd, NetShape, build_actor, build_critic};
 use crate::rng::AgentRng;
-use crate::target::soft_update;
 
 /// CQL hyper-parameters (`[cql]` in the presets).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -114,22 +113,7 @@ impl CqlConfig {
     }
 }
 
-/// Scalars a CQL update reports without the Lagrange multiplier, in order.
-pub const METRICS: &[&str] = &[
-    "losses/critic",
-    "losses/actor",
-    "losses/alpha",
-    "losses/td",
-    "losses/cql_penalty",
-    "q/mean",
-    "q/target_mean",
-    "q/random_mean",
-    "q/policy_mean",
-    "alpha",
-    "policy/log_prob_mean",
-];
-
-/// [`METRICS`] plus the Lagrange multiplier's.
+/// Scalars a CQL update with the Lagrange multiplier reports, in order.
 pub const METRICS_LAGRANGE: &[&str] = &[
     "losses/critic",
     "losses/actor",
@@ -145,6 +129,10 @@ pub const METRICS_LAGRANGE: &[&str] = &[
     "losses/lagrange",
     "lagrange/alpha_prime",
 ];
+
+/// Scalars a CQL update without the Lagrange multiplier reports, in order:
+/// [`METRICS_LAGRANGE`] less its last two.
+pub const METRICS: &[&str] = METRICS_LAGRANGE.split_at(METRICS_LAGRANGE.len() - 2).0;
 
 /// L_α = −log α · E[log π + H̄].
 ///
@@ -308,8 +296,7 @@ pub struct Cql {
     gamma: f64,
     tau: f64,
     pub(crate) actor: Trained<Actor>,
-    pub(crate) critic: Trained<Critic>,
-    critic_target: Critic,
+    pub(crate) critic: CriticPair,
     log_alpha: Trained<LogScalar>,
     log_alpha_prime: Option<Trained<LogScalar>>,
     inner_device: Device,
@@ -343,8 +330,7 @@ impl Cql {
             gamma: config.train.gamma,
             tau: config.train.tau,
             actor: Trained::new(actor, lr),
-            critic_target: critic.valid(),
-            critic: Trained::new(critic, lr),
+            critic: CriticPair::new(critic, lr),
             log_alpha,
             log_alpha_prime,
             inner_device: device.clone().inner(),
@@ -387,14 +373,18 @@ impl Cql {
             log_pi.clone().detach(),
             cfg.target_entropy,
         );
-        let features = self.critic.net.encode(obs);
-        let (qp1, qp2) = self.critic.net.q_from_features(&features.detach(), a_pi);
+        let features = self.critic.online.net.encode(obs);
+        let (qp1, qp2) = self
+            .critic
+            .online
+            .net
+            .q_from_features(&features.detach(), a_pi);
         let actor_loss = actor_loss(alpha, log_pi, min_q(qp1, qp2));
 
         // π at s', untracked: the TD target and the next-state actions.
         let dist_next = TanhGaussian::new(self.actor.net.valid().forward(next_obs.clone()));
         let (a_next, log_pi_next) = dist_next.rsample(self.inner_normal(b));
-        let (tq1, tq2) = self.critic_target.forward(next_obs, a_next);
+        let (tq1, tq2) = self.critic.target.forward(next_obs, a_next);
         let y = constant(td_target(
             batch.rewards.clone().inner(),
             batch.terminated.clone().inner(),
@@ -424,6 +414,7 @@ impl Cql {
         .reshape([b * k, ACTION_DIM]);
         let (q1_all, q2_all) = self
             .critic
+            .online
             .net
             .q_from_features(&features, constant(all_actions));
         let cur_log_pi = constant(cur_log_pi.reshape([b, kp]));
@@ -492,11 +483,11 @@ impl Cql {
 
         self.log_alpha.step(alpha_loss.backward());
         self.actor.step(actor_loss.backward());
-        self.critic.step(critic_loss.backward());
+        self.critic.online.step(critic_loss.backward());
         if let (Some(ap), Some(l)) = (self.log_alpha_prime.as_mut(), lagrange) {
             ap.step(l.backward());
         }
-        self.critic_target = soft_update(&self.critic.net, self.critic_target.clone(), self.tau);
+        self.critic.update_target(self.tau);
         self.step = step;
 
         let mut out = losses;
@@ -517,8 +508,7 @@ impl Cql {
 
     pub(crate) fn save_parts(&self, w: &mut PartWriter) -> Result<(), AgentError> {
         self.actor.save(w, "actor")?;
-        self.critic.save(w, "critic")?;
-        w.module("critic_target", &self.critic_target)?;
+        self.critic.save(w)?;
         self.log_alpha.save(w, "log_alpha")?;
         if let Some(ap) = &self.log_alpha_prime {
             ap.save(w, "log_alpha_prime")?;
@@ -528,8 +518,7 @@ impl Cql {
 
     pub(crate) fn load_parts(mut self, r: &PartReader) -> Result<Self, AgentError> {
         self.actor = self.actor.load(r, "actor")?;
-        self.critic = self.critic.load(r, "critic")?;
-        self.critic_target = r.module("critic_target", self.critic_target)?;
+        self.critic = self.critic.load(r)?;
         self.log_alpha = self.log_alpha.load(r, "log_alpha")?;
         if let Some(ap) = self.log_alpha_prime.take() {
             self.log_alpha_prime = Some(ap.load(r, "log_alpha_prime")?);
@@ -541,8 +530,8 @@ impl Cql {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::algos::testutil::*;
     use crate::config::AlgoKind;
+    use crate::testutil::*;
     use burn::tensor::TensorData;
 
     fn t1(v: &[f32], device: &Device) -> Tensor<1> {
@@ -749,7 +738,7 @@ mod tests {
             let (a_cur, lp_cur) = sample(&mean_s, &ls_s, &eps_cur, b * kp, |r| r / kp);
             let (a_nxt, lp_nxt) = sample(&mean_n, &ls_n, &eps_nxt, b * kp, |r| r / kp);
 
-            let critic = &agent.critic.net;
+            let critic = &agent.critic.online.net;
             let q_at = |actions: &[f64]| {
                 let (q1, q2) = critic.forward(batch.obs.clone(), tensor2(actions, b, &device));
                 (values(q1), values(q2))
@@ -761,7 +750,7 @@ mod tests {
                     .map(|&x| f64::from(x))
                     .collect::<Vec<_>>(),
             );
-            let (tq1, tq2) = agent.critic_target.forward(
+            let (tq1, tq2) = agent.critic.target.forward(
                 batch.next_obs.clone().inner(),
                 tensor2(&a_next, b, &device).inner(),
             );

@@ -23,16 +23,15 @@ use burn::tensor::{Device, Tensor};
 use serde::{Deserialize, Serialize};
 
 use super::{
-    LazyMetrics, Trained, UpdateMetrics, check_finite, constant, mean_of, min_q, read_metrics,
+    CriticPair, LazyMetrics, Trained, UpdateMetrics, check_finite, constant, mean_of, min_q,
+    read_metrics,
 };
 use crate::batch::TensorBatch;
 use crate::checkpoint::{PartReader, PartWriter};
 use crate::config::RunConfig;
 use crate::dist::TanhGaussian;
 use crate::error::{AgentError, ConfigError};
-use crate::nets::{
-    Actor, ActorStd, Critic, NetShape, Value, build_actor, build_critic, build_value,
-};
+use crate::nets::{Actor, ActorStd, NetShape, Value, build_actor, build_critic, build_value};
 use crate::rng::AgentRng;
 use crate::target::soft_update;
 
@@ -184,8 +183,7 @@ pub struct Iql {
     gamma: f64,
     tau: f64,
     pub(crate) actor: Trained<Actor>,
-    pub(crate) critic: Trained<Critic>,
-    critic_target: Critic,
+    pub(crate) critic: CriticPair,
     value: Trained<Value>,
     value_target: Option<Value>,
     pub(crate) rng: AgentRng,
@@ -213,8 +211,7 @@ impl Iql {
             gamma: config.train.gamma,
             tau: config.train.tau,
             actor: Trained::new(actor, lr),
-            critic_target: critic.valid(),
-            critic: Trained::new(critic, lr),
+            critic: CriticPair::new(critic, lr),
             value: Trained::new(value, lr),
             value_target,
             rng,
@@ -231,7 +228,8 @@ impl Iql {
 
         // Targets, without autodiff.
         let (tq1, tq2) = self
-            .critic_target
+            .critic
+            .target
             .forward(obs.clone().inner(), actions.clone().inner());
         let target_q = constant(min_q(tq1, tq2));
         let next_v = match &self.value_target {
@@ -267,7 +265,7 @@ impl Iql {
             next_v.clone(),
             self.gamma,
         );
-        let (q1, q2) = self.critic.net.forward(obs, actions);
+        let (q1, q2) = self.critic.online.net.forward(obs, actions);
         let (critic_loss, m) = critic_loss(q1, q2, y);
         metrics.extend(m);
         metrics.push(("v/next_mean", mean_of(&next_v)));
@@ -283,8 +281,8 @@ impl Iql {
 
         self.value.step(value_loss.backward());
         self.actor.step(actor_loss.backward());
-        self.critic.step(critic_loss.backward());
-        self.critic_target = soft_update(&self.critic.net, self.critic_target.clone(), self.tau);
+        self.critic.online.step(critic_loss.backward());
+        self.critic.update_target(self.tau);
         if let Some(target) = self.value_target.take() {
             self.value_target = Some(soft_update(&self.value.net, target, self.tau));
         }
@@ -297,8 +295,7 @@ impl Iql {
 
     pub(crate) fn save_parts(&self, w: &mut PartWriter) -> Result<(), AgentError> {
         self.actor.save(w, "actor")?;
-        self.critic.save(w, "critic")?;
-        w.module("critic_target", &self.critic_target)?;
+        self.critic.save(w)?;
         self.value.save(w, "value")?;
         if let Some(t) = &self.value_target {
             w.module("value_target", t)?;
@@ -308,8 +305,7 @@ impl Iql {
 
     pub(crate) fn load_parts(mut self, r: &PartReader) -> Result<Self, AgentError> {
         self.actor = self.actor.load(r, "actor")?;
-        self.critic = self.critic.load(r, "critic")?;
-        self.critic_target = r.module("critic_target", self.critic_target)?;
+        self.critic = self.critic.load(r)?;
         self.value = self.value.load(r, "value")?;
         if let Some(t) = self.value_target.take() {
             self.value_target = Some(r.module("value_target", t)?);
@@ -327,8 +323,8 @@ fn order(mut values: UpdateMetrics) -> UpdateMetrics {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::algos::testutil::*;
     use crate::config::AlgoKind;
+    use crate::testutil::*;
     use burn::tensor::TensorData;
 
     fn t1(v: &[f32], device: &Device) -> Tensor<1> {
@@ -397,7 +393,8 @@ mod tests {
                 agent.update(&fixed_batch(seed, b, h, &device).0).unwrap();
             }
             let (tq1, tq2) = agent
-                .critic_target
+                .critic
+                .target
                 .forward(batch.obs.clone().inner(), batch.actions.clone().inner());
             let (tq1, tq2) = (values(tq1), values(tq2));
             let v = values(agent.value.net.forward(batch.obs.clone()));
@@ -409,6 +406,7 @@ mod tests {
             let (mean, log_std) = (values(out.mean), values(out.log_std));
             let (q1, q2) = agent
                 .critic
+                .online
                 .net
                 .forward(batch.obs.clone(), batch.actions.clone());
             let (q1, q2) = (values(q1), values(q2));
@@ -489,6 +487,7 @@ mod tests {
         let before = values(
             agent
                 .critic
+                .online
                 .net
                 .forward(batch.obs.clone(), batch.actions.clone())
                 .0,
@@ -505,6 +504,7 @@ mod tests {
         let after = values(
             agent
                 .critic
+                .online
                 .net
                 .forward(batch.obs.clone(), batch.actions.clone())
                 .0,

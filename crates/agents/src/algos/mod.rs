@@ -16,8 +16,6 @@
 pub mod bc;
 pub mod cql;
 pub mod iql;
-#[cfg(test)]
-pub(crate) mod testutil;
 
 use burn::module::{Module, Param};
 use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
@@ -30,6 +28,7 @@ use crate::error::AgentError;
 use crate::nets::{Actor, Critic, NetShape};
 use crate::policy::GreedyPolicy;
 use crate::rng::AgentRng;
+use crate::target::soft_update;
 
 /// The scalars one update reports, by namespaced name (`losses/critic`, `q/mean`, ...).
 pub type UpdateMetrics = Vec<(&'static str, f64)>;
@@ -100,6 +99,40 @@ impl<M: Module> Trained<M> {
             net: r.module(name, self.net)?,
             optim: r.optimizer(name, self.optim)?,
             lr: self.lr,
+        })
+    }
+}
+
+/// A twin critic with its target copy (CQL and IQL): the target is kept
+/// without autodiff and follows the critic by soft updates.
+#[derive(Clone)]
+pub(crate) struct CriticPair {
+    pub(crate) online: Trained<Critic>,
+    pub(crate) target: Critic,
+}
+
+impl CriticPair {
+    pub(crate) fn new(critic: Critic, lr: f64) -> Self {
+        Self {
+            target: critic.valid(),
+            online: Trained::new(critic, lr),
+        }
+    }
+
+    /// θ' ← τ θ + (1 − τ) θ'.
+    pub(crate) fn update_target(&mut self, tau: f64) {
+        self.target = soft_update(&self.online.net, self.target.clone(), tau);
+    }
+
+    pub(crate) fn save(&self, w: &mut PartWriter) -> Result<(), AgentError> {
+        self.online.save(w, "critic")?;
+        w.module("critic_target", &self.target)
+    }
+
+    pub(crate) fn load(self, r: &PartReader) -> Result<Self, AgentError> {
+        Ok(Self {
+            online: self.online.load(r, "critic")?,
+            target: r.module("critic_target", self.target)?,
         })
     }
 }
@@ -201,8 +234,8 @@ impl Agent {
     /// The Q network, if the algorithm has one (for the invariance analysis).
     pub fn critic(&self) -> Option<&Critic> {
         match self {
-            Agent::Cql(a) => Some(&a.critic.net),
-            Agent::Iql(a) => Some(&a.critic.net),
+            Agent::Cql(a) => Some(&a.critic.online.net),
+            Agent::Iql(a) => Some(&a.critic.online.net),
             Agent::Bc(_) => None,
         }
     }
@@ -267,8 +300,8 @@ pub(crate) fn mean_of<const D: usize>(t: &Tensor<D>) -> Tensor<1> {
 
 #[cfg(test)]
 mod tests {
-    use super::testutil::*;
     use super::*;
+    use crate::testutil::*;
 
     #[test]
     fn equivariant_networks_are_refused_until_they_exist() {

@@ -357,6 +357,7 @@ impl Cql {
     /// One CQL update (see the module docs); nothing changes on a non-finite loss.
     pub fn update(&mut self, batch: &TensorBatch) -> Result<UpdateMetrics, AgentError> {
         let step = self.step + 1;
+        let rng_before = self.rng.clone();
         let cfg = self.cfg.clone();
         let b = batch.len();
         let (kr, kp) = (cfg.n_random, cfg.n_policy);
@@ -479,7 +480,11 @@ impl Cql {
             losses.push(("losses/lagrange", l.clone()));
         }
         let losses = read_metrics(losses);
-        check_finite(&losses, step)?;
+        if let Err(e) = check_finite(&losses, step) {
+            // Leave the agent exactly as it was, its random stream included.
+            self.rng = rng_before;
+            return Err(e);
+        }
 
         self.log_alpha.step(alpha_loss.backward());
         self.actor.step(actor_loss.backward());
@@ -826,6 +831,40 @@ mod tests {
             let names: Vec<&str> = m.iter().map(|(n, _)| *n).collect();
             assert_eq!(names, agent.metric_names());
         }
+    }
+
+    #[test]
+    fn a_non_finite_loss_leaves_the_agent_untouched() {
+        let (mut agent, cfg, device) = agent(&[]);
+        let (b, h) = (cfg.train.batch_size, cfg.env.obs_size);
+        let (_, mut raw) = fixed_batch(6, b, h, &device);
+        raw.obs[3] = f32::INFINITY;
+        let batch = TensorBatch::from_slices(
+            crate::batch::BatchSlices {
+                obs: &raw.obs,
+                actions: &raw.actions,
+                rewards: &raw.rewards,
+                next_obs: &raw.next_obs,
+                terminated: &raw.terminated,
+            },
+            b,
+            h,
+            &device,
+        )
+        .unwrap();
+        let rng = agent.rng.state();
+        let actor = crate::paths::param_values(&agent.actor.net);
+        let err = agent.update(&batch).unwrap_err();
+        assert!(
+            matches!(err, AgentError::NonFiniteLoss { step: 1, .. }),
+            "{err}"
+        );
+        assert_eq!(agent.step, 0);
+        assert_eq!(agent.rng.state(), rng);
+        assert_eq!(crate::paths::param_values(&agent.actor.net), actor);
+        // The next good batch proceeds as update 1.
+        agent.update(&fixed_batch(7, b, h, &device).0).unwrap();
+        assert_eq!(agent.step, 1);
     }
 
     #[test]

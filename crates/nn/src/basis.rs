@@ -157,21 +157,22 @@ pub fn irrep_harmonics(
     let (si, so) = (group.irrep_size(input), group.irrep_size(output));
     let mf = max_frequency;
     let mut out = Vec::new();
-    let push_all = |base: i64, gamma: f64, mirrored: bool, non_negative: bool, out: &mut Vec<Harmonic>| {
-        let lo = if non_negative { 0 } else { -mf };
-        for t in offsets(base, n, lo, mf) {
-            let mu = base + t * n;
-            // sin(0·φ) vanishes everywhere: only scalar blocks can produce it.
-            if si == 1 && so == 1 && mu == 0 && gamma != 0.0 {
-                continue;
+    let push_all =
+        |base: i64, gamma: f64, mirrored: bool, non_negative: bool, out: &mut Vec<Harmonic>| {
+            let lo = if non_negative { 0 } else { -mf };
+            for t in offsets(base, n, lo, mf) {
+                let mu = base + t * n;
+                // sin(0·φ) vanishes everywhere: only scalar blocks can produce it.
+                if si == 1 && so == 1 && mu == 0 && gamma != 0.0 {
+                    continue;
+                }
+                out.push(Harmonic {
+                    frequency: mu,
+                    gamma,
+                    mirrored,
+                });
             }
-            out.push(Harmonic {
-                frequency: mu,
-                gamma,
-                mirrored,
-            });
-        }
-    };
+        };
     match group {
         Group::Cyclic(_) => {
             for gamma in [0.0, FRAC_PI_2] {
@@ -261,7 +262,11 @@ pub fn block_basis(
     rings: &RingParams,
 ) -> Option<BlockBasis> {
     let group = input.group();
-    assert_eq!(group, output.group(), "block_basis: representations of different groups");
+    assert_eq!(
+        group,
+        output.group(),
+        "block_basis: representations of different groups"
+    );
     let k = rings.kernel_size;
     let (ci, co) = (input.size(), output.size());
     let centre = (k as f64 - 1.0) / 2.0;
@@ -275,7 +280,11 @@ pub fn block_basis(
             (r, phi)
         })
         .collect();
-    let axis = if group.has_flips() { DIHEDRAL_AXIS } else { 0.0 };
+    let axis = if group.has_flips() {
+        DIHEDRAL_AXIS
+    } else {
+        0.0
+    };
     let max_f = rings.max_frequency();
 
     // offsets of each irrep inside the two representations
@@ -342,7 +351,9 @@ pub fn block_basis(
                                         continue;
                                     }
                                     for j in 0..si {
-                                        v += qa * block[i * si + j] * q_in_inv[(in_off[ii] + j) * ci + b];
+                                        v += qa
+                                            * block[i * si + j]
+                                            * q_in_inv[(in_off[ii] + j) * ci + b];
                                     }
                                 }
                                 sample[(a * ci + b) * k * k + p] = w * v;
@@ -397,7 +408,10 @@ mod tests {
         assert_eq!(r7.sigmas, vec![0.005, 0.6, 0.6, 0.4]);
         assert_eq!(r7.max_frequencies, vec![0, 2, 3, 2]);
         let r1 = RingParams::e2cnn_default(1).unwrap();
-        assert_eq!((r1.radii.clone(), r1.sigmas.clone()), (vec![0.0], vec![0.005]));
+        assert_eq!(
+            (r1.radii.clone(), r1.sigmas.clone()),
+            (vec![0.0], vec![0.005])
+        );
         assert!(RingParams::e2cnn_default(4).is_err());
     }
 
@@ -428,15 +442,24 @@ mod tests {
             Group::Dihedral(8),
         ] {
             let gs = crate::gspace::GSpace::new(group);
-            let axis = if group.has_flips() { DIHEDRAL_AXIS } else { 0.0 };
+            let axis = if group.has_flips() {
+                DIHEDRAL_AXIS
+            } else {
+                0.0
+            };
             for input in group.irreps() {
                 for output in group.irreps() {
                     let (si, so) = (group.irrep_size(input), group.irrep_size(output));
                     for h in irrep_harmonics(group, input, output, 9) {
                         for &(x, y) in &[(0.7, 0.2), (-0.3, 1.1), (0.0, -0.5)] {
                             let k_at = |x: f64, y: f64| {
-                                let b = harmonic_block(h, Some(f64::atan2(y, x) - axis), so, si).unwrap();
-                                let b = if group.has_flips() { dihedral_frame(b, so, si) } else { b };
+                                let b = harmonic_block(h, Some(f64::atan2(y, x) - axis), so, si)
+                                    .unwrap();
+                                let b = if group.has_flips() {
+                                    dihedral_frame(b, so, si)
+                                } else {
+                                    b
+                                };
                                 b[..so * si].to_vec()
                             };
                             for g in group.elements() {
@@ -444,7 +467,13 @@ mod tests {
                                 let lhs = k_at(gx, gy);
                                 let rho_in_inv = group.irrep_matrix(input, group.inverse(g));
                                 let rhs = matmul(
-                                    &matmul(&group.irrep_matrix(output, g), &k_at(x, y), so, so, si),
+                                    &matmul(
+                                        &group.irrep_matrix(output, g),
+                                        &k_at(x, y),
+                                        so,
+                                        so,
+                                        si,
+                                    ),
                                     &rho_in_inv,
                                     so,
                                     si,
@@ -470,9 +499,14 @@ mod tests {
     fn sampled_basis_is_equivariant_on_the_grid() {
         for group in [Group::Cyclic(4), Group::Cyclic(8), Group::Dihedral(4)] {
             let reg = Representation::regular(group);
-            let std_id = if group.has_flips() { IrrepId::dihedral(1, 1) } else { IrrepId::cyclic(1) };
+            let std_id = if group.has_flips() {
+                IrrepId::dihedral(1, 1)
+            } else {
+                IrrepId::cyclic(1)
+            };
             let rho = Representation::irrep(group, std_id).unwrap();
-            let mixed = Representation::direct_sum("mixed", &[rho, Representation::trivial(group)]).unwrap();
+            let mixed = Representation::direct_sum("mixed", &[rho, Representation::trivial(group)])
+                .unwrap();
             for k in [1, 3, 5] {
                 let rings = RingParams::e2cnn_default(k).unwrap();
                 for (inp, out) in [(&reg, &mixed), (&mixed, &reg), (&reg, &reg)] {
@@ -480,7 +514,11 @@ mod tests {
                     let (ci, co) = (inp.size(), out.size());
                     let gs = crate::gspace::GSpace::new(group);
                     let c = (k as f64 - 1.0) / 2.0;
-                    for g in group.elements().into_iter().filter(|&g| group.is_grid_exact(g)) {
+                    for g in group
+                        .elements()
+                        .into_iter()
+                        .filter(|&g| group.is_grid_exact(g))
+                    {
                         let ro = out.matrix(g);
                         let ri_inv = inp.matrix(group.inverse(g));
                         for e in 0..basis.dim() {
@@ -492,7 +530,8 @@ mod tests {
                                 let (row, col) = ((p / k) as f64, (p % k) as f64);
                                 let (gx, gy) = gs.act_on_point(g, col - c, c - row);
                                 let q = ((c - gy).round() as usize) * k + (gx + c).round() as usize;
-                                let rhs = matmul(&matmul(&ro, &at(p), co, co, ci), &ri_inv, co, ci, ci);
+                                let rhs =
+                                    matmul(&matmul(&ro, &at(p), co, co, ci), &ri_inv, co, ci, ci);
                                 for (a, b) in at(q).iter().zip(&rhs) {
                                     assert!((a - b).abs() < 1e-9, "{group} k{k} e{e}");
                                 }

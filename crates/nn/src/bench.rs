@@ -66,8 +66,9 @@ impl ReferenceArch {
                 context: "ReferenceArch::encoder".into(),
                 name: "n_hidden".into(),
                 value: n.to_string(),
-                expected: "a positive multiple of 8 (the first layer has n_hidden/8 regular fields)"
-                    .into(),
+                expected:
+                    "a positive multiple of 8 (the first layer has n_hidden/8 regular fields)"
+                        .into(),
             });
         }
         let Some(skipped_pools) = ENCODER_SIZES.iter().position(|&s| s == self.input_size) else {
@@ -182,55 +183,39 @@ pub fn time_encoder(
     let encoder = arch.encoder(&train_device)?;
     let build_secs = t0.elapsed().as_secs_f64();
     let params = burn::module::Module::num_params(&encoder);
-    let in_type = encoder.in_type().clone();
-    let input = |dev: &Device| -> Result<GeometricTensor> {
-        GeometricTensor::new(
-            Tensor::<4>::random([batch, 2, size, size], Distribution::Uniform(0.0, 1.0), dev),
-            in_type.clone(),
-        )
-    };
+    let images = Tensor::<4>::random(
+        [batch, 2, size, size],
+        Distribution::Uniform(0.0, 1.0),
+        device,
+    );
+    let train_input = GeometricTensor::new(images.clone().autodiff(), encoder.in_type().clone())?;
+    let input = GeometricTensor::new(images.clone(), encoder.in_type().clone())?;
 
-    let train_step = || -> Result<()> {
-        let y = encoder.forward(input(&train_device)?)?;
-        let grads = y.into_tensor().sum().backward();
-        drop(grads);
+    let train_step_secs = mean_secs(iters, || {
+        let y = encoder.forward(train_input.clone())?;
+        drop(y.into_tensor().sum().backward());
         sync(&train_device)
-    };
-    train_step()?;
-    let t = Instant::now();
-    for _ in 0..iters {
-        train_step()?;
-    }
-    let train_step_secs = t.elapsed().as_secs_f64() / iters as f64;
-
+    })?;
     let valid = burn::module::Module::valid(&encoder);
-    let infer = || -> Result<()> {
-        let y = valid.forward(input(device)?)?;
-        let _ = y.into_tensor().sum().into_scalar::<f32>();
+    let inference_secs = mean_secs(iters, || {
+        let y = valid.forward(input.clone())?;
+        sync(device)?;
+        drop(y);
         Ok(())
-    };
-    infer()?;
-    let t = Instant::now();
-    for _ in 0..iters {
-        infer()?;
-    }
-    let inference_secs = t.elapsed().as_secs_f64() / iters as f64;
-
+    })?;
     let exported = valid.export();
-    let run_exported = || -> Result<()> {
-        let y = exported.forward(input(device)?.into_tensor());
-        let _ = y.sum().into_scalar::<f32>();
+    let exported_secs = mean_secs(iters, || {
+        let y = exported.forward(images.clone());
+        sync(device)?;
+        drop(y);
         Ok(())
-    };
-    run_exported()?;
-    let t = Instant::now();
-    for _ in 0..iters {
-        run_exported()?;
-    }
-    let exported_secs = t.elapsed().as_secs_f64() / iters as f64;
+    })?;
 
     Ok(EncoderTiming {
-        label: format!("{} encoder n_hidden={n_hidden}, {batch}x2x{size}x{size}", gspace.group()),
+        label: format!(
+            "{} encoder n_hidden={n_hidden}, {batch}x2x{size}x{size}",
+            gspace.group()
+        ),
         params,
         size,
         batch,
@@ -249,7 +234,20 @@ pub fn time_paper_actor_build(device: &Device) -> Result<(f64, usize)> {
     let t = Instant::now();
     let actor = ReferenceArch::paper().actor(8, device)?;
     sync(device)?;
-    Ok((t.elapsed().as_secs_f64(), burn::module::Module::num_params(&actor)))
+    Ok((
+        t.elapsed().as_secs_f64(),
+        burn::module::Module::num_params(&actor),
+    ))
+}
+
+/// Mean seconds of `f` over `iters` runs after one warm-up run.
+fn mean_secs(iters: usize, mut f: impl FnMut() -> Result<()>) -> Result<f64> {
+    f()?;
+    let t = Instant::now();
+    for _ in 0..iters {
+        f()?;
+    }
+    Ok(t.elapsed().as_secs_f64() / iters as f64)
 }
 
 fn sync(device: &Device) -> Result<()> {

@@ -115,7 +115,11 @@ impl fmt::Display for EquivarianceReport {
                 e.max_rel,
                 e.rms_rel,
                 e.max_abs,
-                if e.exact { "random, exact grid map" } else { "smooth, disk-masked, interpolated" }
+                if e.exact {
+                    "random, exact grid map"
+                } else {
+                    "smooth, disk-masked, interpolated"
+                }
             )?;
         }
         Ok(())
@@ -205,9 +209,14 @@ where
     let mut errors = Vec::new();
     for g in group.testing_elements() {
         let exact = group.is_grid_exact(g);
-        let (xs, y) = if exact { (&random, &y_random) } else { (&smooth, &y_smooth) };
+        let (xs, y) = if exact {
+            (&random, &y_random)
+        } else {
+            (&smooth, &y_smooth)
+        };
         let expected = y.transform(g)?;
-        let moved: Vec<GeometricTensor> = xs.iter().map(|x| x.transform(g)).collect::<Result<_>>()?;
+        let moved: Vec<GeometricTensor> =
+            xs.iter().map(|x| x.transform(g)).collect::<Result<_>>()?;
         let got = f(moved)?;
         got.expect_type(expected.ty(), "check_equivariance: output type of f(g·x)")?;
         let dims = expected.tensor().dims();
@@ -218,7 +227,14 @@ where
         } else {
             Some(disk_mask(dims[2], dims[3], options.disk_fraction))
         };
-        errors.push(compare(g, exact, &a, &b, mask.as_deref(), dims[2] * dims[3]));
+        errors.push(compare(
+            g,
+            exact,
+            &a,
+            &b,
+            mask.as_deref(),
+            dims[2] * dims[3],
+        ));
     }
     Ok(EquivarianceReport { group, errors })
 }
@@ -229,7 +245,14 @@ fn values(t: Tensor<4>) -> Vec<f32> {
         .expect("float data converts to f32")
 }
 
-fn compare(g: GroupElement, exact: bool, a: &[f32], b: &[f32], mask: Option<&[bool]>, plane: usize) -> ElementError {
+fn compare(
+    g: GroupElement,
+    exact: bool,
+    a: &[f32],
+    b: &[f32],
+    mask: Option<&[bool]>,
+    plane: usize,
+) -> ElementError {
     let (mut max_d, mut max_a, mut sum_d, mut sum_a) = (0f64, 0f64, 0f64, 0f64);
     for (i, (&x, &y)) in a.iter().zip(b).enumerate() {
         if let Some(m) = mask
@@ -289,7 +312,10 @@ fn smooth_input(rng: &mut SplitMix64, batch: usize, channels: usize, size: usize
     for _ in 0..batch * channels {
         let bumps: Vec<(f64, f64, f64)> = (0..8)
             .map(|_| {
-                let (r, a) = (0.5 * radius * rng.uniform().sqrt(), 2.0 * std::f64::consts::PI * rng.uniform());
+                let (r, a) = (
+                    0.5 * radius * rng.uniform().sqrt(),
+                    2.0 * std::f64::consts::PI * rng.uniform(),
+                );
                 (c + r * a.cos(), c + r * a.sin(), rng.normal())
             })
             .collect();
@@ -301,11 +327,15 @@ fn smooth_input(rng: &mut SplitMix64, batch: usize, channels: usize, size: usize
             } else if d >= 0.9 {
                 0.0
             } else {
-                (std::f64::consts::FRAC_PI_2 * (d - 0.6) / 0.3).cos().powi(2)
+                (std::f64::consts::FRAC_PI_2 * (d - 0.6) / 0.3)
+                    .cos()
+                    .powi(2)
             };
             let v: f64 = bumps
                 .iter()
-                .map(|&(by, bx, amp)| amp * (-((y - by).powi(2) + (x - bx).powi(2)) / (2.0 * sigma * sigma)).exp())
+                .map(|&(by, bx, amp)| {
+                    amp * (-((y - by).powi(2) + (x - bx).powi(2)) / (2.0 * sigma * sigma)).exp()
+                })
                 .sum();
             out.push((v * window) as f32);
         }

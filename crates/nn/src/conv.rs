@@ -16,7 +16,10 @@ use std::collections::BTreeMap;
 use std::sync::{Arc, OnceLock};
 
 use burn::config::Config;
-use burn::module::{Content, Devices, Module, ModuleDisplay, ModuleDisplayDefault, ModuleMapper, ModuleVisitor, Param};
+use burn::module::{
+    Content, Devices, Module, ModuleDisplay, ModuleDisplayDefault, ModuleMapper, ModuleVisitor,
+    Param,
+};
 use burn::nn::PaddingConfig2d;
 use burn::nn::conv::Conv2d;
 use burn::tensor::module::conv2d;
@@ -269,7 +272,9 @@ impl R2Conv {
             return Err(NnError::Shape {
                 context: "R2Conv::forward".into(),
                 shape: input.tensor().dims().to_vec(),
-                expected: format!("a spatial size of at least {k} − 2·{p} for a {k}x{k} filter with padding {p}"),
+                expected: format!(
+                    "a spatial size of at least {k} − 2·{p} for a {k}x{k} filter with padding {p}"
+                ),
             });
         }
         let (filter, bias) = self.filter_and_bias();
@@ -287,7 +292,10 @@ impl R2Conv {
     /// `[out_channels]`, cached when no gradient flows to the coefficients.
     pub fn filter_and_bias(&self) -> (Tensor<4>, Option<Tensor<1>>) {
         let tracked = self.weights.iter().any(|w| w.val().is_require_grad())
-            || self.bias.as_ref().is_some_and(|b| b.val().is_require_grad());
+            || self
+                .bias
+                .as_ref()
+                .is_some_and(|b| b.val().is_require_grad());
         if tracked {
             self.expand()
         } else {
@@ -332,7 +340,12 @@ impl R2Conv {
                         .map(|(gi, ig)| {
                             blocks.remove(&(go, gi)).unwrap_or_else(|| {
                                 Tensor::zeros(
-                                    [og.fields.len() * og.repr.size(), ig.fields.len() * ig.repr.size(), k, k],
+                                    [
+                                        og.fields.len() * og.repr.size(),
+                                        ig.fields.len() * ig.repr.size(),
+                                        k,
+                                        k,
+                                    ],
                                     &device,
                                 )
                             })
@@ -354,7 +367,11 @@ impl R2Conv {
         let bias = match (&self.bias, &self.bias_expansion) {
             (Some(b), Some(e)) => {
                 let n = b.val().dims()[0];
-                Some(e.clone().matmul(b.val().reshape([n, 1])).reshape([l.out_type.size()]))
+                Some(
+                    e.clone()
+                        .matmul(b.val().reshape([n, 1]))
+                        .reshape([l.out_type.size()]),
+                )
             }
             _ => None,
         };
@@ -366,7 +383,11 @@ impl R2Conv {
     /// `model.valid()` for inference.
     pub fn export(&self) -> Conv2d {
         let (filter, bias) = self.expand();
-        let (k, p, s) = (self.layout.kernel_size, self.layout.padding, self.layout.stride);
+        let (k, p, s) = (
+            self.layout.kernel_size,
+            self.layout.padding,
+            self.layout.stride,
+        );
         Conv2d {
             weight: Param::from_tensor(filter.detach()),
             bias: bias.map(|b| Param::from_tensor(b.detach())),
@@ -442,7 +463,8 @@ impl R2Conv {
     pub fn forward_flops(&self, batch: usize, size: usize) -> f64 {
         let out = self.output_size(size);
         let k = self.layout.kernel_size;
-        2.0 * (batch * self.layout.out_type.size() * self.layout.in_type.size() * k * k * out * out) as f64
+        2.0 * (batch * self.layout.out_type.size() * self.layout.in_type.size() * k * k * out * out)
+            as f64
     }
 }
 
@@ -582,8 +604,14 @@ impl Module for FilterCache {
 
 impl ModuleDisplayDefault for FilterCache {
     fn content(&self, content: Content) -> Option<Content> {
-        let state = if self.0.get().is_some() { "filled" } else { "empty" };
-        content.add_formatted(&format!("FilterCache({state})")).optional()
+        let state = if self.0.get().is_some() {
+            "filled"
+        } else {
+            "empty"
+        };
+        content
+            .add_formatted(&format!("FilterCache({state})"))
+            .optional()
     }
 }
 

@@ -83,8 +83,13 @@ impl FieldType {
         for term in spec.split('+') {
             let term = term.trim();
             let (count, name) = match term.split_once(['x', 'X']) {
-                Some((n, name)) if !n.is_empty() && n.trim().chars().all(|c| c.is_ascii_digit()) => {
-                    let count: usize = n.trim().parse().map_err(|_| fail(format!("bad count in `{term}`")))?;
+                Some((n, name))
+                    if !n.is_empty() && n.trim().chars().all(|c| c.is_ascii_digit()) =>
+                {
+                    let count: usize = n
+                        .trim()
+                        .parse()
+                        .map_err(|_| fail(format!("bad count in `{term}`")))?;
                     (count, name.trim())
                 }
                 _ => (1, term),
@@ -256,7 +261,12 @@ fn repr_by_name(gspace: GSpace, name: &str) -> Option<Representation> {
 
 fn valid_names(group: Group) -> String {
     let mut names = vec!["trivial".to_string(), "regular".to_string()];
-    names.extend(group.irreps().into_iter().map(|id: IrrepId| group.irrep_name(id)));
+    names.extend(
+        group
+            .irreps()
+            .into_iter()
+            .map(|id: IrrepId| group.irrep_name(id)),
+    );
     names.join(", ")
 }
 
@@ -386,7 +396,9 @@ mod tests {
 
     #[test]
     fn parse_errors_list_valid_names() {
-        let err = FieldType::parse(c8(), "2xtrivial+4xvector").unwrap_err().to_string();
+        let err = FieldType::parse(c8(), "2xtrivial+4xvector")
+            .unwrap_err()
+            .to_string();
         assert!(err.contains("vector"), "{err}");
         assert!(err.contains("irrep4") && err.contains("regular"), "{err}");
         assert!(FieldType::parse(c8(), "0xtrivial").is_err());
@@ -419,7 +431,10 @@ mod tests {
             .expect_type(&FieldType::trivial(gs, 16), "test")
             .unwrap_err()
             .to_string();
-        assert!(err.contains("expected 16xtrivial, found 2xregular"), "{err}");
+        assert!(
+            err.contains("expected 16xtrivial, found 2xregular"),
+            "{err}"
+        );
     }
 
     #[test]
@@ -428,7 +443,9 @@ mod tests {
         let gs = GSpace::flip_rot2d_on_r2(4).unwrap();
         let ty = FieldType::parse(gs, "regular+irrep1,1+irrep1,0").unwrap();
         let n = ty.size();
-        let data: Vec<f32> = (0..2 * n * 16).map(|i| ((i * 37 % 11) as f32) - 5.0).collect();
+        let data: Vec<f32> = (0..2 * n * 16)
+            .map(|i| ((i * 37 % 11) as f32) - 5.0)
+            .collect();
         let x = GeometricTensor::new(
             Tensor::from_data(TensorData::new(data, [2, n, 4, 4]), &device),
             ty,

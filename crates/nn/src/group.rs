@@ -323,7 +323,9 @@ impl FromStr for Group {
             reason: reason.to_string(),
         };
         let mut chars = t.chars();
-        let kind = chars.next().ok_or_else(|| bad("empty; expected C<N> or D<N>"))?;
+        let kind = chars
+            .next()
+            .ok_or_else(|| bad("empty; expected C<N> or D<N>"))?;
         let n: usize = chars
             .as_str()
             .parse()

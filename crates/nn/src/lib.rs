@@ -13,6 +13,27 @@
 //!
 //! Nothing here depends on a particular backend: tensors are `Tensor<D>` on
 //! any `burn::tensor::Device`.
+//!
+//! # Example
+//!
+//! ```
+//! use burn::tensor::{Device, Distribution, Tensor};
+//! use equirl_nn::{CheckOptions, GSpace, GeometricTensor, R2ConvConfig, check_equivariance};
+//!
+//! let device = Device::default();
+//! let c8 = GSpace::rot2d_on_r2(8)?;
+//! let conv = R2ConvConfig::new(c8.parse_type("2xtrivial")?, c8.parse_type("8xregular")?, 3)
+//!     .with_padding(1)
+//!     .init(&device)?;
+//! assert_eq!(conv.param_count(), 104); // e2cnn 0.2.3 gives the same
+//! let x = Tensor::<4>::random([1, 2, 16, 16], Distribution::Normal(0.0, 1.0), &device);
+//! let y = conv.forward(GeometricTensor::new(x, conv.in_type().clone())?)?;
+//! assert_eq!(y.tensor().dims(), [1, 64, 16, 16]);
+//! let report = check_equivariance(|x| conv.forward(x), conv.in_type(), &CheckOptions::default(), &device)?;
+//! assert!(report.max_exact_rel() < 1e-4);
+//! # Ok::<(), equirl_nn::NnError>(())
+//! ```
+#![warn(missing_docs)]
 pub mod basis;
 pub mod bench;
 pub mod check;
@@ -26,7 +47,9 @@ pub mod repr;
 mod rng;
 pub mod sequential;
 
-pub use check::{CheckOptions, EquivarianceReport, InputSpec, check_equivariance, check_equivariance_multi};
+pub use check::{
+    CheckOptions, EquivarianceReport, InputSpec, check_equivariance, check_equivariance_multi,
+};
 pub use conv::{R2Conv, R2ConvConfig};
 pub use error::{NnError, Result};
 pub use field::{FieldType, GeometricTensor};

@@ -56,7 +56,12 @@ impl PointwiseMaxPool {
     }
 
     /// Max pooling with explicit stride and padding.
-    pub fn with_options(ty: FieldType, kernel_size: usize, stride: usize, padding: usize) -> Result<Self> {
+    pub fn with_options(
+        ty: FieldType,
+        kernel_size: usize,
+        stride: usize,
+        padding: usize,
+    ) -> Result<Self> {
         ty.check_pointwise("PointwiseMaxPool")?;
         for (name, v) in [("kernel_size", kernel_size), ("stride", stride)] {
             if v == 0 {
@@ -111,7 +116,10 @@ impl PointwiseMaxPool {
             return Err(NnError::Shape {
                 context: "PointwiseMaxPool::forward".into(),
                 shape: input.tensor().dims().to_vec(),
-                expected: format!("a spatial size of at least {} for the pooling window", self.kernel_size),
+                expected: format!(
+                    "a spatial size of at least {} for the pooling window",
+                    self.kernel_size
+                ),
             });
         }
         GeometricTensor::new(self.pool(input.into_tensor()), self.ty.clone())
@@ -168,7 +176,10 @@ impl GroupPooling {
     /// - output: `[batch, in_type.len(), H, W]`
     pub fn forward(&self, input: GeometricTensor) -> Result<GeometricTensor> {
         input.expect_type(&self.in_type, "GroupPooling::forward")?;
-        GeometricTensor::new(group_max(input.into_tensor(), &self.runs), self.out_type.clone())
+        GeometricTensor::new(
+            group_max(input.into_tensor(), &self.runs),
+            self.out_type.clone(),
+        )
     }
 
     /// The runs of equal-size fields (shared with the exported form).
@@ -201,7 +212,9 @@ pub(crate) fn group_max(x: Tensor<4>, runs: &[(usize, usize, usize)]) -> Tensor<
             if size == 1 {
                 run
             } else {
-                run.reshape([b, fields, size, h * w]).max_dim(2).reshape([b, fields, h, w])
+                run.reshape([b, fields, size, h * w])
+                    .max_dim(2)
+                    .reshape([b, fields, h, w])
             }
         })
         .collect();
@@ -238,6 +251,12 @@ mod tests {
         let pool = GroupPooling::new(ty.clone()).unwrap();
         let y = pool.forward(GeometricTensor::new(x, ty).unwrap()).unwrap();
         assert_eq!(y.ty().to_string(), "3xtrivial");
-        assert_eq!(y.into_tensor().into_data().try_into_vec_as::<f32>().unwrap(), vec![5., 7., -0.5]);
+        assert_eq!(
+            y.into_tensor()
+                .into_data()
+                .try_into_vec_as::<f32>()
+                .unwrap(),
+            vec![5., 7., -0.5]
+        );
     }
 }

@@ -14,7 +14,7 @@ use serde::{Deserialize, Serialize};
 use crate::error::{NnError, Result};
 use crate::group::{Group, GroupElement, IrrepId};
 
-/// A real orthogonal-or-not representation ρ(g) = Q (⊕ ψᵢ(g)) Q⁻¹.
+/// A real representation ρ(g) = Q (⊕ ψᵢ(g)) Q⁻¹ of C_N or D_N.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Representation {
     name: String,
@@ -47,13 +47,7 @@ impl Representation {
         } else {
             group.irrep_name(id)
         };
-        Self::build(
-            name,
-            group,
-            vec![id],
-            identity(size),
-            identity(size),
-        )
+        Self::build(name, group, vec![id], identity(size), identity(size))
     }
 
     /// The regular representation: one channel per group element (in the
@@ -141,7 +135,11 @@ impl Representation {
         if p.len() != n * n {
             return Err(NnError::InvalidChangeOfBasis {
                 name,
-                reason: format!("expected a {n}x{n} matrix ({} entries), got {}", n * n, p.len()),
+                reason: format!(
+                    "expected a {n}x{n} matrix ({} entries), got {}",
+                    n * n,
+                    p.len()
+                ),
             });
         }
         let p_inv = invert(p, n).ok_or_else(|| NnError::InvalidChangeOfBasis {
@@ -222,7 +220,10 @@ impl Representation {
     /// How many trivial irreps the decomposition contains (= number of
     /// learnable biases a convolution gives a field of this type).
     pub fn trivial_count(&self) -> usize {
-        self.irreps.iter().filter(|&&i| i == IrrepId::TRIVIAL).count()
+        self.irreps
+            .iter()
+            .filter(|&&i| i == IrrepId::TRIVIAL)
+            .count()
     }
 
     /// ρ(g), row-major `size × size`.
@@ -292,9 +293,13 @@ pub(crate) fn transpose(a: &[f64], n: usize) -> Vec<f64> {
 fn invert(a: &[f64], n: usize) -> Option<Vec<f64>> {
     let mut m = a.to_vec();
     let mut inv = identity(n);
-    let scale = a.iter().fold(0.0f64, |s, x| s.max(x.abs())).max(f64::MIN_POSITIVE);
+    let scale = a
+        .iter()
+        .fold(0.0f64, |s, x| s.max(x.abs()))
+        .max(f64::MIN_POSITIVE);
     for col in 0..n {
-        let pivot = (col..n).max_by(|&i, &j| m[i * n + col].abs().total_cmp(&m[j * n + col].abs()))?;
+        let pivot =
+            (col..n).max_by(|&i, &j| m[i * n + col].abs().total_cmp(&m[j * n + col].abs()))?;
         if m[pivot * n + col].abs() <= 1e-12 * scale {
             return None;
         }
@@ -387,8 +392,9 @@ mod tests {
         let d4 = Group::Dihedral(4);
         let reg = Representation::regular(d4);
         let rho = Representation::irrep(d4, IrrepId::dihedral(1, 1)).unwrap();
-        let sum = Representation::direct_sum("mix", &[reg, rho.clone(), Representation::trivial(d4)])
-            .unwrap();
+        let sum =
+            Representation::direct_sum("mix", &[reg, rho.clone(), Representation::trivial(d4)])
+                .unwrap();
         assert_eq!(sum.size(), 8 + 2 + 1);
         assert!(!sum.is_pointwise());
         let n = sum.size();

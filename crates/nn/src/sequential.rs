@@ -78,7 +78,12 @@ impl EquivariantLayer {
             Self::MaxPool(l) => PlainLayer::MaxPool(MaxPool2d {
                 stride: [l.stride(); 2],
                 kernel_size: [l.kernel_size(); 2],
-                padding: PaddingConfig2d::Explicit(l.padding(), l.padding(), l.padding(), l.padding()),
+                padding: PaddingConfig2d::Explicit(
+                    l.padding(),
+                    l.padding(),
+                    l.padding(),
+                    l.padding(),
+                ),
                 dilation: [1, 1],
                 ceil_mode: false,
             }),

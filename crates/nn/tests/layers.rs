@@ -37,17 +37,47 @@ const E2CNN_COUNTS: &[(&str, &str, &str, usize, usize)] = &[
     ("C8", "2xtrivial", "8xregular", 3, 104),
     ("C8", "8xregular", "16xregular", 3, 6160),
     ("C8", "64xregular", "1xirrep1+8xtrivial", 1, 648),
-    ("C8", "64xregular+3xtrivial+1xirrep1", "64xregular", 1, 33152),
-    ("C8", "2xirrep2+1xirrep4+1xtrivial", "2xirrep3+1xregular", 5, 91),
+    (
+        "C8",
+        "64xregular+3xtrivial+1xirrep1",
+        "64xregular",
+        1,
+        33152,
+    ),
+    (
+        "C8",
+        "2xirrep2+1xirrep4+1xtrivial",
+        "2xirrep3+1xregular",
+        5,
+        91,
+    ),
     ("C8", "4xregular", "4xregular", 7, 2308),
     ("C4", "3xtrivial", "4xregular", 5, 136),
-    ("C4", "2xregular+1xirrep1", "3xregular+2xirrep1+1xirrep2", 3, 261),
+    (
+        "C4",
+        "2xregular+1xirrep1",
+        "3xregular+2xirrep1+1xirrep2",
+        3,
+        261,
+    ),
     ("C4", "4xregular", "2xirrep1+1xtrivial", 5, 221),
     ("C4", "1xtrivial", "1xtrivial", 1, 2),
-    ("C4", "2xregular+1xtrivial+1xregular", "1xirrep2+2xregular", 3, 178),
+    (
+        "C4",
+        "2xregular+1xtrivial+1xregular",
+        "1xirrep2+2xregular",
+        3,
+        178,
+    ),
     ("D4", "2xtrivial", "4xregular", 3, 52),
     ("D4", "2xregular", "2xregular+1xirrep1,1", 5, 398),
-    ("D4", "1xirrep1,1+1xirrep1,0+1xirrep0,2", "2xregular+1xirrep1,2", 3, 52),
+    (
+        "D4",
+        "1xirrep1,1+1xirrep1,0+1xirrep0,2",
+        "2xregular+1xirrep1,2",
+        3,
+        52,
+    ),
     ("D4", "3xregular", "4xtrivial", 1, 16),
     ("D4", "2xregular", "2xregular", 7, 578),
     ("C1", "2xtrivial", "3xtrivial", 3, 39),
@@ -75,21 +105,54 @@ fn paper_networks_match_e2cnn_counts() {
     assert_eq!(encoder.output_size(128), 1);
     let actor = paper.actor(8, &device).unwrap();
     assert_eq!(actor.num_params(), 1_113_184);
-    let iql_head = conv(paper.gspace, "64xregular", "1xirrep1+3xtrivial", 1, 0, &device);
+    let iql_head = conv(
+        paper.gspace,
+        "64xregular",
+        "1xirrep1+3xtrivial",
+        1,
+        0,
+        &device,
+    );
     assert_eq!(encoder.num_params() + iql_head.num_params() + 5, 1_112_864);
     // smaller inputs drop the first pools and still end at 1x1
     for input_size in [64, 32] {
-        let arch = ReferenceArch { n_hidden: 32, input_size, ..paper };
-        assert_eq!(arch.encoder(&device).unwrap().output_size(input_size), 1, "{input_size}");
+        let arch = ReferenceArch {
+            n_hidden: 32,
+            input_size,
+            ..paper
+        };
+        assert_eq!(
+            arch.encoder(&device).unwrap().output_size(input_size),
+            1,
+            "{input_size}"
+        );
     }
-    assert!(ReferenceArch { input_size: 100, ..paper }.encoder(&device).is_err());
-    assert!(ReferenceArch { n_hidden: 12, ..paper }.encoder(&device).is_err());
+    assert!(
+        ReferenceArch {
+            input_size: 100,
+            ..paper
+        }
+        .encoder(&device)
+        .is_err()
+    );
+    assert!(
+        ReferenceArch {
+            n_hidden: 12,
+            ..paper
+        }
+        .encoder(&device)
+        .is_err()
+    );
 }
 
 /// Grid-exact elements (90° multiples, mirrors) must agree to 1e-4 relative;
 /// interpolated ones (45° in C8) within `approx_bound` when given, else the
 /// error is only printed (`--nocapture` shows every report).
-fn assert_equivariant(name: &str, report: &equirl_nn::EquivarianceReport, approx_bound: Option<f64>) {
+fn assert_equivariant(
+    name: &str,
+    report: &equirl_nn::EquivarianceReport,
+    approx_bound: Option<f64>,
+) {
     println!("{name}\n{report}");
     assert!(
         report.max_exact_rel() < 1e-4,
@@ -110,12 +173,30 @@ fn single_layers_are_equivariant() {
     let device = device();
     let cases: &[(&str, &str, &str, usize, usize)] = &[
         ("C4", "3xtrivial", "4xregular", 3, 1),
-        ("C4", "2xregular+1xirrep1", "3xregular+2xirrep1+1xirrep2", 5, 2),
+        (
+            "C4",
+            "2xregular+1xirrep1",
+            "3xregular+2xirrep1+1xirrep2",
+            5,
+            2,
+        ),
         ("C8", "2xtrivial", "8xregular", 3, 1),
-        ("C8", "4xregular+1xirrep1+2xtrivial", "1xirrep1+3xtrivial+2xregular", 3, 0),
+        (
+            "C8",
+            "4xregular+1xirrep1+2xtrivial",
+            "1xirrep1+3xtrivial+2xregular",
+            3,
+            0,
+        ),
         ("C8", "2xregular", "2xirrep3+1xirrep4", 7, 3),
         ("D4", "2xtrivial", "3xregular", 3, 1),
-        ("D4", "2xregular+1xirrep1,1", "1xirrep1,1+1xirrep1,0+2xregular", 5, 2),
+        (
+            "D4",
+            "2xregular+1xirrep1,1",
+            "1xirrep1,1+1xirrep1,0+2xregular",
+            5,
+            2,
+        ),
     ];
     let options = CheckOptions {
         size: 29,
@@ -123,7 +204,8 @@ fn single_layers_are_equivariant() {
     };
     for &(g, i, o, k, p) in cases {
         let layer = conv(gspace(g), i, o, k, p, &device);
-        let report = check_equivariance(|x| layer.forward(x), layer.in_type(), &options, &device).unwrap();
+        let report =
+            check_equivariance(|x| layer.forward(x), layer.in_type(), &options, &device).unwrap();
         assert_equivariant(&format!("{g} {i} -> {o} k{k}"), &report, Some(0.1));
     }
 }
@@ -139,12 +221,24 @@ fn small_stack(gs: GSpace, device: &Device) -> SequentialModule {
         .concat(&FieldType::new(gs, vec![gs.standard_repr().unwrap()]).unwrap())
         .unwrap();
     let layers: Vec<EquivariantLayer> = vec![
-        R2ConvConfig::new(t0, r1.clone(), 5).with_padding(2).init(device).unwrap().into(),
+        R2ConvConfig::new(t0, r1.clone(), 5)
+            .with_padding(2)
+            .init(device)
+            .unwrap()
+            .into(),
         ReLU::new(r1.clone()).unwrap().into(),
-        R2ConvConfig::new(r1, r2.clone(), 3).with_stride(2).init(device).unwrap().into(),
+        R2ConvConfig::new(r1, r2.clone(), 3)
+            .with_stride(2)
+            .init(device)
+            .unwrap()
+            .into(),
         ReLU::new(r2.clone()).unwrap().into(),
         PointwiseMaxPool::new(r2.clone(), 2).unwrap().into(),
-        R2ConvConfig::new(r2.clone(), r2.clone(), 3).with_padding(1).init(device).unwrap().into(),
+        R2ConvConfig::new(r2.clone(), r2.clone(), 3)
+            .with_padding(1)
+            .init(device)
+            .unwrap()
+            .into(),
         ReLU::new(r2.clone()).unwrap().into(),
         PointwiseMaxPool::new(r2.clone(), 2).unwrap().into(),
         R2ConvConfig::new(r2, head, 1).init(device).unwrap().into(),
@@ -162,7 +256,8 @@ fn deep_stacks_are_equivariant() {
             size: 33,
             ..CheckOptions::default()
         };
-        let report = check_equivariance(|x| stack.forward(x), stack.in_type(), &options, &device).unwrap();
+        let report =
+            check_equivariance(|x| stack.forward(x), stack.in_type(), &options, &device).unwrap();
         // 45° is not bounded here: after 8x downsampling a 45° rotation of
         // the 4x4 output map needs interpolating between output pixels
         // (measured rms ≈ 0.6); the 45° bound is checked on single layers and
@@ -178,14 +273,20 @@ fn reference_encoder_is_equivariant() {
     // width 8 the 45° error is large (rms ≈ 0.23; 0.05 at the paper's width,
     // see `paper_actor_is_equivariant`), so only exact elements are bounded.
     let device = device();
-    let arch = ReferenceArch { n_hidden: 8, input_size: 32, seed: Some(5), ..ReferenceArch::paper() };
+    let arch = ReferenceArch {
+        n_hidden: 8,
+        input_size: 32,
+        seed: Some(5),
+        ..ReferenceArch::paper()
+    };
     let actor = arch.actor(8, &device).unwrap();
     let options = CheckOptions {
         size: 32,
         batch: 2,
         ..CheckOptions::default()
     };
-    let report = check_equivariance(|x| actor.forward(x), actor.in_type(), &options, &device).unwrap();
+    let report =
+        check_equivariance(|x| actor.forward(x), actor.in_type(), &options, &device).unwrap();
     assert_equivariant("C8 reference actor n=8 @32px", &report, None);
 }
 
@@ -193,13 +294,19 @@ fn reference_encoder_is_equivariant() {
 fn paper_actor_is_equivariant() {
     // C8, n_hidden 64, 2 x 128 x 128 → 1 ρ1 + 8 trivial (≈ 4 s in release).
     let device = Device::default();
-    let actor = ReferenceArch { seed: Some(5), ..ReferenceArch::paper() }.actor(8, &device).unwrap();
+    let actor = ReferenceArch {
+        seed: Some(5),
+        ..ReferenceArch::paper()
+    }
+    .actor(8, &device)
+    .unwrap();
     let options = CheckOptions {
         size: 128,
         batch: 2,
         ..CheckOptions::default()
     };
-    let report = check_equivariance(|x| actor.forward(x), actor.in_type(), &options, &device).unwrap();
+    let report =
+        check_equivariance(|x| actor.forward(x), actor.in_type(), &options, &device).unwrap();
     assert_equivariant("paper C8 actor", &report, Some(0.1));
 }
 
@@ -212,11 +319,19 @@ fn critic_with_action_input_is_invariant() {
     let enc = conv(c4, "1xtrivial", "2xregular", 3, 0, &device);
     let action_type = c4.parse_type("3xtrivial+1xirrep1").unwrap();
     let q_in = enc.out_type().concat(&action_type).unwrap();
-    let q = R2ConvConfig::new(q_in, FieldType::regular(c4, 3), 1).init(&device).unwrap();
+    let q = R2ConvConfig::new(q_in, FieldType::regular(c4, 3), 1)
+        .init(&device)
+        .unwrap();
     let pool = GroupPooling::new(q.out_type().clone()).unwrap();
     let specs = [
-        InputSpec { ty: enc.in_type().clone(), size: 3 },
-        InputSpec { ty: action_type, size: 1 },
+        InputSpec {
+            ty: enc.in_type().clone(),
+            size: 3,
+        },
+        InputSpec {
+            ty: action_type,
+            size: 1,
+        },
     ];
     let report = check_equivariance_multi(
         |mut xs| {
@@ -237,9 +352,22 @@ fn critic_with_action_input_is_invariant() {
 fn export_gives_the_same_outputs() {
     let device = device();
     let d4 = GSpace::flip_rot2d_on_r2(4).unwrap();
-    let layer = conv(d4, "2xregular+1xirrep1,1", "1xirrep1,1+1xtrivial+2xregular", 3, 1, &device);
-    let x = Tensor::<4>::random([2, layer.in_type().size(), 9, 9], Distribution::Normal(0.0, 1.0), &device);
-    let y = layer.forward(GeometricTensor::new(x.clone(), layer.in_type().clone()).unwrap()).unwrap();
+    let layer = conv(
+        d4,
+        "2xregular+1xirrep1,1",
+        "1xirrep1,1+1xtrivial+2xregular",
+        3,
+        1,
+        &device,
+    );
+    let x = Tensor::<4>::random(
+        [2, layer.in_type().size(), 9, 9],
+        Distribution::Normal(0.0, 1.0),
+        &device,
+    );
+    let y = layer
+        .forward(GeometricTensor::new(x.clone(), layer.in_type().clone()).unwrap())
+        .unwrap();
     let y_plain = layer.export().forward(x);
     let diff = (y.into_tensor() - y_plain).abs().max().into_scalar::<f32>();
     assert!(diff < 1e-5, "conv export differs by {diff}");
@@ -253,7 +381,9 @@ fn export_gives_the_same_outputs() {
     layers.push(GroupPooling::new(r).unwrap().into());
     let stack = SequentialModule::new(layers).unwrap();
     let x = Tensor::<4>::random([2, 2, 33, 33], Distribution::Normal(0.0, 1.0), &device);
-    let y = stack.forward(GeometricTensor::new(x.clone(), stack.in_type().clone()).unwrap()).unwrap();
+    let y = stack
+        .forward(GeometricTensor::new(x.clone(), stack.in_type().clone()).unwrap())
+        .unwrap();
     let y_plain = stack.export().forward(x);
     assert_eq!(y.tensor().dims(), y_plain.dims());
     let diff = (y.into_tensor() - y_plain).abs().max().into_scalar::<f32>();
@@ -268,8 +398,12 @@ struct GradCollector<'a> {
 
 impl ModuleVisitor for GradCollector<'_> {
     fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
-        let g = param.val().grad(self.grads).expect("every parameter has a gradient");
-        self.out.push(g.into_data().try_into_vec_as::<f32>().unwrap());
+        let g = param
+            .val()
+            .grad(self.grads)
+            .expect("every parameter has a gradient");
+        self.out
+            .push(g.into_data().try_into_vec_as::<f32>().unwrap());
     }
 }
 
@@ -294,7 +428,9 @@ impl ModuleMapper for Nudge {
             let n: usize = shape.iter().product();
             let mut bump = vec![0f32; n];
             bump[index] = delta;
-            let bump = Tensor::<1>::from_data(burn::tensor::TensorData::new(bump, [n]), &t.device()).reshape(shape);
+            let bump =
+                Tensor::<1>::from_data(burn::tensor::TensorData::new(bump, [n]), &t.device())
+                    .reshape(shape);
             t + bump
         })
     }
@@ -310,15 +446,35 @@ fn gradients_through_the_basis_expansion_match_finite_differences() {
     let c4 = GSpace::rot2d_on_r2(4).unwrap();
     // mixed, non-contiguous types exercise block assembly, channel
     // permutation and the bias expansion.
-    let layer = conv(c4, "1xregular+1xirrep1+1xregular", "1xtrivial+1xregular+1xirrep2+1xtrivial", 3, 1, &device);
-    let x = Tensor::<4>::random([2, layer.in_type().size(), 6, 6], Distribution::Normal(0.0, 1.0), &device);
-    let c = Tensor::<4>::random([2, layer.out_type().size(), 6, 6], Distribution::Normal(0.0, 1.0), &device);
+    let layer = conv(
+        c4,
+        "1xregular+1xirrep1+1xregular",
+        "1xtrivial+1xregular+1xirrep2+1xtrivial",
+        3,
+        1,
+        &device,
+    );
+    let x = Tensor::<4>::random(
+        [2, layer.in_type().size(), 6, 6],
+        Distribution::Normal(0.0, 1.0),
+        &device,
+    );
+    let c = Tensor::<4>::random(
+        [2, layer.out_type().size(), 6, 6],
+        Distribution::Normal(0.0, 1.0),
+        &device,
+    );
     let loss_of = |l: &R2Conv| -> Tensor<1> {
-        let y = l.forward(GeometricTensor::new(x.clone(), l.in_type().clone()).unwrap()).unwrap();
+        let y = l
+            .forward(GeometricTensor::new(x.clone(), l.in_type().clone()).unwrap())
+            .unwrap();
         (y.into_tensor().powi_scalar(2) * c.clone()).sum()
     };
     let grads = loss_of(&layer).backward();
-    let mut collector = GradCollector { grads: &grads, out: Vec::new() };
+    let mut collector = GradCollector {
+        grads: &grads,
+        out: Vec::new(),
+    };
     layer.visit(&mut collector);
     let analytic = collector.out;
     assert!(analytic.len() >= 4, "coefficient blocks and bias");
@@ -326,9 +482,20 @@ fn gradients_through_the_basis_expansion_match_finite_differences() {
     let mut checked = 0;
     for (which, grad) in analytic.iter().enumerate() {
         for index in (0..grad.len()).step_by((grad.len() / 5).max(1)) {
-            let plus = layer.clone().map(&mut Nudge { which, index, delta: h, seen: 0 });
-            let minus = layer.clone().map(&mut Nudge { which, index, delta: -h, seen: 0 });
-            let fd = (loss_of(&plus).into_scalar::<f32>() - loss_of(&minus).into_scalar::<f32>()) / (2.0 * h);
+            let plus = layer.clone().map(&mut Nudge {
+                which,
+                index,
+                delta: h,
+                seen: 0,
+            });
+            let minus = layer.clone().map(&mut Nudge {
+                which,
+                index,
+                delta: -h,
+                seen: 0,
+            });
+            let fd = (loss_of(&plus).into_scalar::<f32>() - loss_of(&minus).into_scalar::<f32>())
+                / (2.0 * h);
             let a = grad[index];
             let scale = a.abs().max(fd.abs()).max(1.0);
             assert!(
@@ -358,7 +525,12 @@ fn cached_filter_follows_parameter_changes() {
         y1.clone().into_data().try_into_vec_as::<f32>().unwrap(),
         y1_again.into_data().try_into_vec_as::<f32>().unwrap()
     );
-    let changed = layer.clone().map(&mut Nudge { which: 0, index: 3, delta: 0.5, seen: 0 });
+    let changed = layer.clone().map(&mut Nudge {
+        which: 0,
+        index: 3,
+        delta: 0.5,
+        seen: 0,
+    });
     let y2 = changed.forward(x.clone()).unwrap().into_tensor();
     let (f2, _) = changed.expand();
     let y2_fresh = burn::tensor::module::conv2d(
@@ -369,7 +541,10 @@ fn cached_filter_follows_parameter_changes() {
     );
     let moved = (y2.clone() - y1).abs().max().into_scalar::<f32>();
     let stale = (y2 - y2_fresh).abs().max().into_scalar::<f32>();
-    assert!(moved > 1e-3, "changing a coefficient must change the output");
+    assert!(
+        moved > 1e-3,
+        "changing a coefficient must change the output"
+    );
     assert!(stale < 1e-6, "cached filter is stale: {stale}");
 }
 

@@ -133,6 +133,10 @@ pub fn rotate_batch(batch: &mut Batch, angles: &[f64]) -> Result<()> {
     let mut pads = [Vec::new(), Vec::new()];
     for (b, &theta) in angles.iter().enumerate() {
         let rot = Rotation::new(theta);
+        if rot.is_identity() {
+            // Resampling would reproduce the images and action bit for bit.
+            continue;
+        }
         let range = b * frame..b * frame + hh;
         // obs and next obs share the angle, so they share sample positions.
         rot.rotate_in_place(
@@ -199,6 +203,11 @@ impl Rotation {
         }
     }
 
+    /// Whether this is the identity (θ a multiple of 2π, to 1e-9 rad).
+    pub fn is_identity(&self) -> bool {
+        self.cos == 1.0 && self.sin == 0.0
+    }
+
     /// ρ1(θ)·v = (cos θ·x − sin θ·y, sin θ·x + cos θ·y).
     pub fn rotate_vector(&self, [x, y]: [f32; 2]) -> [f32; 2] {
         let (x, y) = (f64::from(x), f64::from(y));
@@ -254,7 +263,10 @@ impl Rotation {
         let half = h as f64 / 2.0 - 0.5;
         let max = (h - 1) as f32;
         let (cos, sin) = (self.cos as f32, self.sin as f32);
+        let mut rows = outs.map(|o| o.chunks_exact_mut(h));
         for r in 0..h {
+            let mut out_rows: [&mut [f32]; N] =
+                std::array::from_fn(|k| rows[k].next().expect("an output image holds h rows"));
             let v = half - r as f64;
             // Source coordinates of column 0 (in f64, so they are exact
             // integers at right angles); each column adds (cos θ, sin θ).
@@ -264,16 +276,16 @@ impl Rotation {
                 let cf = c as f32;
                 let x = (x0 + cf * cos).clamp(0.0, max);
                 let y = (y0 + cf * sin).clamp(0.0, max);
-                // Non-negative and ≤ h − 1 after the clamp: the casts truncate exactly.
-                let (xi, yi) = (x as usize, y as usize);
+                // In [0, h − 1] after the clamp: the casts truncate exactly.
+                let (xi, yi) = (x as i32 as usize, y as i32 as usize);
                 let (fx, fy) = (x - xi as f32, y - yi as f32);
                 let base = yi * stride + xi;
-                for k in 0..N {
+                for (pad, out) in pads.iter().zip(out_rows.iter_mut()) {
                     // The padding makes (xi + 1, yi + 1) valid even at the last pixel.
-                    let w = &pads[k][base..base + stride + 2];
+                    let w = &pad[base..base + stride + 2];
                     let top = w[0] + (w[1] - w[0]) * fx;
                     let bottom = w[stride] + (w[stride + 1] - w[stride]) * fx;
-                    outs[k][r * h + c] = top + (bottom - top) * fy;
+                    out[c] = top + (bottom - top) * fy;
                 }
             }
         }

@@ -81,7 +81,12 @@ where
             "collection needs at least one thread".into(),
         ));
     }
-    let mut vec_env = VecEnv::new(config.env.clone(), config.threads, config.threads)?;
+    // No more environments than episodes to play.
+    let envs = match config.limit {
+        Limit::Episodes(n) => config.threads.min(n.max(1)),
+        Limit::Transitions(_) => config.threads,
+    };
+    let mut vec_env = VecEnv::new(config.env.clone(), envs, config.threads)?;
     let obs_size = config.env.obs_size;
     let mut episodes = Vec::new();
     match config.limit {
@@ -91,7 +96,7 @@ where
             ));
         }
         Limit::Episodes(n) => {
-            let seeds: Vec<u64> = (0..n as u64).map(|i| config.seed + i).collect();
+            let seeds: Vec<u64> = (0..n as u64).map(|i| config.seed.wrapping_add(i)).collect();
             let played = run_episodes(&mut vec_env, &seeds, true, &mut policy, &mut progress)?;
             for ep in &played {
                 episodes.push(from_sim(ep, obs_size, None)?);
@@ -103,8 +108,10 @@ where
             let mut recorded = 0usize;
             let mut next_seed = config.seed;
             while recorded < budget {
-                let seeds: Vec<u64> = (0..config.threads as u64).map(|i| next_seed + i).collect();
-                next_seed += seeds.len() as u64;
+                let seeds: Vec<u64> = (0..envs as u64)
+                    .map(|i| next_seed.wrapping_add(i))
+                    .collect();
+                next_seed = next_seed.wrapping_add(seeds.len() as u64);
                 let played = run_episodes(&mut vec_env, &seeds, true, &mut policy, |_, _| {})?;
                 for ep in &played {
                     if recorded >= budget {

@@ -1,0 +1,114 @@
+//! `equirl data …`: inspect datasets on disk.
+
+use std::path::PathBuf;
+
+use anyhow::{Context, Result};
+use clap::{Args, Subcommand};
+use equirl_data::minari::{Expect, read_dataset};
+use equirl_sim::TaskKind;
+
+/// Dataset commands.
+#[derive(Debug, Subcommand)]
+pub enum DataCommand {
+    /// Validate a dataset and print its summary (episodes, transitions, returns, shapes).
+    Info(InfoArgs),
+}
+
+/// Arguments of `data info`.
+#[derive(Debug, Args)]
+pub struct InfoArgs {
+    /// Dataset directory (or its data/ folder).
+    pub path: PathBuf,
+    /// Fail unless the dataset holds this task.
+    #[arg(long)]
+    pub task: Option<String>,
+    /// Print the summary as JSON.
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// Runs a data subcommand.
+pub fn run(cmd: DataCommand) -> Result<()> {
+    match cmd {
+        DataCommand::Info(args) => info(&args),
+    }
+}
+
+fn info(args: &InfoArgs) -> Result<()> {
+    let task: Option<TaskKind> = args
+        .task
+        .as_deref()
+        .map(str::parse)
+        .transpose()
+        .context("--task")?;
+    let expect = Expect {
+        task,
+        obs_size: None,
+    };
+    let dataset = read_dataset(&args.path, &expect)
+        .with_context(|| format!("reading the dataset at {}", args.path.display()))?;
+    let summary = dataset.summary();
+    if args.json {
+        println!(
+            "{}",
+            serde_json::to_string_pretty(&summary).context("serialising the summary")?
+        );
+    } else {
+        println!("{summary}");
+    }
+    Ok(())
+}
+
+/// Arguments of `bench data`.
+#[derive(Debug, Args)]
+pub struct DataBenchArgs {
+    /// Observation side H.
+    #[arg(long, default_value_t = 128)]
+    pub obs_size: usize,
+    /// Batch size B.
+    #[arg(long, default_value_t = 8)]
+    pub batch: usize,
+    /// Timed repetitions per figure.
+    #[arg(long, default_value_t = 200)]
+    pub iterations: usize,
+    /// Skip the dataset write/read round trip (it uses the system temp dir).
+    #[arg(long)]
+    pub no_io: bool,
+}
+
+/// Prints the data-path speed figures (`equirl bench data`).
+pub fn bench(args: &DataBenchArgs) -> Result<()> {
+    use equirl_data::bench::{BenchConfig, bench_data};
+    let config = BenchConfig {
+        obs_size: args.obs_size,
+        batch: args.batch,
+        iterations: args.iterations,
+        ..BenchConfig::default()
+    };
+    let scratch = std::env::temp_dir().join(format!("equirl-bench-data-{}", std::process::id()));
+    if !args.no_io {
+        std::fs::create_dir_all(&scratch)
+            .with_context(|| format!("creating {}", scratch.display()))?;
+    }
+    println!(
+        "data path, batch B = {} at {1}×{1} px",
+        args.batch, args.obs_size
+    );
+    println!(
+        "{:<34} {:>10} {:>10} {:>10} {:>10} {:>6}",
+        "operation", "median ms", "mean ms", "min ms", "cpu ms", "runs"
+    );
+    let result = bench_data(&config, (!args.no_io).then_some(scratch.as_path()), |r| {
+        let cpu = r.cpu_ms.map_or("-".to_string(), |c| format!("{c:.3}"));
+        println!(
+            "{:<34} {:>10.3} {:>10.3} {:>10.3} {:>10} {:>6}",
+            r.name, r.median_ms, r.mean_ms, r.min_ms, cpu, r.iterations
+        );
+    });
+    if !args.no_io {
+        let _ = std::fs::remove_dir_all(&scratch);
+    }
+    result.context("benchmarking the data path")?;
+    println!("target: random SO(2) rotation of a batch of 8 at 128 px ≤ 2 ms (SPEC §4)");
+    Ok(())
+}

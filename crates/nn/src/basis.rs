@@ -41,7 +41,7 @@ pub struct RingParams {
 impl RingParams {
     /// e2cnn's default rings for a `kernel_size × kernel_size` filter.
     pub fn e2cnn_default(kernel_size: usize) -> Result<Self> {
-        if kernel_size == 0 || kernel_size % 2 == 0 {
+        if kernel_size == 0 || kernel_size.is_multiple_of(2) {
             return Err(NnError::InvalidArgument {
                 context: "steerable basis".into(),
                 name: "kernel_size".into(),

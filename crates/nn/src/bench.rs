@@ -61,7 +61,7 @@ impl ReferenceArch {
     /// The encoder: trivial inputs → 1 × 1 map of `n_hidden` regular fields.
     pub fn encoder(&self, device: &Device) -> Result<SequentialModule> {
         let n = self.n_hidden;
-        if n == 0 || n % 8 != 0 {
+        if n == 0 || !n.is_multiple_of(8) {
             return Err(NnError::InvalidArgument {
                 context: "ReferenceArch::encoder".into(),
                 name: "n_hidden".into(),

@@ -102,8 +102,8 @@ impl fmt::Display for EquivarianceReport {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         writeln!(
             f,
-            "{:<12} {:>8} {:>11} {:>11} {:>11}  {}",
-            "element", "angle", "max_rel", "rms_rel", "max_abs", "input"
+            "{:<12} {:>8} {:>11} {:>11} {:>11}  input",
+            "element", "angle", "max_rel", "rms_rel", "max_abs"
         )?;
         for e in &self.errors {
             let deg = self.group.angle(e.element).to_degrees();

@@ -616,3 +616,115 @@ impl ModuleDisplayDefault for FilterCache {
 }
 
 impl ModuleDisplay for FilterCache {}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::gspace::GSpace;
+
+    fn c8() -> GSpace {
+        GSpace::rot2d_on_r2(8).unwrap()
+    }
+
+    #[test]
+    fn config_round_trips_through_json() {
+        let gs = GSpace::flip_rot2d_on_r2(4).unwrap();
+        let cfg = R2ConvConfig::new(
+            gs.parse_type("2xregular+1xirrep1,1").unwrap(),
+            gs.parse_type("3xtrivial+1xregular").unwrap(),
+            5,
+        )
+        .with_padding(2)
+        .with_seed(Some(9));
+        let json = burn::config::config_to_json(&cfg);
+        let back = R2ConvConfig::load_binary(json.as_bytes()).unwrap();
+        assert_eq!(back.in_type, cfg.in_type);
+        assert_eq!(back.out_type, cfg.out_type);
+        assert_eq!((back.kernel_size, back.padding, back.seed), (5, 2, Some(9)));
+        let device = Device::default();
+        let (a, _) = cfg.init(&device).unwrap().expand();
+        let (b, _) = back.init(&device).unwrap().expand();
+        assert_eq!((a - b).abs().max().into_scalar::<f32>(), 0.0);
+    }
+
+    #[test]
+    fn biases_live_only_on_trivial_irreps() {
+        let device = Device::default();
+        let gs = c8();
+        let out = gs
+            .parse_type("1xtrivial+1xregular+1xirrep1+1xtrivial")
+            .unwrap();
+        let mut layer = R2ConvConfig::new(FieldType::regular(gs, 1), out, 1)
+            .init(&device)
+            .unwrap();
+        // one bias per trivial irrep: two trivial fields and the regular field's
+        assert_eq!(layer.bias.as_ref().unwrap().val().dims(), [3]);
+        let values = Tensor::<1>::from_data(TensorData::new(vec![1.0f32, 2.0, 3.0], [3]), &device);
+        layer.bias = Some(Param::from_tensor(values));
+        let (_, bias) = layer.expand();
+        let bias = bias.unwrap().into_data().try_into_vec_as::<f32>().unwrap();
+        let r8 = 1.0 / 8f32.sqrt();
+        let mut expected = vec![1.0];
+        expected.extend([2.0 * r8; 8]);
+        expected.extend([0.0, 0.0, 3.0]);
+        for (a, b) in bias.iter().zip(&expected) {
+            assert!((a - b).abs() < 1e-6, "{bias:?} vs {expected:?}");
+        }
+        // no trivial irrep in the output: no bias at all
+        let no_bias = R2ConvConfig::new(
+            FieldType::regular(gs, 1),
+            gs.parse_type("2xirrep3").unwrap(),
+            3,
+        )
+        .init(&device)
+        .unwrap();
+        assert!(no_bias.bias.is_none());
+        assert_eq!(
+            Module::num_params(&no_bias),
+            no_bias.weights[0].val().dims().iter().product::<usize>()
+        );
+    }
+
+    #[test]
+    fn rejects_bad_configurations_and_inputs() {
+        let device = Device::default();
+        let gs = c8();
+        let t = FieldType::trivial(gs, 2);
+        let r = FieldType::regular(gs, 1);
+        let c4_type = FieldType::trivial(GSpace::rot2d_on_r2(4).unwrap(), 1);
+        let msg = |e: NnError| e.to_string();
+        assert!(
+            msg(R2ConvConfig::new(t.clone(), c4_type, 3)
+                .init(&device)
+                .unwrap_err())
+            .contains("group mismatch")
+        );
+        assert!(
+            msg(R2ConvConfig::new(t.clone(), r.clone(), 3)
+                .with_stride(0)
+                .init(&device)
+                .unwrap_err())
+            .contains("stride")
+        );
+        let empty = FieldType::new(gs, vec![]).unwrap();
+        assert!(
+            msg(R2ConvConfig::new(empty, r.clone(), 3)
+                .init(&device)
+                .unwrap_err())
+            .contains("at least one field")
+        );
+        let layer = R2ConvConfig::new(t, r.clone(), 3).init(&device).unwrap();
+        let wrong = GeometricTensor::new(Tensor::zeros([1, 8, 5, 5], &device), r).unwrap();
+        let err = msg(layer.forward(wrong).unwrap_err());
+        assert!(
+            err.contains("R2Conv::forward") && err.contains("expected 2xtrivial, found 1xregular"),
+            "{err}"
+        );
+        let small = GeometricTensor::new(
+            Tensor::zeros([1, 2, 2, 2], &device),
+            layer.in_type().clone(),
+        )
+        .unwrap();
+        assert!(msg(layer.forward(small).unwrap_err()).contains("spatial size"));
+    }
+}

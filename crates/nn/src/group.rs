@@ -200,7 +200,7 @@ impl Group {
     /// multiple of 90°, possibly mirrored), so that its action on images is an
     /// exact permutation of pixels rather than an interpolation.
     pub fn is_grid_exact(&self, g: GroupElement) -> bool {
-        (4 * g.rotation) % self.rotation_order() == 0
+        (4 * g.rotation).is_multiple_of(self.rotation_order())
     }
 
     /// The irreducible representations, in e2cnn's order: C_N: k = 0..=N/2;
@@ -212,7 +212,7 @@ impl Group {
             Group::Dihedral(_) => {
                 let mut out = vec![IrrepId::TRIVIAL];
                 out.extend((0..=n / 2).map(|k| IrrepId::dihedral(1, k)));
-                if n % 2 == 0 {
+                if n.is_multiple_of(2) {
                     out.push(IrrepId::dihedral(0, n / 2));
                 }
                 out
@@ -246,7 +246,7 @@ impl Group {
     /// Dimension of the irrep (1 or 2).
     pub fn irrep_size(&self, id: IrrepId) -> usize {
         let n = self.rotation_order();
-        let one_dim = id.frequency == 0 || (n % 2 == 0 && id.frequency == n / 2);
+        let one_dim = id.frequency == 0 || (n.is_multiple_of(2) && id.frequency == n / 2);
         if one_dim { 1 } else { 2 }
     }
 

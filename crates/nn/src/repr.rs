@@ -15,7 +15,11 @@ use crate::error::{NnError, Result};
 use crate::group::{Group, GroupElement, IrrepId};
 
 /// A real representation ρ(g) = Q (⊕ ψᵢ(g)) Q⁻¹ of C_N or D_N.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+///
+/// Equality compares the change of basis to 1e-9, so that a representation
+/// read back from a JSON config (which may round the last digit) still equals
+/// the one it was written from.
+#[derive(Clone, Debug, Serialize, Deserialize)]
 pub struct Representation {
     name: String,
     group: Group,
@@ -243,6 +247,23 @@ impl Representation {
         }
         let tmp = matmul(&self.change_of_basis, &block, n, n, n);
         matmul(&tmp, &self.change_of_basis_inv, n, n, n)
+    }
+}
+
+impl PartialEq for Representation {
+    fn eq(&self, other: &Self) -> bool {
+        let close = |a: &[f64], b: &[f64]| {
+            a.len() == b.len()
+                && a.iter()
+                    .zip(b)
+                    .all(|(x, y)| (x - y).abs() <= 1e-9 * x.abs().max(1.0))
+        };
+        self.name == other.name
+            && self.group == other.group
+            && self.irreps == other.irreps
+            && self.pointwise == other.pointwise
+            && close(&self.change_of_basis, &other.change_of_basis)
+            && close(&self.change_of_basis_inv, &other.change_of_basis_inv)
     }
 }
 

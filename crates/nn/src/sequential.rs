@@ -15,6 +15,10 @@ use crate::pointwise::{GroupPooling, PointwiseMaxPool, ReLU, group_max};
 
 /// One layer of a [`SequentialModule`].
 #[derive(Module, Debug)]
+#[expect(
+    clippy::large_enum_variant,
+    reason = "burn's Module derive has no Box<T> impl, and a stack holds only a handful of layers"
+)]
 pub enum EquivariantLayer {
     /// Steerable convolution.
     Conv(R2Conv),

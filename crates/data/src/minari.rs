@@ -546,8 +546,7 @@ pub fn read_dataset(path: &Path, expect: &Expect) -> Result<Dataset> {
         ("success_rate", eq.success_rate, dataset.success_rate()),
     ];
     for (key, stored, actual) in checks {
-        // `!(a <= b)` so a NaN in the file also fails.
-        if !((stored - actual).abs() <= RETURN_TOLERANCE) {
+        if !agrees(stored, actual) {
             return Err(DataError::invalid(
                 &meta_path,
                 format!("equirl.{key} is {stored}, but the episodes give {actual}"),
@@ -555,6 +554,11 @@ pub fn read_dataset(path: &Path, expect: &Expect) -> Result<Dataset> {
         }
     }
     Ok(dataset)
+}
+
+/// Whether a figure stored in metadata matches the recomputed one (false for NaN).
+fn agrees(stored: f64, actual: f64) -> bool {
+    (stored - actual).abs() <= RETURN_TOLERANCE
 }
 
 /// The `data/` folder of a dataset directory, or `path` itself if it is one.
@@ -737,30 +741,21 @@ fn read_episode(data: &Path, id: usize, task: TaskKind, obs_size: usize) -> Resu
     }
     let arrow_path = episode_data_file(&dir)?;
     let bytes = read_bytes(&arrow_path)?;
-    let arrays = decode_episode(&bytes, obs_size, meta.total_steps).map_err(|e| match e {
+    let mut parts = decode_episode(&bytes, obs_size, meta.total_steps).map_err(|e| match e {
         Decode::Arrow(source) => DataError::Arrow {
             path: arrow_path.clone(),
             source,
         },
         Decode::Invalid(problem) => DataError::invalid(&arrow_path, problem),
     })?;
-    let parts = EpisodeParts {
-        obs_size,
-        depth: arrays.depth,
-        holding: arrays.holding,
-        actions: arrays.actions,
-        rewards: arrays.rewards,
-        terminations: arrays.terminations,
-        truncations: arrays.truncations,
-        seed: meta.seed,
-        truncation: meta.equirl.truncation,
-    };
+    parts.seed = meta.seed;
+    parts.truncation = meta.equirl.truncation;
     let episode = Episode::from_parts(parts).map_err(|e| match e {
         DataError::Episode(problem) => DataError::invalid(&arrow_path, problem),
         other => other,
     })?;
     let ret = episode.discounted_return(GAMMA);
-    if !((meta.equirl.discounted_return - ret).abs() <= RETURN_TOLERANCE) {
+    if !agrees(meta.equirl.discounted_return, ret) {
         return Err(DataError::invalid(
             &meta_path,
             format!(
@@ -817,24 +812,15 @@ impl From<ArrowError> for Decode {
     }
 }
 
-/// The arrays of one decoded episode file, before episode validation.
-#[derive(Debug)]
-pub(crate) struct EpisodeArrays {
-    pub depth: Vec<f32>,
-    pub holding: Vec<bool>,
-    pub actions: Vec<[f32; ACTION_DIM]>,
-    pub rewards: Vec<f32>,
-    pub terminations: Vec<bool>,
-    pub truncations: Vec<bool>,
-}
-
 /// Decodes and checks the bytes of an episode file with `steps` transitions
-/// of `obs_size` px observations. Never panics on arbitrary input.
+/// of `obs_size` px observations into episode arrays (seed and truncation
+/// cause live in the episode's metadata.json, so they are left `None`).
+/// Never panics on arbitrary input.
 pub(crate) fn decode_episode(
     bytes: &[u8],
     obs_size: usize,
     steps: usize,
-) -> Result<EpisodeArrays, Decode> {
+) -> Result<EpisodeParts, Decode> {
     let expected = episode_schema(obs_size);
     let batch = read_single_batch(bytes, &expected)?;
     let rows = steps + 1;
@@ -906,13 +892,16 @@ pub(crate) fn decode_episode(
         }
         reward_values.push(narrow);
     }
-    Ok(EpisodeArrays {
+    Ok(EpisodeParts {
+        obs_size,
         depth,
         holding,
         actions,
         rewards: reward_values,
         terminations: (0..steps).map(|t| terminations.value(t)).collect(),
         truncations: (0..steps).map(|t| truncations.value(t)).collect(),
+        seed: None,
+        truncation: None,
     })
 }
 

@@ -79,7 +79,7 @@ pub fn random_dataset(seed: u64, task: TaskKind, h: usize, n: usize) -> Dataset 
         obs_size: h,
         policy: "expert".into(),
         seed,
-        env_config: serde_json::json!({"obs_size": h, "drot": 0.39269908169872414}),
+        env_config: serde_json::json!({"obs_size": h, "drot": std::f64::consts::FRAC_PI_8}),
         description: "synthetic test data".into(),
     };
     Dataset::new(meta, episodes).unwrap()

@@ -112,3 +112,79 @@ pub fn bench(args: &DataBenchArgs) -> Result<()> {
     println!("target: random SO(2) rotation of a batch of 8 at 128 px ≤ 2 ms (SPEC §4)");
     Ok(())
 }
+
+#[cfg(test)]
+mod tests {
+    /// The real entry point: collect a small dataset, inspect it, and check
+    /// the refusals and errors a user would meet.
+    #[test]
+    fn collect_then_info_through_the_cli() {
+        let dir = std::env::temp_dir().join(format!("equirl-cli-data-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        let out = dir.join("bowl");
+        let out_s = out.to_str().expect("temp path is UTF-8");
+        let collect = |limit: &str, count: &str, force: bool| {
+            let mut args = vec![
+                "equirl",
+                "collect",
+                "expert",
+                "--task",
+                "block_in_bowl",
+                limit,
+                count,
+                "--seed",
+                "3",
+                "--obs-size",
+                "32",
+                "--threads",
+                "2",
+                "--out",
+                out_s,
+            ];
+            if force {
+                args.push("--force");
+            }
+            crate::run(args)
+        };
+        collect("--episodes", "2", false).unwrap();
+        let dataset = equirl_data::minari::read_dataset(&out, &Default::default()).unwrap();
+        assert_eq!(dataset.episodes().len(), 2);
+        assert_eq!(dataset.episodes()[1].seed(), Some(4));
+        crate::run(["equirl", "data", "info", out_s, "--task", "block_in_bowl"]).unwrap();
+        crate::run(["equirl", "data", "info", out_s, "--json"]).unwrap();
+        let err = format!("{:#}", collect("--episodes", "2", false).unwrap_err());
+        assert!(
+            err.contains("already exists") && err.contains("--force"),
+            "{err}"
+        );
+        collect("--transitions", "5", true).unwrap();
+        let cut = equirl_data::minari::read_dataset(&out, &Default::default()).unwrap();
+        assert_eq!(cut.total_steps(), 5);
+        let err = format!(
+            "{:#}",
+            crate::run(["equirl", "data", "info", out_s, "--task", "drawer_opening"]).unwrap_err()
+        );
+        assert!(
+            err.contains("dataset holds task block_in_bowl, expected drawer_opening"),
+            "{err}"
+        );
+        let missing = dir.join("missing");
+        let err = format!(
+            "{:#}",
+            crate::run(["equirl", "data", "info", missing.to_str().unwrap()]).unwrap_err()
+        );
+        assert!(err.contains("no such dataset directory"), "{err}");
+        crate::run([
+            "equirl",
+            "bench",
+            "data",
+            "--obs-size",
+            "16",
+            "--iterations",
+            "2",
+            "--no-io",
+        ])
+        .unwrap();
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+}

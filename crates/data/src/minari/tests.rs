@@ -297,7 +297,7 @@ fn corrupt_or_mismatched_files_give_clear_errors() {
 
     // Stored returns that disagree with the episodes.
     let p = fresh("returns");
-    let text = fs::read_to_string(&mpath_of(&p)).unwrap();
+    let text = fs::read_to_string(mpath_of(&p)).unwrap();
     let mut meta: serde_json::Value = serde_json::from_str(&text).unwrap();
     meta["equirl"]["mean_return"] = 0.5.into();
     fs::write(mpath_of(&p), serde_json::to_vec(&meta).unwrap()).unwrap();

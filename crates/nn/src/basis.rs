@@ -307,14 +307,12 @@ pub fn block_basis(
     let mut elements = Vec::new();
     let mut data = Vec::new();
     let mut sample = vec![0.0; per_element];
-    for (ring, ((&radius, &sigma), &ring_max)) in rings
+    for ((&radius, &sigma), &ring_max) in rings
         .radii
         .iter()
         .zip(&rings.sigmas)
         .zip(&rings.max_frequencies)
-        .enumerate()
     {
-        let _ = ring;
         let radial: Vec<f64> = points
             .iter()
             .map(|&(r, _)| (-0.5 * (radius - r).powi(2) / (sigma * sigma)).exp())
@@ -395,7 +393,6 @@ pub fn block_basis(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::group::GroupElement;
     use crate::repr::matmul;
 
     #[test]
@@ -541,7 +538,6 @@ mod tests {
                 }
             }
         }
-        let _ = GroupElement::IDENTITY;
     }
 
     #[test]

@@ -141,7 +141,7 @@ fn conv(args: &ConvArgs) -> Result<()> {
         layer.output_size(args.size)
     );
     print!("{report}");
-    if (args.size + 2 * args.padding - args.kernel) % args.stride != 0 {
+    if !(args.size + 2 * args.padding - args.kernel).is_multiple_of(args.stride) {
         println!(
             "note: (size + 2·padding − kernel) is not a multiple of the stride, so the strided grid is not \
              symmetric and even 90° rotations cannot commute exactly; choose another --size"

@@ -8,7 +8,42 @@
 //! [`minari::read_dataset`] reads back with full validation. A
 //! [`ReplayBuffer`] flattens episodes into transitions; a [`Sampler`] draws
 //! uniform minibatches ([`Batch`], plain arrays) and an [`Augmenter`] rotates
-//! them.
+//! them. [`collect::collect_expert`] records datasets from the simulator.
+//!
+//! # Example
+//! ```
+//! use equirl_data::minari::{Expect, read_dataset, write_dataset};
+//! use equirl_data::{AugmentConfig, Augmenter, Dataset, DatasetMeta, Episode, ReplayBuffer, Sampler};
+//! use equirl_sim::TaskKind;
+//!
+//! // A one-step episode of 4×4 px observations that ends in success.
+//! let mut rec = Episode::builder(4, &[0.3; 16], false)?;
+//! rec.push([1.0, 0.5, 0.0, -0.2, 0.0], 1.0, true, false, &[0.1; 16], true)?;
+//! let meta = DatasetMeta {
+//!     dataset_id: DatasetMeta::default_id(TaskKind::BlockInBowl, "expert"),
+//!     task: TaskKind::BlockInBowl,
+//!     obs_size: 4,
+//!     policy: "expert".into(),
+//!     seed: 0,
+//!     env_config: serde_json::json!({}),
+//!     description: "doc example".into(),
+//! };
+//! let dataset = Dataset::new(meta, vec![rec.finish(Some(0))?])?;
+//!
+//! let dir = std::env::temp_dir().join(format!("equirl-doc-{}", std::process::id()));
+//! write_dataset(&dir, &dataset, true)?;
+//! let back = read_dataset(&dir, &Expect { task: Some(TaskKind::BlockInBowl), obs_size: Some(4) })?;
+//! assert_eq!(back, dataset);
+//! # std::fs::remove_dir_all(&dir).ok();
+//!
+//! let buffer = ReplayBuffer::from_dataset(&back, true);
+//! let batch = Sampler::new(0).sample(&buffer, 8)?;
+//! let batch = Augmenter::new(AugmentConfig::default(), 0)?.apply(batch)?;
+//! assert_eq!(batch.obs.len(), 8 * 2 * 4 * 4);
+//! # Ok::<(), equirl_data::DataError>(())
+//! ```
+
+#![warn(missing_docs)]
 
 pub mod augment;
 pub mod bench;

@@ -30,6 +30,16 @@ pub struct Frame<'a> {
     pub holding: bool,
 }
 
+impl<'a> From<&'a equirl_sim::Observation> for Frame<'a> {
+    /// Views a simulator observation (its depth and holding flag) without copying.
+    fn from(obs: &'a equirl_sim::Observation) -> Self {
+        Self {
+            depth: &obs.depth,
+            holding: obs.holding,
+        }
+    }
+}
+
 /// Why an episode was cut short without success.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]

@@ -299,3 +299,36 @@ fn augmentation_matches_the_simulators_rotated_scene() {
         assert_eq!([a[1], a[2]], expect);
     }
 }
+
+/// The online agent's path: simulator steps pushed one by one into a buffer.
+#[test]
+fn simulator_steps_push_into_a_buffer() {
+    use crate::buffer::ReplayBuffer;
+    use crate::episode::{Frame, Transition};
+    let mut env = Env::new(EnvConfig {
+        obs_size: H,
+        ..EnvConfig::for_task(TaskKind::BlockStacking)
+    })
+    .unwrap();
+    let mut planner = ExpertPlanner::for_env(&env);
+    let (mut obs, _) = env.reset(Some(1));
+    let mut buffer = ReplayBuffer::with_capacity(H, 3).unwrap();
+    for _ in 0..4 {
+        let action = planner.act(&env);
+        let step = env.step(&action).unwrap();
+        let t = Transition {
+            obs: Frame::from(&obs),
+            action: action.clamped().unwrap(),
+            reward: step.reward,
+            next_obs: Frame::from(&step.obs),
+            terminated: step.terminated,
+            truncated: step.truncated,
+        };
+        buffer.push(&t, true).unwrap();
+        obs = step.obs;
+    }
+    assert_eq!(buffer.len(), 3, "capacity 3 keeps the latest three");
+    // Slot 0 was overwritten by the fourth step, whose next obs is the current one.
+    assert_eq!(buffer.get(0).0.next_obs.depth, obs.depth.as_slice());
+    assert_eq!(buffer.get(0).0.next_obs.holding, obs.holding);
+}

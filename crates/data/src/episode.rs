@@ -485,29 +485,14 @@ mod tests {
             err.contains("observation 1 pixel (1, 1) has depth 0.5"),
             "{err}"
         );
-        let err = b
-            .push(
-                [0.0, 0.0, 1.5, 0.0, 0.0],
-                0.0,
-                true,
-                false,
-                &frame(2, 0.1),
-                false,
-            )
-            .unwrap_err()
-            .to_string();
+        let mut bad_action = |a: [f32; 5]| {
+            b.push(a, 0.0, true, false, &frame(2, 0.1), false)
+                .unwrap_err()
+                .to_string()
+        };
+        let err = bad_action([0.0, 0.0, 1.5, 0.0, 0.0]);
         assert!(err.contains("action 0 component 2 is 1.5"), "{err}");
-        let err = b
-            .push(
-                [f32::NAN, 0.0, 0.0, 0.0, 0.0],
-                0.0,
-                true,
-                false,
-                &frame(2, 0.1),
-                false,
-            )
-            .unwrap_err()
-            .to_string();
+        let err = bad_action([f32::NAN, 0.0, 0.0, 0.0, 0.0]);
         assert!(err.contains("component 0 is NaN"), "{err}");
         assert!(Episode::builder(2, &[0.0; 3], false).is_err());
     }

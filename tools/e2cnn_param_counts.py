@@ -44,6 +44,12 @@ CASES = [
     ("D4", "2xregular", "2xregular", 7),
     ("C1", "2xtrivial", "3xtrivial", 3),
     ("D1", "1xregular+1xtrivial", "2xregular", 5),
+    ("D1", "1xregular", "2xregular+1xirrep1,0", 3),
+    ("C2", "1xregular+1xirrep1", "1xregular", 5),
+    ("C3", "2xregular+1xirrep1", "1xirrep1+2xtrivial", 7),
+    ("C5", "1xregular+1xirrep2", "2xregular", 3),
+    ("D3", "2xregular+1xirrep1,1", "1xregular+1xirrep1,0", 5),
+    ("D5", "1xregular+1xirrep1,2", "2xregular", 3),
 ]
 
 
@@ -64,7 +70,8 @@ def field_type(gs, spec):
             r = gs.regular_repr
         elif "," in name:
             j, k = name[len("irrep"):].split(",")
-            r = gs.irrep(int(j), int(k))
+            # D1 is e2cnn's Flip2dOnR2 on C2, whose irrep(j) is equirl's (j, 0)
+            r = gs.irrep(int(j)) if isinstance(gs, gspaces.Flip2dOnR2) else gs.irrep(int(j), int(k))
         else:
             r = gs.irrep(int(name[len("irrep"):]))
         reprs += int(count) * [r]

@@ -82,6 +82,12 @@ const E2CNN_COUNTS: &[(&str, &str, &str, usize, usize)] = &[
     ("D4", "2xregular", "2xregular", 7, 578),
     ("C1", "2xtrivial", "3xtrivial", 3, 39),
     ("D1", "1xregular+1xtrivial", "2xregular", 5, 68),
+    ("D1", "1xregular", "2xregular+1xirrep1,0", 3, 32),
+    ("C2", "1xregular+1xirrep1", "1xregular", 5, 34),
+    ("C3", "2xregular+1xirrep1", "1xirrep1+2xtrivial", 7, 194),
+    ("C5", "1xregular+1xirrep2", "2xregular", 3, 86),
+    ("D3", "2xregular+1xirrep1,1", "1xregular+1xirrep1,0", 5, 181),
+    ("D5", "1xregular+1xirrep1,2", "2xregular", 3, 146),
 ];
 
 #[test]

@@ -728,3 +728,39 @@ mod tests {
         assert!(msg(layer.forward(small).unwrap_err()).contains("spatial size"));
     }
 }
+
+#[cfg(test)]
+mod init_tests {
+    use super::*;
+    use crate::gspace::GSpace;
+
+    /// e2cnn's generalised He initialisation on unit-energy basis elements
+    /// keeps the output variance of a linear convolution near the input's.
+    #[test]
+    fn initialisation_preserves_variance() {
+        let device = Device::default();
+        for (g, i, o, k) in [
+            ("C8", "16xregular", "16xregular", 3),
+            ("C4", "8xtrivial", "12xregular", 5),
+            ("D4", "6xregular+4xirrep1,1", "8xregular+2xtrivial", 3),
+        ] {
+            let gs = GSpace::new(g.parse().unwrap());
+            let layer = R2ConvConfig::new(gs.parse_type(i).unwrap(), gs.parse_type(o).unwrap(), k)
+                .with_seed(Some(11))
+                .init(&device)
+                .unwrap();
+            let c = layer.in_type().size();
+            let x = Tensor::<4>::random([4, c, 20, 20], Distribution::Normal(0.0, 1.0), &device);
+            let y = layer
+                .forward(GeometricTensor::new(x, layer.in_type().clone()).unwrap())
+                .unwrap()
+                .into_tensor();
+            let var = y.powi_scalar(2).mean().into_scalar::<f32>();
+            println!("{g} {i} -> {o}: output variance {var}");
+            assert!(
+                (0.8..1.25).contains(&var),
+                "{g} {i} -> {o}: output variance {var}"
+            );
+        }
+    }
+}

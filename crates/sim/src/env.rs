@@ -11,6 +11,7 @@ use crate::render::{self, MAX_SIZE, MIN_SIZE, View};
 use crate::scene::Scene;
 use crate::spaces::{Action, Observation};
 use crate::tasks::{self, GRIPPER_START, TaskKind, TaskObjects, WORKSPACE};
+use rapier3d::prelude::RigidBodyHandle;
 
 /// Everything that defines an environment. Serialized in run configs, so unknown fields are
 /// rejected.
@@ -27,13 +28,17 @@ pub struct EnvConfig {
     pub max_steps: u32,
     /// Finger model (default: dynamic).
     pub finger_model: FingerModel,
-    /// Physics sub-steps over which the palm moves to its target (default: 12).
+    /// Physics sub-steps (of 1/240 s) over which the palm moves to its target (default: 10).
     pub move_substeps: u32,
-    /// Physics sub-steps for the fingers to act afterwards, palm still (default: 8).
+    /// Physics sub-steps for the fingers to act afterwards, palm still (default: 6, in which
+    /// a dynamic finger covers 90 % of its stroke; it closes on a 5 cm cube in 3).
     pub grip_substeps: u32,
-    /// Extra sub-steps block stacking's success test waits before re-checking (default: 48).
+    /// Extra sub-steps block stacking's success test waits before re-checking (default: 24,
+    /// 0.1 s: a stack that passes the test's 2.5 cm centring is statically stable, so only a
+    /// cube still sliding or landing can fail the re-check, and it shows within that time).
     pub settle_substeps: u32,
-    /// Rapier solver iterations per sub-step (default: 4).
+    /// Rapier solver iterations per sub-step, each an internal step of 1/(240·n) s
+    /// (default: 2; 4 gave the same expert outcomes at 1.25× the cost).
     pub solver_iterations: usize,
 }
 
@@ -45,10 +50,10 @@ impl Default for EnvConfig {
             drot: std::f32::consts::FRAC_PI_8,
             max_steps: 50,
             finger_model: FingerModel::Dynamic,
-            move_substeps: 12,
-            grip_substeps: 8,
-            settle_substeps: 48,
-            solver_iterations: 4,
+            move_substeps: 10,
+            grip_substeps: 6,
+            settle_substeps: 24,
+            solver_iterations: 2,
         }
     }
 }
@@ -152,7 +157,7 @@ struct Live {
     scene: Scene,
     gripper: Gripper,
     objects: TaskObjects,
-    graspable: Vec<rapier3d::prelude::RigidBodyHandle>,
+    graspable: Vec<RigidBodyHandle>,
     step: u32,
     done: bool,
     success: bool,
@@ -313,11 +318,12 @@ impl Env {
     /// # Panics
     /// If called before the first reset.
     pub fn observe(&self) -> Observation {
-        let n = self.config.obs_size;
-        let mut depth = vec![0.0; n * n];
-        self.render_into(&mut depth);
+        let (view, hidden) = self.view();
+        let live = self.live();
+        let mut depth = render::render_depth_vec(&live.scene, &view, &hidden);
+        self.paint_fingers(&view, &mut depth);
         Observation {
-            size: n,
+            size: self.config.obs_size,
             depth,
             holding: self.holding(),
         }
@@ -325,45 +331,39 @@ impl Env {
 
     /// Renders the current depth image into `out` (`H·H`).
     pub fn render_into(&self, out: &mut [f32]) {
+        let (view, hidden) = self.view();
+        render::render_depth(&self.live().scene, &view, &hidden, out);
+        self.paint_fingers(&view, out);
+    }
+
+    /// The gripper-centred view and the gripper's bodies, which the heightmap leaves out.
+    fn view(&self) -> (View, [RigidBodyHandle; 3]) {
         let live = self.live();
-        let view = View::new(self.config.obs_size, live.gripper.position());
-        let hidden = [
-            live.gripper.palm,
-            live.gripper.fingers[0],
-            live.gripper.fingers[1],
-        ];
-        render::render_depth(&live.scene, &view, &hidden, out);
+        let g = &live.gripper;
+        (
+            View::new(self.config.obs_size, g.position()),
+            [g.palm, g.fingers[0], g.fingers[1]],
+        )
+    }
+
+    fn paint_fingers(&self, view: &View, out: &mut [f32]) {
+        let live = self.live();
         let offsets = live.gripper.finger_offsets(&live.scene);
-        render::paint_fingers(&view, live.gripper.yaw(), offsets, out);
+        render::paint_fingers(view, live.gripper.yaw(), offsets, out);
     }
 
     /// The depth image by ray casting, for testing the rasteriser (fingers not painted).
     pub fn raycast_depth(&mut self) -> Vec<f32> {
-        let size = self.config.obs_size;
+        let (view, hidden) = self.view();
         let live = self.live.as_mut().expect("environment used before reset");
-        let view = View::new(size, live.gripper.position());
-        let hidden = [
-            live.gripper.palm,
-            live.gripper.fingers[0],
-            live.gripper.fingers[1],
-        ];
         crate::raycast::raycast_depth(&mut live.scene, &view, &hidden)
     }
 
     /// The current depth image without finger painting, for comparison with
     /// [`Env::raycast_depth`].
     pub fn raster_depth_unpainted(&self) -> Vec<f32> {
-        let live = self.live();
-        let n = self.config.obs_size;
-        let view = View::new(n, live.gripper.position());
-        let hidden = [
-            live.gripper.palm,
-            live.gripper.fingers[0],
-            live.gripper.fingers[1],
-        ];
-        let mut out = vec![0.0; n * n];
-        render::render_depth(&live.scene, &view, &hidden, &mut out);
-        out
+        let (view, hidden) = self.view();
+        render::render_depth_vec(&self.live().scene, &view, &hidden)
     }
 
     /// Whether the gripper holds an object.

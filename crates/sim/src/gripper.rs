@@ -12,8 +12,13 @@ use serde::{Deserialize, Serialize};
 use crate::scene::{Scene, groups, interaction};
 
 /// Half extents of a finger pad (m): 2 cm wide (gripper-local x), 1 cm thick along the
-/// closing axis (local y), 4 cm tall.
-pub const PAD_HALF: [f32; 3] = [0.01, 0.005, 0.02];
+/// closing axis (local y), 6 cm tall.
+pub const PAD_HALF: [f32; 3] = [0.01, 0.005, 0.03];
+/// Height of a pad's centre above the grasp point (m): a pad reaches 2 cm below the grasp
+/// point and 4 cm above it, toward the palm, as a real finger does. Pads centred on the grasp
+/// point ended at the drawer handle's axis when hooked 2 cm below it, caught only the bar's
+/// lower half and slipped along it in ~15 % of pulls, which then had to be repeated.
+pub const PAD_CENTRE_Z: f32 = 0.01;
 /// Pad-centre distance from the grasp point when closed (pads touching), m.
 pub const OFFSET_CLOSED: f32 = 0.005;
 /// Pad-centre distance from the grasp point when fully open, m (an inner gap of 9 cm).
@@ -92,6 +97,11 @@ fn yaw_rotation(yaw: f32) -> Rotation {
     Rotation::from_rotation_z(yaw)
 }
 
+/// Pose of pad `sign` (+1 or −1) in the palm frame when it sits `offset` from the grasp point.
+fn pad_local(sign: f32, offset: f32) -> Pose {
+    Pose::from_translation(Vector::new(0.0, sign * offset, PAD_CENTRE_Z))
+}
+
 /// Pad-centre offset from the grasp point for an open ratio.
 pub fn offset_for_ratio(ratio: f32) -> f32 {
     OFFSET_CLOSED + ratio.clamp(0.0, 1.0) * (OFFSET_OPEN - OFFSET_CLOSED)
@@ -122,8 +132,13 @@ pub struct Gripper {
 }
 
 impl Gripper {
-    /// Inserts the palm and fingers into `scene` at `state`, fingers at the state's opening.
+    /// Inserts the palm and fingers into `scene` at `state`, fingers at the state's opening
+    /// (clamped to [0, 1]).
     pub fn insert(scene: &mut Scene, state: GripperState, model: FingerModel) -> Self {
+        let state = GripperState {
+            open_ratio: state.open_ratio.clamp(0.0, 1.0),
+            ..state
+        };
         let world = &mut scene.world;
         let palm_pose = Pose::from_parts(Vector::from(state.position), yaw_rotation(state.yaw));
         let palm = world.insert_body(RigidBodyBuilder::kinematic_position_based().pose(palm_pose));
@@ -142,6 +157,7 @@ impl Gripper {
             let finger = world.insert_body(builder.pose(pose));
             let pad = world.insert_collider(
                 ColliderBuilder::cuboid(PAD_HALF[0], PAD_HALF[1], PAD_HALF[2])
+                    .translation(Vector::new(0.0, 0.0, PAD_CENTRE_Z))
                     .mass(FINGER_MASS)
                     .friction(PAD_FRICTION)
                     .collision_groups(interaction(groups::GRIPPER))
@@ -273,7 +289,7 @@ impl Gripper {
             .query_pipeline_with_filter(QueryFilter::default().predicate(&predicate));
         let offsets = self.finger_offsets(scene);
         [1.0f32, -1.0].into_iter().enumerate().any(|(i, sign)| {
-            let local = Pose::from_translation(Vector::new(0.0, sign * offsets[i], 0.0));
+            let local = pad_local(sign, offsets[i]);
             let (a, b) = (*from * local, *to * local);
             let options = ShapeCastOptions {
                 max_time_of_impact: 1.0,
@@ -368,7 +384,7 @@ impl Gripper {
                     };
                 continue;
             }
-            let pose = palm_pose * Pose::from_translation(Vector::new(0.0, sign * current, 0.0));
+            let pose = palm_pose * pad_local(sign, current);
             let inward = palm_pose.rotation * Vector::new(0.0, -sign, 0.0);
             let options = ShapeCastOptions {
                 max_time_of_impact: -delta,

@@ -8,6 +8,11 @@ use serde::{Deserialize, Serialize};
 use crate::TaskKind;
 use crate::gripper::{GripperState, wrap_angle};
 
+/// Rounding slack accepted on the drawer extension (m) and the gripper opening (ratio): a
+/// value measured from the physics can land a rounding error outside its range (a closed
+/// drawer reads −4e-9 m); [`crate::Env::reset_to`] clamps such values into range.
+pub const LAYOUT_TOLERANCE: f32 = 1e-6;
+
 /// Pose of one rigid object: position (m) and orientation as a unit quaternion `[x, y, z, w]`.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct ObjectPose {
@@ -94,7 +99,8 @@ impl SceneLayout {
     }
 
     /// Checks the layout fits `task`: the right number of objects, finite numbers, unit
-    /// quaternions, an opening in [0, 1].
+    /// quaternions, an opening in [0, 1] and a drawer extension in [0, 0.2] m (each up to
+    /// [`LAYOUT_TOLERANCE`]).
     pub fn validate(&self, task: TaskKind) -> Result<(), crate::SimError> {
         let bad = |reason: String| Err(crate::SimError::InvalidLayout { reason });
         if self.task != task {
@@ -114,7 +120,7 @@ impl SceneLayout {
         if !(g.position.iter().all(|v| v.is_finite()) && g.yaw.is_finite()) {
             return bad(format!("non-finite gripper state {g:?}"));
         }
-        if !(0.0..=1.0).contains(&g.open_ratio) {
+        if !(-LAYOUT_TOLERANCE..=1.0 + LAYOUT_TOLERANCE).contains(&g.open_ratio) {
             return bad(format!(
                 "gripper open ratio {}: expected [0, 1]",
                 g.open_ratio
@@ -128,11 +134,11 @@ impl SceneLayout {
                 ));
             }
         }
-        if !(0.0..=crate::tasks::drawer::MAX_EXTENSION).contains(&self.drawer_extension) {
+        let max = crate::tasks::drawer::MAX_EXTENSION;
+        if !(-LAYOUT_TOLERANCE..=max + LAYOUT_TOLERANCE).contains(&self.drawer_extension) {
             return bad(format!(
-                "drawer extension {}: expected [0, {}]",
-                self.drawer_extension,
-                crate::tasks::drawer::MAX_EXTENSION
+                "drawer extension {} m: expected [0, {max}] m",
+                self.drawer_extension
             ));
         }
         Ok(())

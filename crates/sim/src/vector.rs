@@ -8,8 +8,33 @@
 use rayon::prelude::*;
 
 use crate::SimError;
-use crate::env::{Env, EnvConfig, Info, Step};
+use crate::env::{Env, EnvConfig, Info};
 use crate::spaces::{Action, Observation};
+
+/// Applies `f` to every environment and its item, in parallel on `pool` — or on the calling
+/// thread when the pool has one thread, where handing the work over and waiting for it would
+/// only add two thread switches per call. Each environment is independent, so the results
+/// are the same either way.
+fn for_each_env<T, R, F>(pool: &rayon::ThreadPool, envs: &mut [Env], items: &[T], f: F) -> Vec<R>
+where
+    T: Sync,
+    R: Send,
+    F: Fn(&mut Env, &T) -> R + Sync + Send,
+{
+    if pool.current_num_threads() == 1 {
+        envs.iter_mut()
+            .zip(items)
+            .map(|(env, item)| f(env, item))
+            .collect()
+    } else {
+        pool.install(|| {
+            envs.par_iter_mut()
+                .zip(items.par_iter())
+                .map(|(env, item)| f(env, item))
+                .collect()
+        })
+    }
+}
 
 /// The batched result of one [`VecEnv::step`].
 #[derive(Debug, Clone, PartialEq)]
@@ -118,14 +143,14 @@ impl VecEnv {
     pub fn reset(&mut self, base_seed: u64) -> (Vec<Observation>, Vec<Info>) {
         self.base_seed = base_seed;
         self.next_episode = self.envs.len() as u64;
-        let results: Vec<_> = self.pool.install(|| {
-            self.envs
-                .par_iter_mut()
-                .enumerate()
-                .map(|(k, env)| env.reset(Some(base_seed.wrapping_add(k as u64))))
-                .collect()
-        });
-        results.into_iter().unzip()
+        let seeds: Vec<u64> = (0..self.envs.len() as u64)
+            .map(|k| base_seed.wrapping_add(k))
+            .collect();
+        for_each_env(&self.pool, &mut self.envs, &seeds, |env, &s| {
+            env.reset(Some(s))
+        })
+        .into_iter()
+        .unzip()
     }
 
     /// Steps every env with its action; a finished env is reset at once (SAME_STEP) with
@@ -138,14 +163,9 @@ impl VecEnv {
                 expected: self.envs.len(),
             });
         }
-        let steps: Vec<Result<Step, SimError>> = self.pool.install(|| {
-            self.envs
-                .par_iter_mut()
-                .zip(actions.par_iter())
-                .map(|(env, a)| env.step(a))
-                .collect()
-        });
-        let steps = steps.into_iter().collect::<Result<Vec<_>, _>>()?;
+        let steps = for_each_env(&self.pool, &mut self.envs, actions, |env, a| env.step(a))
+            .into_iter()
+            .collect::<Result<Vec<_>, _>>()?;
         // Seeds for the envs that finished, in slot order.
         let mut reset_seeds = vec![None; steps.len()];
         for (k, s) in steps.iter().enumerate() {
@@ -154,13 +174,13 @@ impl VecEnv {
                 self.next_episode += 1;
             }
         }
-        let resets: Vec<Option<(Observation, Info)>> = self.pool.install(|| {
-            self.envs
-                .par_iter_mut()
-                .zip(reset_seeds.par_iter())
-                .map(|(env, seed)| seed.map(|s| env.reset(Some(s))))
-                .collect()
-        });
+        let resets = if reset_seeds.iter().any(Option::is_some) {
+            for_each_env(&self.pool, &mut self.envs, &reset_seeds, |env, seed| {
+                seed.map(|s| env.reset(Some(s)))
+            })
+        } else {
+            vec![None; reset_seeds.len()]
+        };
         let n = steps.len();
         let mut out = VecStep {
             obs: Vec::with_capacity(n),
@@ -279,12 +299,13 @@ where
                 next += 1;
             }
         }
-        let resets: Vec<Option<(Observation, Info)>> = pool.install(|| {
-            envs.par_iter_mut()
-                .zip(to_reset.par_iter())
-                .map(|(env, e)| e.map(|e| env.reset(Some(seeds[e]))))
-                .collect()
-        });
+        let resets = if to_reset.iter().any(Option::is_some) {
+            for_each_env(pool, envs, &to_reset, |env, e| {
+                e.map(|e| env.reset(Some(seeds[e])))
+            })
+        } else {
+            vec![None; n_slots]
+        };
         for (k, r) in resets.into_iter().enumerate() {
             if let (Some((obs, info)), Some(e)) = (r, to_reset[k]) {
                 let mut ep = Episode {
@@ -332,11 +353,8 @@ where
         for (&k, a) in slots.iter().zip(actions) {
             slot_action[k] = Some(a);
         }
-        let steps: Vec<Option<Result<Step, SimError>>> = pool.install(|| {
-            envs.par_iter_mut()
-                .zip(slot_action.par_iter())
-                .map(|(env, a)| a.as_ref().map(|a| env.step(a)))
-                .collect()
+        let steps = for_each_env(pool, envs, &slot_action, |env, a| {
+            a.as_ref().map(|a| env.step(a))
         });
         for (k, s) in steps.into_iter().enumerate() {
             let Some(s) = s else { continue };

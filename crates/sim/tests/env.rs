@@ -53,52 +53,74 @@ fn same_seed_gives_bitwise_identical_episodes() {
     }
 }
 
-/// Tolerance 0.2 mm: float rounding of the rotated poses on tilted surfaces, far below one
-/// 8-bit depth level (1.6 mm); a pixel landing on the wrong side of an edge would differ by
-/// centimetres.
-/// `numpy.rot90(img, k=1)`: `out[r][c] = in[c][H − 1 − r]`.
-fn rot90(img: &[f32], n: usize) -> Vec<f32> {
-    let mut out = vec![0.0; n * n];
-    for r in 0..n {
-        for c in 0..n {
-            out[r * n + c] = img[c * n + (n - 1 - r)];
+/// `numpy.rot90(img, k)`: `k` quarter-turns counter-clockwise as displayed; one turn is
+/// `out[r][c] = in[c][H − 1 − r]`.
+fn rot90(img: &[f32], n: usize, k: usize) -> Vec<f32> {
+    let mut img = img.to_vec();
+    for _ in 0..k % 4 {
+        let mut out = vec![0.0; n * n];
+        for r in 0..n {
+            for c in 0..n {
+                out[r * n + c] = img[c * n + (n - 1 - r)];
+            }
         }
+        img = out;
     }
-    out
+    img
 }
 
+/// Pixels where `b` is not `a` up to float rounding: a painted finger pixel (exactly 0) on
+/// one side only, or depths more than 0.2 mm apart. The tolerance covers the rounding of the
+/// rotated poses on tilted surfaces, far below one 8-bit depth level (1.6 mm); a pixel that
+/// switched object or fell on the other side of an edge would differ by centimetres.
+fn mismatches(a: &[f32], b: &[f32], n: usize) -> Vec<(usize, usize, f32, f32)> {
+    (0..n * n)
+        .filter(|&i| (a[i] == 0.0) != (b[i] == 0.0) || (a[i] - b[i]).abs() > 2e-4)
+        .map(|i| (i / n, i % n, a[i], b[i]))
+        .collect()
+}
+
+/// Observation sides the presets and tests use; at 64 (the cpu preset) and 128 the edges of
+/// the painted finger squares fall exactly on rows or columns of pixel centres.
+const SIZES: [usize; 5] = [32, 48, 64, 96, 128];
+
 #[test]
-fn rotating_the_scene_by_90_degrees_rotates_the_observation() {
-    let n = 96;
-    for task in TaskKind::ALL {
-        let mut env = Env::new(config(task, n)).unwrap();
-        let mut rotated_env = Env::new(config(task, n)).unwrap();
-        let mut planner = ExpertPlanner::for_env(&env);
-        env.reset(Some(3));
-        // Check at reset and after a few expert steps (gripper turned, lowered, closing).
-        for step in 0..4 {
-            let layout = env.layout();
-            let (original, _) = env.reset_to(&layout).unwrap();
-            let (rotated, _) = rotated_env
-                .reset_to(&layout.rotated_about_gripper(std::f32::consts::FRAC_PI_2))
-                .unwrap();
-            let expected = rot90(&original.depth, n);
-            let worst = expected
-                .iter()
-                .zip(&rotated.depth)
-                .map(|(a, b)| (a - b).abs())
-                .fold(0.0f32, f32::max);
-            assert!(
-                worst < 2e-4,
-                "{task} step {step}: rotated observation differs by up to {worst} m"
-            );
-            // The image must not be trivially symmetric: something besides the table shows.
-            assert!(
-                original.depth.iter().any(|&d| d < 0.3 && d > 0.0),
-                "{task}: no object in view"
-            );
-            let a = planner.act(&env);
-            env.step(&a).unwrap();
+fn rotating_the_scene_by_quarter_turns_rotates_the_observation() {
+    use std::f32::consts::FRAC_PI_2;
+    for n in SIZES {
+        for task in TaskKind::ALL {
+            let mut live = Env::new(config(task, n)).unwrap();
+            let mut original_env = Env::new(config(task, n)).unwrap();
+            let mut rotated_env = Env::new(config(task, n)).unwrap();
+            let mut planner = ExpertPlanner::for_env(&live);
+            for seed in [3, 5] {
+                live.reset(Some(seed));
+                // At reset and along the expert's episode (turned, lowered, closed, carrying).
+                for step in 0..10 {
+                    let layout = live.layout();
+                    let (original, _) = original_env.reset_to(&layout).unwrap();
+                    for k in 1..4 {
+                        let turned = layout.rotated_about_gripper(k as f32 * FRAC_PI_2);
+                        let (rotated, _) = rotated_env.reset_to(&turned).unwrap();
+                        let bad = mismatches(&rot90(&original.depth, n, k), &rotated.depth, n);
+                        assert!(
+                            bad.is_empty(),
+                            "{task} {n} px seed {seed} step {step}, {k} quarter-turns: {} \
+                             pixels differ (row, col, expected, got): {:?}",
+                            bad.len(),
+                            &bad[..bad.len().min(8)]
+                        );
+                        assert_eq!(original.holding, rotated.holding);
+                    }
+                    // Not trivially symmetric: an object and both fingers are in view.
+                    assert!(original.depth.iter().any(|&d| d < 0.3 && d > 0.0));
+                    assert!(original.depth.contains(&0.0));
+                    let s = live.step(&planner.act(&live)).unwrap();
+                    if s.terminated || s.truncated {
+                        break;
+                    }
+                }
+            }
         }
     }
 }
@@ -305,6 +327,58 @@ fn layout_round_trip_rebuilds_the_same_scene() {
         env.reset_to(&wrong),
         Err(SimError::InvalidLayout { .. })
     ));
+}
+
+#[test]
+fn layouts_of_live_scenes_rebuild_after_reset_and_steps() {
+    for task in TaskKind::ALL {
+        for model in [FingerModel::Dynamic, FingerModel::Kinematic] {
+            let cfg = EnvConfig {
+                finger_model: model,
+                ..config(task, 24)
+            };
+            let mut env = Env::new(cfg.clone()).unwrap();
+            let mut rebuilt = Env::new(cfg).unwrap();
+            let mut planner = ExpertPlanner::for_env(&env);
+            for seed in [0, 5, 12] {
+                env.reset(Some(seed));
+                for step in 0..50 {
+                    let layout = env.layout();
+                    rebuilt.reset_to(&layout).unwrap_or_else(|e| {
+                        panic!("{task} {model} seed {seed} step {step}: {e} ({layout:?})")
+                    });
+                    // The rebuilt scene reads back as the layout it was built from (its
+                    // quaternions renormalised).
+                    let again = rebuilt.layout();
+                    assert_eq!(again.gripper.position, layout.gripper.position);
+                    assert_eq!(again.gripper.yaw, layout.gripper.yaw);
+                    assert!((again.gripper.open_ratio - layout.gripper.open_ratio).abs() < 1e-4);
+                    assert!((again.drawer_extension - layout.drawer_extension).abs() < 1e-5);
+                    for (a, b) in again.objects.iter().zip(&layout.objects) {
+                        assert_eq!(a.position, b.position, "{task} {model} seed {seed}");
+                        let turn = a.rotation.iter().zip(&b.rotation);
+                        assert!(turn.map(|(p, q)| (p - q).abs()).all(|d| d < 1e-6));
+                    }
+                    let s = env.step(&planner.act(&env)).unwrap();
+                    if s.terminated || s.truncated {
+                        break;
+                    }
+                }
+            }
+        }
+    }
+    // Rounding slack is accepted and clamped; a real excursion is not.
+    let mut env = Env::new(config(TaskKind::DrawerOpening, 24)).unwrap();
+    env.reset(Some(5));
+    let mut layout = env.layout();
+    layout.drawer_extension = -4e-9;
+    layout.gripper.open_ratio = 1.0 + 1e-7;
+    env.reset_to(&layout).unwrap();
+    assert_eq!(env.layout().drawer_extension, 0.0);
+    assert!(env.layout().gripper.open_ratio <= 1.0);
+    layout.drawer_extension = -0.01;
+    let err = env.reset_to(&layout).unwrap_err().to_string();
+    assert!(err.contains("-0.01") && err.contains("[0, 0.2]"), "{err}");
 }
 
 fn serde_json_like(layout: &equirl_sim::SceneLayout) -> String {

@@ -1,5 +1,5 @@
 //! Block in bowl: a cube and a bowl, the bowl built from a base disc and a ring of tilted
-//! wall slabs (convex pieces, so rapier simulates it as a rigid compound).
+//! wall slabs (convex pieces of one compound collider).
 
 use std::f32::consts::{FRAC_PI_2, PI, TAU};
 
@@ -51,19 +51,16 @@ pub fn build(scene: &mut Scene, pose: &ObjectPose) -> RigidBodyHandle {
             .pose(to_pose(pose))
             .can_sleep(false),
     );
-    let pieces = 1 + WALL_SEGMENTS;
-    let piece_mass = BOWL_MASS / pieces as f32;
-    world.insert_collider(
-        ColliderBuilder::cylinder(0.5 * BASE_THICKNESS, BASE_RADIUS + WALL_THICKNESS)
-            .position(Pose::from_parts(
-                Vector::new(0.0, 0.0, 0.5 * BASE_THICKNESS),
-                Rotation::from_rotation_x(FRAC_PI_2),
-            ))
-            .mass(piece_mass)
-            .friction(0.6)
-            .collision_groups(object),
-        Some(body),
-    );
+    // One compound collider: the broad phase then tracks one box for the bowl instead of 17,
+    // and the pieces never need contacts among themselves.
+    let mut parts = Vec::with_capacity(1 + WALL_SEGMENTS);
+    parts.push((
+        Pose::from_parts(
+            Vector::new(0.0, 0.0, 0.5 * BASE_THICKNESS),
+            Rotation::from_rotation_x(FRAC_PI_2),
+        ),
+        SharedShape::cylinder(0.5 * BASE_THICKNESS, BASE_RADIUS + WALL_THICKNESS),
+    ));
     // Each slab spans from the bottom edge (BASE_RADIUS, BASE_THICKNESS) to the rim
     // (RIM_RADIUS − thickness/2, HEIGHT), its outer face tangent to that cone.
     let r0 = BASE_RADIUS + 0.5 * WALL_THICKNESS;
@@ -78,15 +75,18 @@ pub fn build(scene: &mut Scene, pose: &ObjectPose) -> RigidBodyHandle {
         let radial = Vector::new(-phi.sin(), phi.cos(), 0.0);
         let centre = radial * r_mid + Vector::new(0.0, 0.0, 0.5 * (z0 + z1));
         let rotation = Rotation::from_rotation_z(phi) * Rotation::from_rotation_x(-tilt);
-        world.insert_collider(
-            ColliderBuilder::cuboid(0.5 * width, 0.5 * WALL_THICKNESS, 0.5 * slant)
-                .position(Pose::from_parts(centre, rotation))
-                .mass(piece_mass)
-                .friction(0.6)
-                .collision_groups(object),
-            Some(body),
-        );
+        parts.push((
+            Pose::from_parts(centre, rotation),
+            SharedShape::cuboid(0.5 * width, 0.5 * WALL_THICKNESS, 0.5 * slant),
+        ));
     }
+    world.insert_collider(
+        ColliderBuilder::compound(parts)
+            .mass(BOWL_MASS)
+            .friction(0.6)
+            .collision_groups(object),
+        Some(body),
+    );
     body
 }
 

@@ -91,8 +91,10 @@ pub fn sample(rng: &mut ChaCha8Rng) -> ObjectPose {
     ObjectPose::upright([x, y, 0.0], yaw)
 }
 
-/// Inserts cabinet, drawer (pulled out by `extension`) and slide joint.
+/// Inserts cabinet, drawer (pulled out by `extension`, clamped to [0, [`MAX_EXTENSION`]])
+/// and slide joint.
 pub fn build(scene: &mut Scene, cabinet_pose: &ObjectPose, extension: f32) -> Drawer {
+    let extension = extension.clamp(0.0, MAX_EXTENSION);
     let object = interaction(groups::OBJECT);
     let cab_pose = to_pose(cabinet_pose);
     let world = &mut scene.world;

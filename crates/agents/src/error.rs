@@ -80,6 +80,16 @@ pub enum AgentError {
         /// How to get a working configuration.
         hint: String,
     },
+    /// A steerable network could not be built (an unsupported group order,
+    /// width or field type); `equirl-nn`'s message names the layer and value.
+    #[error("{what}: {source}")]
+    Network {
+        /// Which network or layer was being built.
+        what: String,
+        /// The nn crate's error.
+        #[source]
+        source: equirl_nn::NnError,
+    },
     /// Input data of the wrong size or shape.
     #[error("{what}: expected {expected}, got {got}")]
     Shape {

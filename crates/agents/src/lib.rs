@@ -2,7 +2,7 @@
 //!
 //! - [`config`]: the run configuration (presets `paper`, `cpu`, `tiny` and overrides).
 //! - [`nets`]: actor, twin critic and value networks behind kind-agnostic
-//!   enums (CNN today; the equivariant variants slot in beside it).
+//!   enums (C_N-equivariant or CNN, chosen per network).
 //! - [`dist`]: the tanh-squashed Gaussian policy distribution.
 //! - [`target`]: soft target updates for any module.
 //! - [`algos`]: CQL, IQL and BC — configs, loss functions, `update` — and
@@ -11,6 +11,7 @@
 //! - [`policy`]: batched greedy inference for evaluation.
 //! - [`checkpoint`]: atomic, exactly-resumable checkpoints.
 //! - [`metrics`]: namespaced scalars to JSONL and CSV.
+//! - [`bench`]: measured cost of one update (`equirl bench agents`).
 //!
 //! Devices are chosen by the caller: pass a plain device (`Device::default()`
 //! is Flex on CPU); agents train on its autodiff form.
@@ -19,6 +20,7 @@
 
 pub mod algos;
 pub mod batch;
+pub mod bench;
 pub mod checkpoint;
 pub mod config;
 pub mod dist;

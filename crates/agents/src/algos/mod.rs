@@ -303,17 +303,50 @@ mod tests {
     use super::*;
     use crate::testutil::*;
 
+    /// The tiny preset's equivariant networks and both ablations (an
+    /// equivariant actor with a CNN critic and value, and the reverse) build
+    /// and train for every algorithm.
     #[test]
-    fn equivariant_networks_are_refused_until_they_exist() {
-        let cfg = crate::config::load_config("tiny", &[]).unwrap();
-        let e = Agent::new(&cfg, &Device::default())
-            .err()
-            .unwrap()
-            .to_string();
-        assert!(
-            e.contains("equivariant actor") && e.contains("nets.actor=cnn"),
-            "{e}"
-        );
+    fn equivariant_and_mixed_networks_train() {
+        use crate::config::NetKind;
+        let device = Device::default();
+        let kinds = [
+            ["equivariant", "equivariant", "equivariant"],
+            ["equivariant", "cnn", "cnn"],
+            ["cnn", "equivariant", "equivariant"],
+        ];
+        for algo in [AlgoKind::Cql, AlgoKind::Iql, AlgoKind::Bc] {
+            for [actor, critic, value] in kinds {
+                let set = [
+                    format!("nets.actor={actor}"),
+                    format!("nets.critic={critic}"),
+                    format!("nets.value={value}"),
+                ];
+                let extra: Vec<&str> = set.iter().map(String::as_str).collect();
+                let cfg = tiny_config(algo, &extra);
+                let mut agent = Agent::new(&cfg, &device).unwrap();
+                let expected = |k: &str| {
+                    if k == "equivariant" {
+                        NetKind::Equivariant
+                    } else {
+                        NetKind::Cnn
+                    }
+                };
+                assert_eq!(agent.actor().kind(), expected(actor));
+                if let Some(c) = agent.critic() {
+                    assert_eq!(c.kind(), expected(critic));
+                }
+                let (b, h) = (cfg.train.batch_size, cfg.env.obs_size);
+                for seed in [1, 2] {
+                    let m = agent.update(&fixed_batch(seed, b, h, &device).0).unwrap();
+                    assert!(
+                        m.iter().all(|(_, v)| v.is_finite()),
+                        "{algo:?} {set:?}: {m:?}"
+                    );
+                }
+                assert_eq!(agent.step(), 2);
+            }
+        }
     }
 
     #[test]

@@ -109,6 +109,11 @@ impl CnnActor {
         })
     }
 
+    /// Whether the head predicts the log-std (SAC / CQL) rather than a learned constant.
+    pub fn state_dependent_std(&self) -> bool {
+        self.log_std.is_none()
+    }
+
     /// # Shapes
     /// - obs: `[B, 2, H, H]`
     /// - output: mean and log_std `[B, 5]`
@@ -189,24 +194,7 @@ impl CnnCritic {
         features: &CriticFeatures,
         actions: Tensor<2>,
     ) -> (Tensor<1>, Tensor<1>) {
-        let [b, f] = features.tensor.dims();
-        let [rows, a] = actions.dims();
-        assert!(
-            a == ACTION_DIM && b > 0 && rows % b == 0,
-            "q_from_features: actions must be [B·K, {ACTION_DIM}] for B = {b}, got [{rows}, {a}]"
-        );
-        let k = rows / b;
-        let feats = if k == 1 {
-            features.tensor.clone()
-        } else {
-            features
-                .tensor
-                .clone()
-                .unsqueeze_dim::<3>(1)
-                .repeat_dim(1, k)
-                .reshape([rows, f])
-        };
-        let input = Tensor::cat(vec![feats, actions], 1);
+        let input = super::features_with_actions(features, actions);
         (self.q1.forward(input.clone()), self.q2.forward(input))
     }
 }

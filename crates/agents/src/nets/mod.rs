@@ -3,11 +3,10 @@
 //! Each network is a `#[derive(Module)]` enum over its implementations, so
 //! an algorithm holds an [`Actor`], a [`Critic`] and a [`Value`] and never
 //! knows which kind it has: the paper's ablations (equivariant actor + CNN
-//! critic and the reverse) are configurations, not code. Today each enum has
-//! the `Cnn` variant; the `Equivariant` variant (steerable C_N networks built
-//! on `equirl-nn`) is added next to it with the same methods, and
-//! `nets.{actor,critic,value} = "equivariant"` is refused with a clear error
-//! until then (see [`build_actor`]).
+//! critic and the reverse) are configurations, not code. Each enum has an
+//! `Equivariant` variant (steerable C_N networks built on `equirl-nn`, see
+//! [`equi`]) and a `Cnn` variant (the baselines, see [`cnn`]) with the same
+//! methods; `nets.{actor,critic,value}` picks one per network.
 //!
 //! # Interfaces
 //!
@@ -33,7 +32,10 @@
 //! fields: n/8, n/4, n/2, n, 2n, n, n) and the CNN (n/4, n/2, n, 2n, 4n, 4n,
 //! 2n channels) follow it identically.
 
+pub mod check;
 pub mod cnn;
+pub mod equi;
+pub mod flops;
 pub(crate) mod init;
 
 use burn::module::Module;
@@ -44,6 +46,7 @@ use crate::error::AgentError;
 use crate::rng::AgentRng;
 
 pub use cnn::{CnnActor, CnnCritic, CnnEncoder, CnnValue, QHead};
+pub use equi::{EquiActor, EquiCritic, EquiEncoder, EquiQHead, EquiValue};
 
 /// Number of action components (p, dx, dy, dz, dθ).
 pub const ACTION_DIM: usize = 5;
@@ -132,8 +135,9 @@ pub struct ActorOutput {
 
 /// A critic's per-state encoding, to be scored against one or many actions.
 ///
-/// A plain `[B, F]` tensor: the equivariant critic's 1 × 1 map of regular
-/// fields flattens to the same shape, so both kinds share this type.
+/// A plain `[B, F]` tensor: the equivariant critic's 1 × 1 map of n regular
+/// fields flattens to `[B, n·N]` (the critic that made it knows the field
+/// type), so both kinds share this type.
 #[derive(Debug, Clone)]
 pub struct CriticFeatures {
     /// `[B, F]`.
@@ -155,9 +159,41 @@ impl CriticFeatures {
     }
 }
 
+/// Row `b·K + k` of the result is state b's features followed by action row
+/// `b·K + k`: the input of a critic head scoring K actions per state.
+///
+/// # Shapes
+/// - features: `[B, F]`, actions: `[B·K, 5]`
+/// - output: `[B·K, F + 5]`
+///
+/// # Panics
+/// If the number of action rows is not a multiple of B.
+pub(crate) fn features_with_actions(features: &CriticFeatures, actions: Tensor<2>) -> Tensor<2> {
+    let [b, f] = features.tensor.dims();
+    let [rows, a] = actions.dims();
+    assert!(
+        a == ACTION_DIM && b > 0 && rows % b == 0,
+        "q_from_features: actions must be [B·K, {ACTION_DIM}] for B = {b}, got [{rows}, {a}]"
+    );
+    let k = rows / b;
+    let feats = if k == 1 {
+        features.tensor.clone()
+    } else {
+        features
+            .tensor
+            .clone()
+            .unsqueeze_dim::<3>(1)
+            .repeat_dim(1, k)
+            .reshape([rows, f])
+    };
+    Tensor::cat(vec![feats, actions], 1)
+}
+
 /// The policy network.
 #[derive(Module, Debug)]
 pub enum Actor {
+    /// C_N-equivariant actor: (dx, dy) rotates with the scene, the rest is invariant.
+    Equivariant(EquiActor),
     /// Plain CNN actor.
     Cnn(CnnActor),
 }
@@ -170,6 +206,7 @@ impl Actor {
     /// - output: mean and log_std `[B, 5]`
     pub fn forward(&self, obs: Tensor<4>) -> ActorOutput {
         match self {
+            Actor::Equivariant(net) => net.forward(obs),
             Actor::Cnn(net) => net.forward(obs),
         }
     }
@@ -178,11 +215,21 @@ impl Actor {
     pub fn greedy(&self, obs: Tensor<4>) -> Tensor<2> {
         self.forward(obs).mean.tanh()
     }
+
+    /// Which kind of network this is.
+    pub fn kind(&self) -> NetKind {
+        match self {
+            Actor::Equivariant(_) => NetKind::Equivariant,
+            Actor::Cnn(_) => NetKind::Cnn,
+        }
+    }
 }
 
 /// The twin-head Q network.
 #[derive(Module, Debug)]
 pub enum Critic {
+    /// Invariant critic: Q(g·s, g·a) = Q(s, a) for every g in C_N.
+    Equivariant(EquiCritic),
     /// Plain CNN critic.
     Cnn(CnnCritic),
 }
@@ -195,6 +242,7 @@ impl Critic {
     /// - output: `[B, F]`
     pub fn encode(&self, obs: Tensor<4>) -> CriticFeatures {
         match self {
+            Critic::Equivariant(net) => net.encode(obs),
             Critic::Cnn(net) => net.encode(obs),
         }
     }
@@ -215,6 +263,7 @@ impl Critic {
         actions: Tensor<2>,
     ) -> (Tensor<1>, Tensor<1>) {
         match self {
+            Critic::Equivariant(net) => net.q_from_features(features, actions),
             Critic::Cnn(net) => net.q_from_features(features, actions),
         }
     }
@@ -228,11 +277,21 @@ impl Critic {
         let features = self.encode(obs);
         self.q_from_features(&features, actions)
     }
+
+    /// Which kind of network this is.
+    pub fn kind(&self) -> NetKind {
+        match self {
+            Critic::Equivariant(_) => NetKind::Equivariant,
+            Critic::Cnn(_) => NetKind::Cnn,
+        }
+    }
 }
 
 /// The state-value network (IQL).
 #[derive(Module, Debug)]
 pub enum Value {
+    /// Invariant value network: V(g·s) = V(s) for every g in C_N.
+    Equivariant(EquiValue),
     /// Plain CNN value network.
     Cnn(CnnValue),
 }
@@ -245,7 +304,16 @@ impl Value {
     /// - output: `[B]`
     pub fn forward(&self, obs: Tensor<4>) -> Tensor<1> {
         match self {
+            Value::Equivariant(net) => net.forward(obs),
             Value::Cnn(net) => net.forward(obs),
+        }
+    }
+
+    /// Which kind of network this is.
+    pub fn kind(&self) -> NetKind {
+        match self {
+            Value::Equivariant(_) => NetKind::Equivariant,
+            Value::Cnn(_) => NetKind::Cnn,
         }
     }
 }
@@ -272,15 +340,6 @@ impl NetShape {
     }
 }
 
-fn equivariant_unavailable(which: &str) -> AgentError {
-    AgentError::Unsupported {
-        what: format!("an equivariant {which}"),
-        hint: format!(
-            "the steerable networks are not part of this build yet; set nets.{which}=cnn"
-        ),
-    }
-}
-
 /// Builds an actor of the given kind, initialised from `rng`.
 pub fn build_actor(
     kind: NetKind,
@@ -290,8 +349,8 @@ pub fn build_actor(
     device: &Device,
 ) -> Result<Actor, AgentError> {
     match kind {
+        NetKind::Equivariant => Ok(Actor::Equivariant(EquiActor::new(shape, std, rng, device)?)),
         NetKind::Cnn => Ok(Actor::Cnn(CnnActor::new(shape, std, rng, device)?)),
-        NetKind::Equivariant => Err(equivariant_unavailable("actor")),
     }
 }
 
@@ -303,8 +362,8 @@ pub fn build_critic(
     device: &Device,
 ) -> Result<Critic, AgentError> {
     match kind {
+        NetKind::Equivariant => Ok(Critic::Equivariant(EquiCritic::new(shape, rng, device)?)),
         NetKind::Cnn => Ok(Critic::Cnn(CnnCritic::new(shape, rng, device)?)),
-        NetKind::Equivariant => Err(equivariant_unavailable("critic")),
     }
 }
 
@@ -316,8 +375,8 @@ pub fn build_value(
     device: &Device,
 ) -> Result<Value, AgentError> {
     match kind {
+        NetKind::Equivariant => Ok(Value::Equivariant(EquiValue::new(shape, rng, device)?)),
         NetKind::Cnn => Ok(Value::Cnn(CnnValue::new(shape, rng, device)?)),
-        NetKind::Equivariant => Err(equivariant_unavailable("value")),
     }
 }
 

@@ -1,0 +1,754 @@
+//! The steerable C_N networks of the paper (SPEC §3), built from `equirl-nn`.
+//!
+//! - Encoder: 3 × 3 R2Convs from the 2 trivial input channels through n/8,
+//!   n/4, n/2, n, 2n, n, n regular fields (ReLU, max-pools), following
+//!   [`encoder_layout`]'s rule like the CNN, to a 1 × 1 map of n regular fields.
+//! - Actor: encoder → 1 × 1 R2Conv to the action fields (p, (dx, dy), dz, dθ)
+//!   = trivial + ρ1 + 2 trivial, in network action order, so the output needs
+//!   no reassembly; the SAC/CQL actor adds 5 trivial log-std fields, the
+//!   IQL/BC actor keeps a learnable state-independent log-std instead.
+//! - Critic: one encoder shared by twin heads; each head takes
+//!   `encoder type + action type` (the action entered as the same trivial +
+//!   ρ1 + 2 trivial fields), 1 × 1 R2Conv → n regular, ReLU, group pooling,
+//!   1 × 1 R2Conv → 1 trivial: an invariant Q.
+//! - Value: own encoder, 1 × 1 R2Conv n regular → n regular, ReLU, 1 × 1 → 1
+//!   trivial: an invariant V.
+//!
+//! Field types are stated on the layers, so equivariance follows from
+//! construction; the tests measure it. At the paper preset (H 128, n 64, C8)
+//! the parameter counts equal the reference exactly: encoder 1,112,536, IQL
+//! actor 1,112,864, SAC actor 1,113,184, critic 1,178,970, value 1,145,433.
+//!
+//! Coefficients use e2cnn's generalised He initialisation, each layer seeded
+//! from the agent's generator ([`R2ConvConfig::seed`]), so a network is a pure
+//! function of the run's seed. Training passes expand every filter from its
+//! basis; copies without autodiff (targets, `valid()`) expand each filter
+//! once and reuse it until the parameters change.
+
+use burn::module::{Module, Param};
+use burn::tensor::{Device, Tensor};
+use equirl_nn::{
+    EquivariantLayer, FieldType, GSpace, GeometricTensor, GroupPooling, NnError, PointwiseMaxPool,
+    R2Conv, R2ConvConfig, ReLU, SequentialModule,
+};
+
+use super::{
+    ACTION_DIM, ActorOutput, ActorStd, CriticFeatures, NetShape, OBS_CHANNELS, encoder_layout,
+};
+use crate::error::AgentError;
+use crate::rng::AgentRng;
+
+/// The equivariant encoder's width ladder in regular fields for width `n`:
+/// n/8, n/4, n/2, n, 2n, n, n (SPEC §3).
+pub fn equi_widths(n: usize) -> [usize; 7] {
+    [n / 8, n / 4, n / 2, n, 2 * n, n, n]
+}
+
+/// The rotation group C_N a network of `shape` is equivariant to.
+pub fn net_gspace(shape: NetShape) -> Result<GSpace, AgentError> {
+    GSpace::rot2d_on_r2(shape.group_order).map_err(nn_error("the group of nets.group_order"))
+}
+
+/// The field type of an action in network order (p, dx, dy, dz, dθ):
+/// trivial + ρ1 + 2 trivial, so a `[B, 5]` action tensor is a 1 × 1 map of
+/// this type as it stands.
+pub fn action_type(gspace: GSpace) -> Result<FieldType, AgentError> {
+    let rho1 = gspace
+        .standard_repr()
+        .map_err(nn_error("the action's (dx, dy) field"))?;
+    if rho1.size() != 2 {
+        return Err(AgentError::Shape {
+            what: "the action's (dx, dy) field (nets.group_order)".into(),
+            expected: "a 2-dimensional rotation irrep, i.e. C_N with N ≥ 3".into(),
+            got: format!(
+                "{}'s `{}` of size {}",
+                gspace.group(),
+                rho1.name(),
+                rho1.size()
+            ),
+        });
+    }
+    let t = gspace.trivial_repr();
+    FieldType::new(gspace, vec![t.clone(), rho1, t.clone(), t])
+        .map_err(nn_error("the action field type"))
+}
+
+fn nn_error(what: &'static str) -> impl Fn(NnError) -> AgentError {
+    move |source| AgentError::Network {
+        what: format!("building {what}"),
+        source,
+    }
+}
+
+/// Panics with the nn crate's message: the types of a network's own layers
+/// were checked when it was built, so only an input of the wrong shape (a
+/// caller's programming error, as for the CNN) can fail here.
+fn expect_ok<T>(result: equirl_nn::Result<T>, what: &str) -> T {
+    result.unwrap_or_else(|e| panic!("{what}: {e}"))
+}
+
+/// A seed for one layer's initialisation, drawn from the agent's generator
+/// (48 random bits from two draws of 24-bit integers).
+fn layer_seed(rng: &mut AgentRng) -> u64 {
+    const SPAN: f32 = (1u32 << 24) as f32;
+    let v = rng.uniform_vec(2, 0.0, SPAN);
+    ((v[0] as u64) << 24) | v[1] as u64
+}
+
+/// A 1 × 1 R2Conv between two types, seeded from `rng`.
+fn conv1x1(
+    in_type: FieldType,
+    out_type: FieldType,
+    rng: &mut AgentRng,
+    device: &Device,
+    what: &'static str,
+) -> Result<R2Conv, AgentError> {
+    R2ConvConfig::new(in_type, out_type, 1)
+        .with_seed(Some(layer_seed(rng)))
+        .init(device)
+        .map_err(nn_error(what))
+}
+
+/// Steerable encoder: `[B, 2, H, H]` (2 trivial fields) → a 1 × 1 map of n
+/// regular fields, flattened to `[B, n·N]`.
+#[derive(Module, Debug)]
+pub struct EquiEncoder {
+    net: SequentialModule,
+    #[module(skip)]
+    in_type: FieldType,
+}
+
+impl EquiEncoder {
+    /// An encoder for `shape`, following [`encoder_layout`]'s rule.
+    pub fn new(shape: NetShape, rng: &mut AgentRng, device: &Device) -> Result<Self, AgentError> {
+        let gs = net_gspace(shape)?;
+        let specs = encoder_layout(shape.obs_size, OBS_CHANNELS, equi_widths(shape.n_hidden))?;
+        if let Some(bad) = specs.iter().find(|s| s.out_width == 0) {
+            return Err(AgentError::Shape {
+                what: "equivariant encoder width (nets.n_hidden)".into(),
+                expected: "at least 1 regular field in every layer, i.e. n_hidden ≥ 8".into(),
+                got: format!(
+                    "{} fields from n_hidden = {}",
+                    bad.out_width, shape.n_hidden
+                ),
+            });
+        }
+        let in_type = FieldType::trivial(gs, OBS_CHANNELS);
+        let mut layers: Vec<EquivariantLayer> = Vec::with_capacity(3 * specs.len());
+        let mut ty = in_type.clone();
+        for spec in &specs {
+            let out = FieldType::regular(gs, spec.out_width);
+            let conv = R2ConvConfig::new(ty, out.clone(), 3)
+                .with_padding(spec.padding)
+                .with_seed(Some(layer_seed(rng)))
+                .init(device)
+                .map_err(nn_error("an encoder convolution"))?;
+            layers.push(conv.into());
+            layers.push(
+                ReLU::new(out.clone())
+                    .map_err(nn_error("an encoder ReLU"))?
+                    .into(),
+            );
+            if spec.pool {
+                let pool = PointwiseMaxPool::new(out.clone(), 2)
+                    .map_err(nn_error("an encoder max-pool"))?;
+                layers.push(pool.into());
+            }
+            ty = out;
+        }
+        let net = SequentialModule::new(layers).map_err(nn_error("the encoder stack"))?;
+        Ok(Self { net, in_type })
+    }
+
+    /// The stack of steerable layers.
+    pub fn layers(&self) -> &SequentialModule {
+        &self.net
+    }
+
+    /// Output field type: n regular fields.
+    pub fn out_type(&self) -> &FieldType {
+        self.net.out_type()
+    }
+
+    /// # Shapes
+    /// - obs: `[B, 2, H, H]`
+    /// - output: `[B, n·N]` (the 1 × 1 map of n regular fields)
+    ///
+    /// # Panics
+    /// If `obs` does not have 2 channels or a side this encoder reduces to 1 × 1.
+    pub fn forward(&self, obs: Tensor<4>) -> Tensor<2> {
+        let x = expect_ok(
+            GeometricTensor::new(obs, self.in_type.clone()),
+            "equivariant encoder input",
+        );
+        let y = expect_ok(self.net.forward(x), "equivariant encoder").into_tensor();
+        let [b, c, h, w] = y.dims();
+        assert_eq!(
+            (h, w),
+            (1, 1),
+            "equivariant encoder: the observation side does not reduce to 1 × 1"
+        );
+        y.reshape([b, c])
+    }
+}
+
+/// Runs 1 × 1 layers on a `[rows, C]` tensor viewed as `rows` 1 × 1 maps.
+fn on_pixels(
+    x: Tensor<2>,
+    ty: &FieldType,
+    layers: impl FnOnce(GeometricTensor) -> equirl_nn::Result<GeometricTensor>,
+    what: &str,
+) -> Tensor<2> {
+    let [rows, c] = x.dims();
+    let g = expect_ok(
+        GeometricTensor::new(x.reshape([rows, c, 1, 1]), ty.clone()),
+        what,
+    );
+    let y = expect_ok(layers(g), what).into_tensor();
+    let c_out = y.dims()[1];
+    y.reshape([rows, c_out])
+}
+
+/// Equivariant actor: encoder → 1 × 1 R2Conv to the action fields (and, for
+/// the state-dependent std, 5 trivial log-std fields).
+#[derive(Module, Debug)]
+pub struct EquiActor {
+    encoder: EquiEncoder,
+    head: R2Conv,
+    /// The state-independent log-std (IQL / BC); `None` when the head predicts it.
+    log_std: Option<Param<Tensor<1>>>,
+}
+
+impl EquiActor {
+    /// An actor for `shape` with the given std parameterisation.
+    pub fn new(
+        shape: NetShape,
+        std: ActorStd,
+        rng: &mut AgentRng,
+        device: &Device,
+    ) -> Result<Self, AgentError> {
+        let encoder = EquiEncoder::new(shape, rng, device)?;
+        let gs = net_gspace(shape)?;
+        let means = action_type(gs)?;
+        let (head_type, log_std) = match std {
+            ActorStd::StateDependent => (means + FieldType::trivial(gs, ACTION_DIM), None),
+            ActorStd::Learned { init } => (
+                means,
+                Some(Param::from_tensor(Tensor::full(
+                    [ACTION_DIM],
+                    init as f32,
+                    device,
+                ))),
+            ),
+        };
+        let head = conv1x1(
+            encoder.out_type().clone(),
+            head_type,
+            rng,
+            device,
+            "the actor head",
+        )?;
+        Ok(Self {
+            encoder,
+            head,
+            log_std,
+        })
+    }
+
+    /// # Shapes
+    /// - obs: `[B, 2, H, H]`
+    /// - output: mean and log_std `[B, 5]`
+    pub fn forward(&self, obs: Tensor<4>) -> ActorOutput {
+        let features = self.encoder.forward(obs);
+        let out = on_pixels(
+            features,
+            self.head.in_type(),
+            |x| self.head.forward(x),
+            "equivariant actor head",
+        );
+        let b = out.dims()[0];
+        match &self.log_std {
+            Some(log_std) => ActorOutput {
+                mean: out,
+                log_std: log_std.val().unsqueeze_dim::<2>(0).repeat_dim(0, b),
+            },
+            None => ActorOutput {
+                mean: out.clone().slice([0..b, 0..ACTION_DIM]),
+                log_std: out.slice([0..b, ACTION_DIM..2 * ACTION_DIM]),
+            },
+        }
+    }
+
+    /// The encoder.
+    pub fn encoder(&self) -> &EquiEncoder {
+        &self.encoder
+    }
+
+    /// Whether the head predicts the log-std (SAC / CQL) rather than a learned constant.
+    pub fn state_dependent_std(&self) -> bool {
+        self.log_std.is_none()
+    }
+
+    /// The output layer.
+    pub fn head(&self) -> &R2Conv {
+        &self.head
+    }
+}
+
+/// One invariant Q head: `[encoder fields ‖ action fields]` → n regular →
+/// ReLU → group pooling → 1 trivial.
+#[derive(Module, Debug)]
+pub struct EquiQHead {
+    conv1: R2Conv,
+    relu: ReLU,
+    pool: GroupPooling,
+    conv2: R2Conv,
+}
+
+impl EquiQHead {
+    fn new(
+        in_type: FieldType,
+        n: usize,
+        rng: &mut AgentRng,
+        device: &Device,
+    ) -> Result<Self, AgentError> {
+        let gs = in_type.gspace();
+        let hidden = FieldType::regular(gs, n);
+        let conv1 = conv1x1(in_type, hidden.clone(), rng, device, "a Q head")?;
+        let relu = ReLU::new(hidden.clone()).map_err(nn_error("a Q head ReLU"))?;
+        let pool = GroupPooling::new(hidden).map_err(nn_error("a Q head group pooling"))?;
+        let conv2 = conv1x1(
+            pool.out_type().clone(),
+            FieldType::trivial(gs, 1),
+            rng,
+            device,
+            "a Q head output",
+        )?;
+        Ok(Self {
+            conv1,
+            relu,
+            pool,
+            conv2,
+        })
+    }
+
+    /// # Shapes
+    /// - input: `[N, F + 5]` of the head's input type
+    /// - output: `[N]`
+    fn forward(&self, input: Tensor<2>) -> Tensor<1> {
+        let q = on_pixels(
+            input,
+            self.conv1.in_type(),
+            |x| {
+                let x = self.relu.forward(self.conv1.forward(x)?)?;
+                self.conv2.forward(self.pool.forward(x)?)
+            },
+            "equivariant Q head",
+        );
+        let n = q.dims()[0];
+        q.reshape([n])
+    }
+
+    /// The head's layers in order (for inspection and FLOP counts).
+    pub fn convs(&self) -> [&R2Conv; 2] {
+        [&self.conv1, &self.conv2]
+    }
+}
+
+/// Invariant twin critic: one equivariant encoder shared by two invariant heads.
+#[derive(Module, Debug)]
+pub struct EquiCritic {
+    encoder: EquiEncoder,
+    q1: EquiQHead,
+    q2: EquiQHead,
+}
+
+impl EquiCritic {
+    /// A critic for `shape`.
+    pub fn new(shape: NetShape, rng: &mut AgentRng, device: &Device) -> Result<Self, AgentError> {
+        let encoder = EquiEncoder::new(shape, rng, device)?;
+        let in_type = encoder
+            .out_type()
+            .concat(&action_type(net_gspace(shape)?)?)
+            .map_err(nn_error("the Q head input type"))?;
+        let q1 = EquiQHead::new(in_type.clone(), shape.n_hidden, rng, device)?;
+        let q2 = EquiQHead::new(in_type, shape.n_hidden, rng, device)?;
+        Ok(Self { encoder, q1, q2 })
+    }
+
+    /// # Shapes
+    /// - obs: `[B, 2, H, H]`
+    /// - output: `[B, n·N]`
+    pub fn encode(&self, obs: Tensor<4>) -> CriticFeatures {
+        CriticFeatures {
+            tensor: self.encoder.forward(obs),
+        }
+    }
+
+    /// # Shapes
+    /// - features: `[B, n·N]`, actions: `[B·K, 5]` (row `b·K + k` belongs to state `b`)
+    /// - output: `(q1, q2)`, each `[B·K]`
+    ///
+    /// # Panics
+    /// If the number of action rows is not a multiple of B.
+    pub fn q_from_features(
+        &self,
+        features: &CriticFeatures,
+        actions: Tensor<2>,
+    ) -> (Tensor<1>, Tensor<1>) {
+        let input = super::features_with_actions(features, actions);
+        (self.q1.forward(input.clone()), self.q2.forward(input))
+    }
+
+    /// The shared encoder.
+    pub fn encoder(&self) -> &EquiEncoder {
+        &self.encoder
+    }
+
+    /// The twin heads.
+    pub fn heads(&self) -> [&EquiQHead; 2] {
+        [&self.q1, &self.q2]
+    }
+}
+
+/// Invariant value network: encoder → 1 × 1 R2Conv n regular → n regular → ReLU → 1 trivial.
+#[derive(Module, Debug)]
+pub struct EquiValue {
+    encoder: EquiEncoder,
+    conv1: R2Conv,
+    relu: ReLU,
+    conv2: R2Conv,
+}
+
+impl EquiValue {
+    /// A value network for `shape`.
+    pub fn new(shape: NetShape, rng: &mut AgentRng, device: &Device) -> Result<Self, AgentError> {
+        let encoder = EquiEncoder::new(shape, rng, device)?;
+        let gs = net_gspace(shape)?;
+        let hidden = FieldType::regular(gs, shape.n_hidden);
+        let conv1 = conv1x1(
+            encoder.out_type().clone(),
+            hidden.clone(),
+            rng,
+            device,
+            "the value head",
+        )?;
+        let relu = ReLU::new(hidden.clone()).map_err(nn_error("the value head ReLU"))?;
+        let conv2 = conv1x1(
+            hidden,
+            FieldType::trivial(gs, 1),
+            rng,
+            device,
+            "the value output",
+        )?;
+        Ok(Self {
+            encoder,
+            conv1,
+            relu,
+            conv2,
+        })
+    }
+
+    /// # Shapes
+    /// - obs: `[B, 2, H, H]`
+    /// - output: `[B]`
+    pub fn forward(&self, obs: Tensor<4>) -> Tensor<1> {
+        let v = on_pixels(
+            self.encoder.forward(obs),
+            self.conv1.in_type(),
+            |x| {
+                let x = self.relu.forward(self.conv1.forward(x)?)?;
+                self.conv2.forward(x)
+            },
+            "equivariant value head",
+        );
+        let b = v.dims()[0];
+        v.reshape([b])
+    }
+
+    /// The encoder.
+    pub fn encoder(&self) -> &EquiEncoder {
+        &self.encoder
+    }
+
+    /// The head's layers in order.
+    pub fn convs(&self) -> [&R2Conv; 2] {
+        [&self.conv1, &self.conv2]
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::config::NetKind;
+    use crate::nets::check::{check_actor, check_critic, check_greedy, check_value, error_at};
+    use crate::nets::{Actor, Critic, Value, build_actor, build_critic, build_value};
+    use burn::module::Module;
+    use equirl_nn::CheckOptions;
+
+    const TOL: f64 = 1e-4;
+
+    fn small() -> NetShape {
+        NetShape {
+            obs_size: 32,
+            n_hidden: 16,
+            group_order: 8,
+        }
+    }
+
+    fn options() -> CheckOptions {
+        CheckOptions {
+            batch: 3,
+            seed: 4,
+            ..CheckOptions::default()
+        }
+    }
+
+    fn values<const D: usize>(t: Tensor<D>) -> Vec<f32> {
+        t.into_data().try_to_vec::<f32>().unwrap()
+    }
+
+    #[test]
+    fn paper_preset_parameter_counts_match_the_reference() {
+        let device = Device::default();
+        let shape = NetShape {
+            obs_size: 128,
+            n_hidden: 64,
+            group_order: 8,
+        };
+        let mut rng = AgentRng::seed_from_u64(0);
+        let encoder = EquiEncoder::new(shape, &mut rng, &device).unwrap();
+        let reference = equirl_nn::bench::ReferenceArch::paper()
+            .encoder(&device)
+            .unwrap();
+        assert_eq!(encoder.num_params(), reference.num_params());
+        assert_eq!(encoder.num_params(), 1_112_536);
+        let learned = ActorStd::Learned { init: -1.0 };
+        let kind = NetKind::Equivariant;
+        let iql_actor = build_actor(kind, shape, learned, &mut rng, &device).unwrap();
+        let sac_actor =
+            build_actor(kind, shape, ActorStd::StateDependent, &mut rng, &device).unwrap();
+        let critic = build_critic(kind, shape, &mut rng, &device).unwrap();
+        let value = build_value(kind, shape, &mut rng, &device).unwrap();
+        // SPEC §3 reference counts (e2cnn 0.2.3); within 1 % is required, these are exact.
+        assert_eq!(iql_actor.num_params(), 1_112_864);
+        assert_eq!(sac_actor.num_params(), 1_113_184);
+        assert_eq!(critic.num_params(), 1_178_970);
+        assert_eq!(value.num_params(), 1_145_433);
+
+        // The CNN baselines are within 15 % of them.
+        let cnn = NetKind::Cnn;
+        let pairs = [
+            (
+                build_actor(cnn, shape, learned, &mut rng, &device)
+                    .unwrap()
+                    .num_params(),
+                iql_actor.num_params(),
+            ),
+            (
+                build_actor(cnn, shape, ActorStd::StateDependent, &mut rng, &device)
+                    .unwrap()
+                    .num_params(),
+                sac_actor.num_params(),
+            ),
+            (
+                build_critic(cnn, shape, &mut rng, &device)
+                    .unwrap()
+                    .num_params(),
+                critic.num_params(),
+            ),
+            (
+                build_value(cnn, shape, &mut rng, &device)
+                    .unwrap()
+                    .num_params(),
+                value.num_params(),
+            ),
+        ];
+        for (c, e) in pairs {
+            let ratio = c as f64 / e as f64;
+            assert!((0.85..=1.15).contains(&ratio), "CNN {c} vs equivariant {e}");
+        }
+    }
+
+    #[test]
+    fn actors_are_equivariant_at_90_degrees() {
+        let device = Device::default();
+        let mut rng = AgentRng::seed_from_u64(1);
+        for std in [ActorStd::StateDependent, ActorStd::Learned { init: -1.0 }] {
+            let actor = build_actor(NetKind::Equivariant, small(), std, &mut rng, &device).unwrap();
+            let report = check_actor(&actor, 32, &options(), &device).unwrap();
+            assert!(report.max_exact_rel() < TOL, "{std:?}\n{report}");
+            let greedy = check_greedy(&actor, 32, &options(), &device).unwrap();
+            assert!(greedy.max_exact_rel() < TOL, "{std:?} greedy\n{greedy}");
+            // Not vacuous: a quarter turn really moves (dx, dy) — the
+            // outputs at s and g·s differ — and the CNN fails the same check.
+            assert!(error_at(&report, 90).max_abs > 0.0);
+            let x = rng.uniform([2, 2, 32, 32], -1.0, 1.0, &device);
+            // A quarter turn as displayed: out[r][c] = in[c][H − 1 − r].
+            let turned = x.clone().flip([3]).swap_dims(2, 3);
+            let (a, b) = (values(actor.greedy(x)), values(actor.greedy(turned)));
+            // (dx, dy) ↦ (−dy, dx); p, dz, dθ unchanged.
+            for s in 0..2 {
+                let (a, b) = (&a[s * 5..s * 5 + 5], &b[s * 5..s * 5 + 5]);
+                let expected = [a[0], -a[2], a[1], a[3], a[4]];
+                for (x, y) in b.iter().zip(expected) {
+                    assert!((x - y).abs() < 1e-5, "{b:?} vs {expected:?}");
+                }
+                assert!((a[1] - b[1]).abs() > 1e-6, "(dx, dy) did not move: {a:?}");
+            }
+            let cnn = build_actor(NetKind::Cnn, small(), std, &mut rng, &device).unwrap();
+            let report = check_actor(&cnn, 32, &options(), &device).unwrap();
+            assert!(report.max_exact_rel() > 1e-2, "CNN\n{report}");
+        }
+    }
+
+    #[test]
+    fn critic_and_value_are_invariant_at_90_degrees() {
+        let device = Device::default();
+        let mut rng = AgentRng::seed_from_u64(2);
+        let critic = build_critic(NetKind::Equivariant, small(), &mut rng, &device).unwrap();
+        for k in [1, 4] {
+            let report = check_critic(&critic, 32, k, &options(), &device).unwrap();
+            assert!(report.max_exact_rel() < TOL, "K = {k}\n{report}");
+        }
+        let value = build_value(NetKind::Equivariant, small(), &mut rng, &device).unwrap();
+        let report = check_value(&value, 32, &options(), &device).unwrap();
+        assert!(report.max_exact_rel() < TOL, "{report}");
+
+        // Not vacuous: Q depends on the state and on (dx, dy), and the CNN fails.
+        let obs = rng.uniform([2, 2, 32, 32], 0.0, 0.3, &device);
+        let actions = rng.uniform([2, 5], -1.0, 1.0, &device);
+        let (q, _) = critic.forward(obs.clone(), actions.clone());
+        let q = values(q);
+        assert!((q[0] - q[1]).abs() > 1e-6, "{q:?}");
+        let swapped = Tensor::cat(
+            vec![
+                actions.clone().slice([0..2, 0..1]),
+                actions.clone().slice([0..2, 2..3]),
+                actions.clone().slice([0..2, 1..2]),
+                actions.slice([0..2, 3..5]),
+            ],
+            1,
+        );
+        let q_swapped = values(critic.forward(obs.clone(), swapped).0);
+        assert!((q[0] - q_swapped[0]).abs() > 1e-7, "{q:?} {q_swapped:?}");
+        let v = values(value.forward(obs));
+        assert!((v[0] - v[1]).abs() > 1e-7, "{v:?}");
+        let cnn = build_critic(NetKind::Cnn, small(), &mut rng, &device).unwrap();
+        let report = check_critic(&cnn, 32, 2, &options(), &device).unwrap();
+        assert!(report.max_exact_rel() > 1e-2, "CNN\n{report}");
+        let cnn = build_value(NetKind::Cnn, small(), &mut rng, &device).unwrap();
+        let report = check_value(&cnn, 32, &options(), &device).unwrap();
+        assert!(report.max_exact_rel() > 1e-2, "CNN\n{report}");
+    }
+
+    /// Other sizes and groups: H 64 and 128 (n 8) with C8, and C4 at H 32.
+    #[test]
+    fn every_input_size_is_equivariant() {
+        let device = Device::default();
+        let mut rng = AgentRng::seed_from_u64(3);
+        let opts = CheckOptions {
+            batch: 1,
+            ..options()
+        };
+        for (obs_size, n_hidden, group_order) in [(64, 8, 8), (128, 8, 8), (32, 8, 4)] {
+            let shape = NetShape {
+                obs_size,
+                n_hidden,
+                group_order,
+            };
+            let kind = NetKind::Equivariant;
+            let std = ActorStd::StateDependent;
+            let actor = build_actor(kind, shape, std, &mut rng, &device).unwrap();
+            let r = check_actor(&actor, obs_size, &opts, &device).unwrap();
+            assert!(r.max_exact_rel() < TOL, "{shape:?}\n{r}");
+            let critic = build_critic(kind, shape, &mut rng, &device).unwrap();
+            let r = check_critic(&critic, obs_size, 2, &opts, &device).unwrap();
+            assert!(r.max_exact_rel() < TOL, "{shape:?}\n{r}");
+            let value = build_value(kind, shape, &mut rng, &device).unwrap();
+            let r = check_value(&value, obs_size, &opts, &device).unwrap();
+            assert!(r.max_exact_rel() < TOL, "{shape:?}\n{r}");
+        }
+    }
+
+    #[test]
+    fn k_actions_per_state_score_like_one_at_a_time() {
+        let device = Device::default();
+        let mut rng = AgentRng::seed_from_u64(5);
+        let critic = build_critic(NetKind::Equivariant, small(), &mut rng, &device).unwrap();
+        let (b, k) = (3, 4);
+        let obs = rng.uniform([b, 2, 32, 32], 0.0, 0.3, &device);
+        let actions = rng.uniform([b * k, 5], -1.0, 1.0, &device);
+        let features = critic.encode(obs.clone());
+        assert_eq!(features.tensor.dims(), [b, 16 * 8]);
+        let (q1, q2) = critic.q_from_features(&features, actions.clone());
+        let (q1, q2) = (values(q1), values(q2));
+        for j in 0..k {
+            let rows: Vec<i64> = (0..b).map(|s| (s * k + j) as i64).collect();
+            let idx = Tensor::<1, burn::tensor::Int>::from_data(rows.as_slice(), &device);
+            let (p1, p2) = critic.forward(obs.clone(), actions.clone().select(0, idx));
+            let (p1, p2) = (values(p1), values(p2));
+            for s in 0..b {
+                assert!((p1[s] - q1[s * k + j]).abs() < 1e-5);
+                assert!((p2[s] - q2[s * k + j]).abs() < 1e-5);
+            }
+        }
+        // The twin heads are initialised independently.
+        assert!((q1[0] - q2[0]).abs() > 1e-7);
+    }
+
+    #[test]
+    fn same_seed_same_network() {
+        let device = Device::default();
+        let build = |seed| {
+            let mut rng = AgentRng::seed_from_u64(seed);
+            build_value(NetKind::Equivariant, small(), &mut rng, &device).unwrap()
+        };
+        let obs = Tensor::<4>::ones([2, 2, 32, 32], &device);
+        let v = |net: Value| values(net.forward(obs.clone()));
+        assert_eq!(v(build(7)), v(build(7)));
+        assert_ne!(v(build(7)), v(build(8)));
+    }
+
+    #[test]
+    fn kinds_are_reported_and_bad_shapes_refused() {
+        let device = Device::default();
+        let mut rng = AgentRng::seed_from_u64(6);
+        let shape = small();
+        let actor = build_actor(
+            NetKind::Equivariant,
+            shape,
+            ActorStd::StateDependent,
+            &mut rng,
+            &device,
+        )
+        .unwrap();
+        assert!(matches!(actor, Actor::Equivariant(_)));
+        assert_eq!(actor.kind(), NetKind::Equivariant);
+        let critic = build_critic(NetKind::Cnn, shape, &mut rng, &device).unwrap();
+        assert!(matches!(critic, Critic::Cnn(_)));
+        // C2 has no 2-dimensional irrep for (dx, dy).
+        let c2 = NetShape {
+            group_order: 2,
+            ..shape
+        };
+        let e = build_critic(NetKind::Equivariant, c2, &mut rng, &device)
+            .err()
+            .unwrap()
+            .to_string();
+        assert!(e.contains("(dx, dy)"), "{e}");
+        let e = build_value(
+            NetKind::Equivariant,
+            NetShape {
+                obs_size: 48,
+                ..shape
+            },
+            &mut rng,
+            &device,
+        )
+        .err()
+        .unwrap()
+        .to_string();
+        assert!(e.contains("48"), "{e}");
+    }
+}

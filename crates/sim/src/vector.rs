@@ -36,6 +36,21 @@ where
     }
 }
 
+/// Resets the environments whose entry in `seeds` is set, as [`for_each_env`] does, and
+/// hands nothing to the pool when none is.
+fn reset_where(
+    pool: &rayon::ThreadPool,
+    envs: &mut [Env],
+    seeds: &[Option<u64>],
+) -> Vec<Option<(Observation, Info)>> {
+    if seeds.iter().all(Option::is_none) {
+        return vec![None; seeds.len()];
+    }
+    for_each_env(pool, envs, seeds, |env, seed| {
+        seed.map(|s| env.reset(Some(s)))
+    })
+}
+
 /// The batched result of one [`VecEnv::step`].
 #[derive(Debug, Clone, PartialEq)]
 pub struct VecStep {
@@ -174,13 +189,7 @@ impl VecEnv {
                 self.next_episode += 1;
             }
         }
-        let resets = if reset_seeds.iter().any(Option::is_some) {
-            for_each_env(&self.pool, &mut self.envs, &reset_seeds, |env, seed| {
-                seed.map(|s| env.reset(Some(s)))
-            })
-        } else {
-            vec![None; reset_seeds.len()]
-        };
+        let resets = reset_where(&self.pool, &mut self.envs, &reset_seeds);
         let n = steps.len();
         let mut out = VecStep {
             obs: Vec::with_capacity(n),
@@ -299,13 +308,8 @@ where
                 next += 1;
             }
         }
-        let resets = if to_reset.iter().any(Option::is_some) {
-            for_each_env(pool, envs, &to_reset, |env, e| {
-                e.map(|e| env.reset(Some(seeds[e])))
-            })
-        } else {
-            vec![None; n_slots]
-        };
+        let reset_seeds: Vec<Option<u64>> = to_reset.iter().map(|e| e.map(|e| seeds[e])).collect();
+        let resets = reset_where(pool, envs, &reset_seeds);
         for (k, r) in resets.into_iter().enumerate() {
             if let (Some((obs, info)), Some(e)) = (r, to_reset[k]) {
                 let mut ep = Episode {

@@ -80,8 +80,8 @@ fn mismatches(a: &[f32], b: &[f32], n: usize) -> Vec<(usize, usize, f32, f32)> {
         .collect()
 }
 
-/// Observation sides the presets and tests use; at 64 (the cpu preset) and 128 the edges of
-/// the painted finger squares fall exactly on rows or columns of pixel centres.
+/// Observation sides the presets and tests use; at 64 (the cpu preset) the sides of the
+/// painted finger squares fall exactly on columns of pixel centres at yaw 0.
 const SIZES: [usize; 5] = [32, 48, 64, 96, 128];
 
 #[test]

@@ -155,7 +155,7 @@ fn rollout(args: &RolloutArgs) -> Result<()> {
                     .zip(input.episodes)
                     .map(|((&k, env), &e)| {
                         if env.episode_step() == 0 || rngs[k].is_none() {
-                            rngs[k] = Some(RandomPolicy::new(seeds[e] ^ 0x5eed_0f_ac71_0e5));
+                            rngs[k] = Some(RandomPolicy::new(seeds[e] ^ 0x5_eed0_fac7_10e5));
                         }
                         rngs[k].as_mut().expect("set above").act()
                     })

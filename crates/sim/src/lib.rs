@@ -22,9 +22,19 @@
 //!   returns them in seed order and takes a batched policy callback and a progress callback;
 //!   [`expert_policy`] is the expert as such a callback.
 //! - [`SceneLayout`]: `env.layout()`, `layout.rotated_about_gripper(theta)`,
-//!   `env.reset_to(&layout)` — the same scene rotated about the gripper's vertical axis.
-//! - [`render`]: the rasteriser, usable on any [`scene::Scene`]; [`bench`]: the speed figures
+//!   `env.reset_to(&layout)` — the same scene rotated about the gripper's vertical axis; a
+//!   quarter turn rotates the observation as `numpy.rot90` does: the same pixels painted and
+//!   covered by each object, depths equal up to rounding (< 0.2 mm, on tilted surfaces).
+//!   `reset_to` accepts any layout `env.layout()` returns (rounding slack
+//!   [`layout::LAYOUT_TOLERANCE`] on the drawer extension and the opening is clamped).
+//! - [`render`]: the rasteriser, usable on any [`scene::Scene`]; [`mod@bench`]: the speed figures
 //!   printed by `equirl bench sim`.
+//!
+//! # Cost
+//! An env step is 16 physics sub-steps of 1/240 s (10 moving the palm, 6 for the fingers),
+//! each solved in 2 internal iterations, plus one 128 px render: about 1.9·10⁶ instructions
+//! with dynamic fingers on every task, i.e. a few thousand steps per second per core
+//! (`equirl bench sim`).
 //!
 //! # Frames
 //! World: Z up, metres; the gripper position is its grasp point (between the finger pads),

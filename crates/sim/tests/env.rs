@@ -11,6 +11,23 @@ fn config(task: TaskKind, size: usize) -> EnvConfig {
     }
 }
 
+/// Every task with each finger model, at observation side `size`.
+fn every_task_and_finger_model(size: usize) -> Vec<(TaskKind, FingerModel, EnvConfig)> {
+    let models = [FingerModel::Dynamic, FingerModel::Kinematic];
+    TaskKind::ALL
+        .into_iter()
+        .flat_map(|task| {
+            models.map(|finger_model| {
+                let cfg = EnvConfig {
+                    finger_model,
+                    ..config(task, size)
+                };
+                (task, finger_model, cfg)
+            })
+        })
+        .collect()
+}
+
 /// Plays `steps` expert steps (or to the episode's end), recording every observation's bytes,
 /// rewards and flags.
 /// Observation bits, rewards and (terminated, truncated, holding) flags of an episode.
@@ -35,21 +52,15 @@ fn record(env: &mut Env, seed: u64, steps: usize) -> Recording {
 
 #[test]
 fn same_seed_gives_bitwise_identical_episodes() {
-    for task in TaskKind::ALL {
-        for model in [FingerModel::Dynamic, FingerModel::Kinematic] {
-            let cfg = EnvConfig {
-                finger_model: model,
-                ..config(task, 48)
-            };
-            let a = record(&mut Env::new(cfg.clone()).unwrap(), 7, 50);
-            let b = record(&mut Env::new(cfg.clone()).unwrap(), 7, 50);
-            assert_eq!(a, b, "{task} {model}: two runs of seed 7 differ");
-            let c = record(&mut Env::new(cfg).unwrap(), 8, 50);
-            assert_ne!(
-                a.0, c.0,
-                "{task} {model}: seeds 7 and 8 gave the same observations"
-            );
-        }
+    for (task, model, cfg) in every_task_and_finger_model(48) {
+        let a = record(&mut Env::new(cfg.clone()).unwrap(), 7, 50);
+        let b = record(&mut Env::new(cfg.clone()).unwrap(), 7, 50);
+        assert_eq!(a, b, "{task} {model}: two runs of seed 7 differ");
+        let c = record(&mut Env::new(cfg).unwrap(), 8, 50);
+        assert_ne!(
+            a.0, c.0,
+            "{task} {model}: seeds 7 and 8 gave the same observations"
+        );
     }
 }
 
@@ -331,38 +342,32 @@ fn layout_round_trip_rebuilds_the_same_scene() {
 
 #[test]
 fn layouts_of_live_scenes_rebuild_after_reset_and_steps() {
-    for task in TaskKind::ALL {
-        for model in [FingerModel::Dynamic, FingerModel::Kinematic] {
-            let cfg = EnvConfig {
-                finger_model: model,
-                ..config(task, 24)
-            };
-            let mut env = Env::new(cfg.clone()).unwrap();
-            let mut rebuilt = Env::new(cfg).unwrap();
-            let mut planner = ExpertPlanner::for_env(&env);
-            for seed in [0, 5, 12] {
-                env.reset(Some(seed));
-                for step in 0..50 {
-                    let layout = env.layout();
-                    rebuilt.reset_to(&layout).unwrap_or_else(|e| {
-                        panic!("{task} {model} seed {seed} step {step}: {e} ({layout:?})")
-                    });
-                    // The rebuilt scene reads back as the layout it was built from (its
-                    // quaternions renormalised).
-                    let again = rebuilt.layout();
-                    assert_eq!(again.gripper.position, layout.gripper.position);
-                    assert_eq!(again.gripper.yaw, layout.gripper.yaw);
-                    assert!((again.gripper.open_ratio - layout.gripper.open_ratio).abs() < 1e-4);
-                    assert!((again.drawer_extension - layout.drawer_extension).abs() < 1e-5);
-                    for (a, b) in again.objects.iter().zip(&layout.objects) {
-                        assert_eq!(a.position, b.position, "{task} {model} seed {seed}");
-                        let turn = a.rotation.iter().zip(&b.rotation);
-                        assert!(turn.map(|(p, q)| (p - q).abs()).all(|d| d < 1e-6));
-                    }
-                    let s = env.step(&planner.act(&env)).unwrap();
-                    if s.terminated || s.truncated {
-                        break;
-                    }
+    for (task, model, cfg) in every_task_and_finger_model(24) {
+        let mut env = Env::new(cfg.clone()).unwrap();
+        let mut rebuilt = Env::new(cfg).unwrap();
+        let mut planner = ExpertPlanner::for_env(&env);
+        for seed in [0, 5, 12] {
+            env.reset(Some(seed));
+            for step in 0..50 {
+                let layout = env.layout();
+                rebuilt.reset_to(&layout).unwrap_or_else(|e| {
+                    panic!("{task} {model} seed {seed} step {step}: {e} ({layout:?})")
+                });
+                // The rebuilt scene reads back as the layout it was built from (its
+                // quaternions renormalised).
+                let again = rebuilt.layout();
+                assert_eq!(again.gripper.position, layout.gripper.position);
+                assert_eq!(again.gripper.yaw, layout.gripper.yaw);
+                assert!((again.gripper.open_ratio - layout.gripper.open_ratio).abs() < 1e-4);
+                assert!((again.drawer_extension - layout.drawer_extension).abs() < 1e-5);
+                for (a, b) in again.objects.iter().zip(&layout.objects) {
+                    assert_eq!(a.position, b.position, "{task} {model} seed {seed}");
+                    let turn = a.rotation.iter().zip(&b.rotation);
+                    assert!(turn.map(|(p, q)| (p - q).abs()).all(|d| d < 1e-6));
+                }
+                let s = env.step(&planner.act(&env)).unwrap();
+                if s.terminated || s.truncated {
+                    break;
                 }
             }
         }

@@ -12,12 +12,13 @@ use serde::{Deserialize, Serialize};
 use crate::scene::{Scene, groups, interaction};
 
 /// Half extents of a finger pad (m): 2 cm wide (gripper-local x), 1 cm thick along the
-/// closing axis (local y), 6 cm tall.
-pub const PAD_HALF: [f32; 3] = [0.01, 0.005, 0.03];
-/// Height of a pad's centre above the grasp point (m): a pad reaches 2 cm below the grasp
-/// point and 4 cm above it, toward the palm, as a real finger does. Pads centred on the grasp
-/// point ended at the drawer handle's axis when hooked 2 cm below it, caught only the bar's
-/// lower half and slipped along it in ~15 % of pulls, which then had to be repeated.
+/// closing axis (local y), 4 cm tall.
+pub const PAD_HALF: [f32; 3] = [0.01, 0.005, 0.02];
+/// Height of a pad's centre above the grasp point (m): a pad reaches 1 cm below the grasp
+/// point and 3 cm above it, toward the palm. Pads centred on the grasp point ended at the
+/// drawer handle's axis when hooked 2 cm below it (the planner's grasp), caught only the
+/// bar's lower half and slipped along it in ~15 % of pulls, which then had to be repeated;
+/// a cube grasped at its centre is still held over 3.5 of its 5 cm.
 pub const PAD_CENTRE_Z: f32 = 0.01;
 /// Pad-centre distance from the grasp point when closed (pads touching), m.
 pub const OFFSET_CLOSED: f32 = 0.005;

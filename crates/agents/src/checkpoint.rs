@@ -393,47 +393,13 @@ mod tests {
     use super::*;
     use crate::batch::TensorBatch;
     use crate::config::AlgoKind;
-    use crate::testutil::{fixed_batch, tiny_config};
+    use crate::testutil::{fixed_batch, tiny_config, weight_tensors};
 
     fn temp_run_dir(tag: &str) -> PathBuf {
         let dir = std::env::temp_dir().join(format!("equirl-ckpt-{tag}-{}", std::process::id()));
         let _ = std::fs::remove_dir_all(&dir);
         std::fs::create_dir_all(&dir).unwrap();
         dir
-    }
-
-    /// Every tensor of every `.safetensors` file of a checkpoint folder, as
-    /// (file/tensor name → dtype, shape, raw bytes). Parsed by hand from the
-    /// format (u64 header length, JSON header, data): the header's key order
-    /// is not stable, the tensors are.
-    fn weight_tensors(dir: &Path) -> BTreeMap<String, (String, Vec<u64>, Vec<u8>)> {
-        let mut out = BTreeMap::new();
-        for path in std::fs::read_dir(dir).unwrap().map(|e| e.unwrap().path()) {
-            if path.extension().is_none_or(|e| e != "safetensors") {
-                continue;
-            }
-            let bytes = std::fs::read(&path).unwrap();
-            let n = u64::from_le_bytes(bytes[..8].try_into().unwrap()) as usize;
-            let header: serde_json::Value = serde_json::from_slice(&bytes[8..8 + n]).unwrap();
-            let data = &bytes[8 + n..];
-            let file = path.file_name().unwrap().to_string_lossy().into_owned();
-            for (name, info) in header.as_object().unwrap() {
-                if name == "__metadata__" {
-                    continue;
-                }
-                let offsets: Vec<usize> =
-                    serde_json::from_value(info["data_offsets"].clone()).unwrap();
-                out.insert(
-                    format!("{file}/{name}"),
-                    (
-                        info["dtype"].as_str().unwrap().to_string(),
-                        serde_json::from_value(info["shape"].clone()).unwrap(),
-                        data[offsets[0]..offsets[1]].to_vec(),
-                    ),
-                );
-            }
-        }
-        out
     }
 
     fn batches(cfg: &RunConfig, n: usize, device: &Device) -> Vec<TensorBatch> {

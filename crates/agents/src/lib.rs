@@ -11,6 +11,11 @@
 //! - [`policy`]: batched greedy inference for evaluation.
 //! - [`checkpoint`]: atomic, exactly-resumable checkpoints.
 //! - [`metrics`]: namespaced scalars to JSONL and CSV.
+//! - [`train`]: the offline training loop (sample, augment, update, evaluate,
+//!   checkpoint, exact resume) behind `equirl train`.
+//! - [`eval`]: greedy evaluation on fixed seeds in parallel environments.
+//! - [`run`]: the run directory's layout, summary and errors.
+//! - [`gif`]: animated GIFs of an episode's observations.
 //! - [`bench`]: measured cost of one update (`equirl bench agents`).
 //!
 //! Devices are chosen by the caller: pass a plain device (`Device::default()`
@@ -25,13 +30,17 @@ pub mod checkpoint;
 pub mod config;
 pub mod dist;
 pub mod error;
+pub mod eval;
+pub mod gif;
 pub mod io;
 pub mod metrics;
 pub mod nets;
 pub(crate) mod paths;
 pub mod policy;
 pub mod rng;
+pub mod run;
 pub mod target;
+pub mod train;
 #[cfg(test)]
 pub(crate) mod testutil;
 
@@ -41,4 +50,7 @@ pub use checkpoint::{Checkpoints, LoadedCheckpoint, load_checkpoint};
 pub use config::{RunConfig, load_config};
 pub use error::{AgentError, ConfigError};
 pub use metrics::MetricsWriter;
+pub use eval::{EvalResult, EvalSettings, Evaluator, evaluate};
 pub use policy::GreedyPolicy;
+pub use run::{EvalRecord, RunError, RunStatus, RunSummary};
+pub use train::{RunSpec, StartMode, TrainPlan, TrainProgress, train};

@@ -1,6 +1,9 @@
 //! Shared helpers of the algorithm tests: tiny configs, fixed batches and
 //! an independent f64 implementation of the tanh-Gaussian log-density.
 
+use std::collections::BTreeMap;
+use std::path::Path;
+
 use burn::tensor::{Device, Tensor, TensorData};
 
 use crate::batch::{BatchSlices, TensorBatch};
@@ -128,4 +131,37 @@ pub(crate) fn metric(m: &[(&'static str, f64)], name: &str) -> f64 {
         .find(|(n, _)| *n == name)
         .unwrap_or_else(|| panic!("no metric {name} in {m:?}"))
         .1
+}
+
+/// Every tensor of every `.safetensors` file of a checkpoint folder, as
+/// (file/tensor name → dtype, shape, raw bytes). Parsed by hand from the
+/// format (u64 header length, JSON header, data): the header's key order
+/// is not stable, the tensors are.
+pub(crate) fn weight_tensors(dir: &Path) -> BTreeMap<String, (String, Vec<u64>, Vec<u8>)> {
+    let mut out = BTreeMap::new();
+    for path in std::fs::read_dir(dir).unwrap().map(|e| e.unwrap().path()) {
+        if path.extension().is_none_or(|e| e != "safetensors") {
+            continue;
+        }
+        let bytes = std::fs::read(&path).unwrap();
+        let n = u64::from_le_bytes(bytes[..8].try_into().unwrap()) as usize;
+        let header: serde_json::Value = serde_json::from_slice(&bytes[8..8 + n]).unwrap();
+        let data = &bytes[8 + n..];
+        let file = path.file_name().unwrap().to_string_lossy().into_owned();
+        for (name, info) in header.as_object().unwrap() {
+            if name == "__metadata__" {
+                continue;
+            }
+            let offsets: Vec<usize> = serde_json::from_value(info["data_offsets"].clone()).unwrap();
+            out.insert(
+                format!("{file}/{name}"),
+                (
+                    info["dtype"].as_str().unwrap().to_string(),
+                    serde_json::from_value(info["shape"].clone()).unwrap(),
+                    data[offsets[0]..offsets[1]].to_vec(),
+                ),
+            );
+        }
+    }
+    out
 }

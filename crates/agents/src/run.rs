@@ -1,0 +1,408 @@
+//! The run directory a training run writes, and the errors of training and
+//! evaluation.
+//!
+//! Sweep and report tools read run directories, so the layout is part of the
+//! interface:
+//!
+//! ```text
+//! DIR/
+//!   run.json        how the run was asked for: config source (preset name or
+//!                   TOML path), overrides, dataset path and fingerprint,
+//!                   threads, notes (values taken from the dataset)
+//!   config.json     the resolved RunConfig (`RunConfig::from_json` reads it)
+//!   metrics.jsonl   one object per record: `step` and the values recorded
+//!   metrics.csv     `step` + fixed columns (the agent's training scalars,
+//!                   means over the `train.log_every` window, then
+//!                   eval/return, eval/success, eval/length, eval/best_return,
+//!                   time/wall, time/updates_per_s); empty where not recorded
+//!   summary.json    RunSummary: status, best and final evaluation, wall time,
+//!                   updates/s; rewritten atomically at every evaluation and
+//!                   when the run stops
+//!   checkpoints/    step-NNNNNNNNN/ folders + `latest` (see `checkpoint`)
+//!   best/checkpoints/  the checkpoint of the best evaluation so far
+//! ```
+//!
+//! Every file is written atomically (temp + rename), so a reader never sees a
+//! half-written one and a killed run leaves the last complete state.
+
+use std::path::{Path, PathBuf};
+
+use equirl_data::DataError;
+use equirl_sim::SimError;
+use serde::{Deserialize, Serialize};
+
+use crate::error::{AgentError, ConfigError};
+use crate::io::write_atomic;
+
+/// `run.json`: how the run was asked for.
+pub const RUN_FILE: &str = "run.json";
+/// `config.json`: the resolved configuration.
+pub const CONFIG_FILE: &str = "config.json";
+/// `summary.json`: best and final evaluation, status, timing.
+pub const SUMMARY_FILE: &str = "summary.json";
+/// The folder of the best evaluation's checkpoint.
+pub const BEST_DIR: &str = "best";
+/// The folder of the regular checkpoints.
+pub const CHECKPOINTS_DIR: &str = "checkpoints";
+/// Every name a run directory may hold; `--force` removes only these, so it
+/// cannot delete files a run did not write.
+pub const RUN_DIR_ENTRIES: &[&str] = &[
+    RUN_FILE,
+    CONFIG_FILE,
+    SUMMARY_FILE,
+    "metrics.jsonl",
+    "metrics.csv",
+    CHECKPOINTS_DIR,
+    BEST_DIR,
+];
+
+/// Errors of training and evaluation runs.
+#[derive(Debug, thiserror::Error)]
+pub enum RunError {
+    /// A network, checkpoint, metrics or config problem.
+    #[error(transparent)]
+    Agent(#[from] AgentError),
+    /// The dataset could not be read or failed validation.
+    #[error("dataset {path}: {source}")]
+    Dataset {
+        /// The dataset directory given.
+        path: PathBuf,
+        /// The data crate's error (names the file inside the dataset).
+        #[source]
+        source: DataError,
+    },
+    /// Sampling or augmenting a batch failed.
+    #[error("building a training batch: {0}")]
+    Batch(#[source] DataError),
+    /// The simulator rejected a configuration or failed during evaluation.
+    #[error("simulator: {0}")]
+    Sim(#[from] SimError),
+    /// The configuration disagrees with the dataset it is to be trained on.
+    #[error(
+        "`{key}` is {config} in the configuration but the dataset {path} has {dataset}; \
+         drop the override or use a dataset with {key} = {config}"
+    )]
+    DatasetMismatch {
+        /// The config key (`env.task`, `env.obs_size`, `env.drot`).
+        key: &'static str,
+        /// The value the configuration asks for.
+        config: String,
+        /// The dataset's value.
+        dataset: String,
+        /// The dataset directory.
+        path: PathBuf,
+    },
+    /// A fresh run was asked for in a directory that already holds files.
+    #[error(
+        "run directory {path} is not empty ({found}); pass --resume to continue the run in it \
+         or --force to replace it"
+    )]
+    RunDirInUse {
+        /// The run directory.
+        path: PathBuf,
+        /// Some of the entries found.
+        found: String,
+    },
+    /// `--force` would delete files that are not part of a run directory.
+    #[error(
+        "refusing to replace {path}: it holds {found}, which a run does not write (expected only \
+         {expected})"
+    )]
+    NotARunDir {
+        /// The directory.
+        path: PathBuf,
+        /// The unexpected entries.
+        found: String,
+        /// The names a run directory may hold.
+        expected: String,
+    },
+    /// `--resume` on a directory with no complete checkpoint.
+    #[error(
+        "nothing to resume in {path}: no complete checkpoint under {path}/checkpoints (start the \
+         run without --resume, with --force if the directory is not empty)"
+    )]
+    NothingToResume {
+        /// The run directory.
+        path: PathBuf,
+    },
+    /// `--resume` with a configuration or dataset other than the run's.
+    #[error("cannot resume {path} with a different setup: {differences}")]
+    ResumeMismatch {
+        /// The run directory.
+        path: PathBuf,
+        /// What differs, `key: saved X, now Y; ...`.
+        differences: String,
+    },
+    /// A loss became non-finite: the run stopped, nothing written was lost.
+    #[error(
+        "training stopped: {source}. Metrics and summary in {run_dir} are intact up to update \
+         {previous}; last good checkpoint: {checkpoint}"
+    )]
+    Diverged {
+        /// The agent's [`AgentError::NonFiniteLoss`] (loss, value, step).
+        #[source]
+        source: Box<AgentError>,
+        /// The last update applied.
+        previous: u64,
+        /// The run directory.
+        run_dir: PathBuf,
+        /// The newest complete checkpoint, or a note that there is none.
+        checkpoint: String,
+    },
+    /// The thread pool could not be started.
+    #[error("cannot start {threads} worker threads: {message}")]
+    Threads {
+        /// The thread count asked for.
+        threads: usize,
+        /// rayon's message.
+        message: String,
+    },
+    /// A request that cannot be carried out as given.
+    #[error("{0}")]
+    Usage(String),
+}
+
+impl From<ConfigError> for RunError {
+    fn from(e: ConfigError) -> Self {
+        RunError::Agent(AgentError::Config(e))
+    }
+}
+
+/// One evaluation's figures, as recorded in metrics and the summary.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct EvalRecord {
+    /// The update after which the policy was evaluated.
+    pub step: u64,
+    /// Mean discounted return over the evaluation episodes.
+    pub mean_return: f64,
+    /// Fraction of episodes that succeeded.
+    pub success_rate: f64,
+    /// Mean episode length in steps.
+    pub mean_length: f64,
+}
+
+/// Where a run stands.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum RunStatus {
+    /// Still training (or killed without a chance to say so).
+    Running,
+    /// All updates done and the final evaluation recorded.
+    Complete,
+    /// Stopped on request (Ctrl-C) after writing a checkpoint; `--resume` continues.
+    Interrupted,
+    /// Stopped by a non-finite loss (see `error`).
+    Diverged,
+}
+
+/// `summary.json`: what a sweep or report reads of a run.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct RunSummary {
+    /// Where the run stands.
+    pub status: RunStatus,
+    /// Algorithm name (`cql`, `iql`, `bc`).
+    pub algo: String,
+    /// Task name.
+    pub task: String,
+    /// Master seed.
+    pub seed: u64,
+    /// Updates applied so far.
+    pub step: u64,
+    /// Updates the run is configured for.
+    pub updates: u64,
+    /// The evaluation with the highest mean return (the earliest on ties).
+    pub best_eval: Option<EvalRecord>,
+    /// The evaluation after the last update (present once the run is complete).
+    pub final_eval: Option<EvalRecord>,
+    /// Number of evaluations so far.
+    pub evaluations: usize,
+    /// Wall-clock seconds, summed over resumed segments (up to the last checkpoint of
+    /// each earlier segment).
+    pub wall_s: f64,
+    /// Seconds spent in updates (sampling, augmentation, gradient steps).
+    pub train_s: f64,
+    /// Updates per second of training time.
+    pub updates_per_s: f64,
+    /// The error that stopped the run, for `diverged`.
+    pub error: Option<String>,
+}
+
+impl RunSummary {
+    /// Reads `summary.json` of a run directory.
+    pub fn read(run_dir: &Path) -> Result<Self, AgentError> {
+        read_json(&run_dir.join(SUMMARY_FILE))
+    }
+
+    /// Writes `summary.json` atomically.
+    pub fn write(&self, run_dir: &Path) -> Result<(), AgentError> {
+        write_json(&run_dir.join(SUMMARY_FILE), self)
+    }
+}
+
+/// What identifies a dataset well enough to notice a resume on other data.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct DatasetFingerprint {
+    /// Minari dataset id.
+    pub dataset_id: String,
+    /// Episodes.
+    pub episodes: usize,
+    /// Transitions.
+    pub transitions: usize,
+    /// Mean discounted return.
+    pub mean_return: f64,
+}
+
+/// `run.json`: how the run was asked for, so `--resume` can redo the same
+/// resolution and a report can say where the numbers came from.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct RunOrigin {
+    /// Preset name or TOML path.
+    pub source: String,
+    /// `dotted.key=value` overrides, in the order applied.
+    pub overrides: Vec<String>,
+    /// The dataset directory.
+    pub dataset: PathBuf,
+    /// The dataset it held.
+    pub fingerprint: DatasetFingerprint,
+    /// Worker threads (same seed + same threads → same numbers).
+    pub threads: usize,
+    /// Values adopted from the dataset, and other notes made when resolving.
+    pub notes: Vec<String>,
+    /// The equirl version that started the run.
+    pub version: String,
+}
+
+impl RunOrigin {
+    /// Reads `run.json` of a run directory.
+    pub fn read(run_dir: &Path) -> Result<Self, AgentError> {
+        read_json(&run_dir.join(RUN_FILE))
+    }
+
+    /// Writes `run.json` atomically.
+    pub fn write(&self, run_dir: &Path) -> Result<(), AgentError> {
+        write_json(&run_dir.join(RUN_FILE), self)
+    }
+}
+
+/// Checks that a fresh run may start in `dir`: it is absent or empty, or
+/// (`force`) holds only run-directory entries.
+pub(crate) fn check_fresh_dir(dir: &Path, force: bool) -> Result<(), RunError> {
+    let entries = list_entries(dir)?;
+    if entries.is_empty() {
+        return Ok(());
+    }
+    if !force {
+        return Err(RunError::RunDirInUse {
+            path: dir.to_path_buf(),
+            found: shortlist(&entries),
+        });
+    }
+    let foreign: Vec<String> = entries
+        .into_iter()
+        .filter(|e| !RUN_DIR_ENTRIES.contains(&e.as_str()) && !is_temporary(e))
+        .collect();
+    if foreign.is_empty() {
+        Ok(())
+    } else {
+        Err(RunError::NotARunDir {
+            path: dir.to_path_buf(),
+            found: shortlist(&foreign),
+            expected: RUN_DIR_ENTRIES.join(", "),
+        })
+    }
+}
+
+/// Removes what an earlier run wrote into `dir` (after [`check_fresh_dir`]).
+pub(crate) fn clear_run_dir(dir: &Path) -> Result<(), AgentError> {
+    for name in list_entries(dir)? {
+        if !(RUN_DIR_ENTRIES.contains(&name.as_str()) || is_temporary(&name)) {
+            continue;
+        }
+        let path = dir.join(&name);
+        let result = if path.is_dir() {
+            std::fs::remove_dir_all(&path)
+        } else {
+            std::fs::remove_file(&path)
+        };
+        result.map_err(|e| AgentError::io("remove", &path, e))?;
+    }
+    Ok(())
+}
+
+/// Leftovers of an atomic write that was cut short (`NAME.tmp`).
+fn is_temporary(name: &str) -> bool {
+    name.strip_suffix(".tmp")
+        .is_some_and(|base| RUN_DIR_ENTRIES.contains(&base))
+}
+
+fn list_entries(dir: &Path) -> Result<Vec<String>, AgentError> {
+    match std::fs::read_dir(dir) {
+        Ok(entries) => {
+            let mut names = Vec::new();
+            for entry in entries {
+                let entry = entry.map_err(|e| AgentError::io("list", dir, e))?;
+                names.push(entry.file_name().to_string_lossy().into_owned());
+            }
+            names.sort();
+            Ok(names)
+        }
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(Vec::new()),
+        Err(e) => Err(AgentError::io("list", dir, e)),
+    }
+}
+
+fn shortlist(names: &[String]) -> String {
+    let mut s = names.iter().take(5).cloned().collect::<Vec<_>>().join(", ");
+    if names.len() > 5 {
+        s.push_str(&format!(", … ({} entries)", names.len()));
+    }
+    s
+}
+
+/// Reads and parses a JSON file.
+pub(crate) fn read_json<T: serde::de::DeserializeOwned>(path: &Path) -> Result<T, AgentError> {
+    let text = std::fs::read_to_string(path).map_err(|e| AgentError::io("read", path, e))?;
+    serde_json::from_str(&text).map_err(|e| AgentError::Json {
+        action: "parse",
+        path: path.to_path_buf(),
+        source: e,
+    })
+}
+
+/// Writes a value as pretty JSON, atomically.
+pub(crate) fn write_json<T: Serialize>(path: &Path, value: &T) -> Result<(), AgentError> {
+    let mut json = serde_json::to_vec_pretty(value).map_err(|e| AgentError::Json {
+        action: "serialise",
+        path: path.to_path_buf(),
+        source: e,
+    })?;
+    json.push(b'\n');
+    write_atomic(path, &json)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn force_replaces_only_run_directories() {
+        let dir = std::env::temp_dir().join(format!("equirl-rundir-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        check_fresh_dir(&dir, false).unwrap();
+        std::fs::create_dir_all(dir.join(CHECKPOINTS_DIR).join("step-000000001")).unwrap();
+        std::fs::write(dir.join("metrics.csv"), "step\n").unwrap();
+        std::fs::write(dir.join("summary.json.tmp"), "{").unwrap();
+        let e = check_fresh_dir(&dir, false).unwrap_err().to_string();
+        assert!(e.contains("not empty") && e.contains("--resume"), "{e}");
+        check_fresh_dir(&dir, true).unwrap();
+        clear_run_dir(&dir).unwrap();
+        assert!(list_entries(&dir).unwrap().is_empty());
+
+        std::fs::write(dir.join("notes.txt"), "mine").unwrap();
+        std::fs::write(dir.join("metrics.csv"), "step\n").unwrap();
+        let e = check_fresh_dir(&dir, true).unwrap_err().to_string();
+        assert!(e.contains("notes.txt") && e.contains("refusing"), "{e}");
+        assert!(dir.join("notes.txt").exists());
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+}

@@ -42,6 +42,10 @@ pub enum Command {
     /// Inspect datasets on disk.
     #[command(subcommand)]
     Data(cmd::data::DataCommand),
+    /// Train an offline RL agent on a dataset (CQL, IQL or BC).
+    Train(cmd::train::TrainArgs),
+    /// Evaluate a checkpoint greedily; optionally write an episode as a GIF.
+    Eval(cmd::eval::EvalArgs),
 }
 
 /// Parses `args` and runs the command; errors come back with their context chain.
@@ -57,6 +61,8 @@ where
         Command::Bench(c) => cmd::bench::run(c),
         Command::Collect(c) => cmd::collect::run(c),
         Command::Data(c) => cmd::data::run(c),
+        Command::Train(a) => cmd::train::run(&a),
+        Command::Eval(a) => cmd::eval::run(&a),
     }
 }
 

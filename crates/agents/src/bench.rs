@@ -3,8 +3,8 @@
 //! For a preset, an algorithm and a network kind, [`bench_update`] builds the
 //! agent, runs one warm-up update (excluded: it pays one-off allocations),
 //! then times `updates` updates on a fixed synthetic batch of the preset's
-//! size: wall seconds and process CPU seconds (all threads, from
-//! `/proc/self/stat`) of each. It also counts each update's FLOPs
+//! size: wall seconds and process CPU seconds (all threads, see
+//! [`process_cpu_secs`]) of each. It also counts each update's FLOPs
 //! analytically from the layer shapes ([`update_flops`], see
 //! [`crate::nets::flops`] for what is counted) so the achieved GFLOP/s shows
 //! how far an update runs from the machine's peak.
@@ -113,13 +113,35 @@ impl UpdateTiming {
 }
 
 /// Process CPU time so far (user + system, all threads), in seconds.
+///
+/// The sum of every live thread's `/proc/self/task/<tid>/schedstat` (ns
+/// resolution; the worker pools' threads live as long as the process),
+/// falling back to utime + stime of `/proc/self/stat` (10 ms resolution)
+/// where the kernel has no schedstat.
 pub fn process_cpu_secs() -> Result<f64, AgentError> {
+    if let Some(secs) = threads_cpu_secs() {
+        return Ok(secs);
+    }
     let path = "/proc/self/stat";
     let text = std::fs::read_to_string(path).map_err(|e| AgentError::io("read", path, e))?;
     parse_cpu_secs(&text).ok_or_else(|| AgentError::Corrupt {
         path: path.into(),
         message: format!("expected utime and stime as fields 14 and 15, got `{text}`"),
     })
+}
+
+/// Σ over live threads of the first `schedstat` field (ns on a CPU).
+fn threads_cpu_secs() -> Option<f64> {
+    let mut ns = 0u64;
+    for entry in std::fs::read_dir("/proc/self/task").ok()? {
+        let file = entry.ok()?.path().join("schedstat");
+        // A thread that exited since the listing has nothing left to count.
+        let Ok(text) = std::fs::read_to_string(file) else {
+            continue;
+        };
+        ns += text.split_whitespace().next()?.parse::<u64>().ok()?;
+    }
+    Some(ns as f64 * 1e-9)
 }
 
 /// utime + stime (fields 14 and 15) of a `/proc/<pid>/stat` line, in seconds.
@@ -283,7 +305,8 @@ mod tests {
         let line = "1234 (equirl (bench) x) R 1 2 3 4 5 6 7 8 9 10 250 75 0 0 20 0 3";
         assert_eq!(parse_cpu_secs(line), Some(3.25));
         assert_eq!(parse_cpu_secs("12 (x) R 1 2"), None);
-        let t0 = process_cpu_secs().unwrap();
+        let stat = || parse_cpu_secs(&std::fs::read_to_string("/proc/self/stat").unwrap());
+        let (t0, s0) = (process_cpu_secs().unwrap(), stat().unwrap());
         let mut x = 0u64;
         let start = Instant::now();
         while start.elapsed().as_secs_f64() < 0.15 {
@@ -291,7 +314,13 @@ mod tests {
         }
         std::hint::black_box(x);
         let used = process_cpu_secs().unwrap() - t0;
-        assert!(used >= 0.05, "busy 0.15 s but {used} CPU-s counted");
+        let used_stat = stat().unwrap() - s0;
+        // Other test threads may run meanwhile, so only lower bounds hold.
+        assert!(used >= 0.1, "busy 0.15 s but {used} CPU-s counted");
+        assert!(
+            used_stat >= 0.09,
+            "busy 0.15 s but {used_stat} CPU-s in stat"
+        );
         assert_eq!(median(&[3.0, 1.0, 2.0]), 2.0);
         assert_eq!(median(&[4.0, 1.0, 2.0, 3.0]), 2.5);
         assert_eq!(best(&[4.0, 1.0, 2.0]), 1.0);

@@ -42,6 +42,8 @@ pub enum Command {
     /// Inspect datasets on disk.
     #[command(subcommand)]
     Data(cmd::data::DataCommand),
+    /// Networks of an algorithm: parameter counts and measured equivariance at 90° and 45°.
+    Nets(cmd::nets::NetsArgs),
     /// Train an offline RL agent on a dataset (CQL, IQL or BC).
     Train(cmd::train::TrainArgs),
     /// Evaluate a checkpoint greedily; optionally write an episode as a GIF.
@@ -61,6 +63,7 @@ where
         Command::Bench(c) => cmd::bench::run(c),
         Command::Collect(c) => cmd::collect::run(c),
         Command::Data(c) => cmd::data::run(c),
+        Command::Nets(a) => cmd::nets::nets(&a),
         Command::Train(a) => cmd::train::run(&a),
         Command::Eval(a) => cmd::eval::run(&a),
     }

@@ -24,9 +24,16 @@ use equirl_nn::{
     check_equivariance_multi,
 };
 
+use burn::module::Module;
+
 use super::equi::action_type;
-use super::{ACTION_DIM, Actor, Critic, CriticFeatures, OBS_CHANNELS, Value};
+use super::{
+    ACTION_DIM, Actor, ActorStd, Critic, CriticFeatures, NetShape, OBS_CHANNELS, Value,
+    build_actor, build_critic, build_value,
+};
+use crate::config::{AlgoKind, NetKind, RunConfig};
 use crate::error::AgentError;
+use crate::rng::AgentRng;
 
 /// Order of the rotation group every check uses (45° steps).
 pub const CHECK_GROUP_ORDER: usize = 8;
@@ -173,4 +180,144 @@ pub fn error_at(report: &EquivarianceReport, degrees: usize) -> &ElementError {
         .iter()
         .find(|e| e.element == g)
         .unwrap_or_else(|| panic!("error_at: no element at {degrees}° in the report"))
+}
+
+/// One network of an algorithm with its size and measured equivariance.
+#[derive(Debug, Clone)]
+pub struct NetworkReport {
+    /// `actor`, `actor greedy` (the tanh-squashed mean), `critic` or `value`.
+    pub role: &'static str,
+    /// Equivariant or CNN.
+    pub kind: NetKind,
+    /// Learnable parameters (for `actor greedy`, the actor's).
+    pub params: usize,
+    /// What the check compares (output types, actions per state).
+    pub checked: String,
+    /// Errors per element of C8.
+    pub report: EquivarianceReport,
+}
+
+impl NetworkReport {
+    /// The error of the rotation by `degrees` (a multiple of 45°).
+    pub fn error_at(&self, degrees: usize) -> &ElementError {
+        error_at(&self.report, degrees)
+    }
+}
+
+/// Builds every network `config`'s algorithm trains — the same networks,
+/// with the same initial weights, as `Agent::new` (drawn from `config.seed`
+/// in the same order) — on `device` (no autodiff) and measures each one's
+/// equivariance. The critic is checked on the actions per state its
+/// algorithm scores in one encoding (CQL: 1 + n_random + 2·n_policy).
+pub fn network_reports(
+    config: &RunConfig,
+    options: &CheckOptions,
+    device: &Device,
+) -> Result<Vec<NetworkReport>, AgentError> {
+    let shape = NetShape::new(config.env.obs_size, &config.nets);
+    let h = shape.obs_size;
+    let mut rng = AgentRng::seed_from_u64(config.seed);
+    let std = match config.algo {
+        AlgoKind::Cql => ActorStd::StateDependent,
+        AlgoKind::Iql => ActorStd::Learned {
+            init: config.iql.log_std_init,
+        },
+        AlgoKind::Bc => ActorStd::Learned {
+            init: config.bc.log_std_init,
+        },
+    };
+    let actor = build_actor(config.nets.actor, shape, std, &mut rng, device)?;
+    let mut out = vec![
+        NetworkReport {
+            role: "actor",
+            kind: actor.kind(),
+            params: actor.num_params(),
+            checked: "mean + log-std".into(),
+            report: check_actor(&actor, h, options, device)?,
+        },
+        NetworkReport {
+            role: "actor greedy",
+            kind: actor.kind(),
+            params: actor.num_params(),
+            checked: "tanh(mean)".into(),
+            report: check_greedy(&actor, h, options, device)?,
+        },
+    ];
+    drop(actor);
+    if config.algo == AlgoKind::Bc {
+        return Ok(out);
+    }
+    let critic = build_critic(config.nets.critic, shape, &mut rng, device)?;
+    let k = match config.algo {
+        AlgoKind::Cql => 1 + config.cql.n_random + 2 * config.cql.n_policy,
+        _ => 1,
+    };
+    out.push(NetworkReport {
+        role: "critic",
+        kind: critic.kind(),
+        params: critic.num_params(),
+        checked: format!("Q1, Q2 of {k} action(s) per state"),
+        report: check_critic(&critic, h, k, options, device)?,
+    });
+    drop(critic);
+    if config.algo == AlgoKind::Iql {
+        let value = build_value(config.nets.value, shape, &mut rng, device)?;
+        out.push(NetworkReport {
+            role: "value",
+            kind: value.kind(),
+            params: value.num_params(),
+            checked: "V".into(),
+            report: check_value(&value, h, options, device)?,
+        });
+    }
+    Ok(out)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::algos::Agent;
+    use crate::config::load_config;
+
+    #[test]
+    fn reports_cover_each_algorithms_networks() {
+        let device = Device::default();
+        let options = CheckOptions::default();
+        let cases: [(&str, &[&str]); 3] = [
+            ("cql", &["actor", "actor greedy", "critic"]),
+            ("iql", &["actor", "actor greedy", "critic", "value"]),
+            ("bc", &["actor", "actor greedy"]),
+        ];
+        for (algo, roles) in cases {
+            let cfg = load_config("tiny", &[format!("algo={algo}")]).unwrap();
+            let reports = network_reports(&cfg, &options, &device).unwrap();
+            let got: Vec<&str> = reports.iter().map(|r| r.role).collect();
+            assert_eq!(got, roles);
+            let agent = Agent::new(&cfg, &device).unwrap();
+            assert_eq!(reports[0].params, agent.actor().num_params());
+            if let Some(c) = agent.critic() {
+                assert_eq!(reports[2].params, c.num_params());
+            }
+            for r in &reports {
+                assert_eq!(r.kind, NetKind::Equivariant);
+                assert!(
+                    r.error_at(90).max_rel < 1e-4,
+                    "{algo} {}\n{}",
+                    r.role,
+                    r.report
+                );
+                assert!(!r.error_at(45).exact && r.error_at(45).max_rel.is_finite());
+            }
+        }
+        // An ablation: the CNN critic is measured, and is not invariant.
+        let cfg = load_config("tiny", &["algo=cql".into(), "nets.critic=cnn".into()]).unwrap();
+        let reports = network_reports(&cfg, &options, &device).unwrap();
+        assert_eq!(reports[0].kind, NetKind::Equivariant);
+        assert_eq!(reports[2].kind, NetKind::Cnn);
+        assert!(
+            reports[2].error_at(90).max_rel > 1e-2,
+            "{}",
+            reports[2].report
+        );
+    }
 }

@@ -13,6 +13,8 @@ pub enum BenchCommand {
     Nn(super::nn::NnBenchArgs),
     /// Data path: sampling, SO(2) augmentation, C8 expansion, dataset write/read.
     Data(super::data::DataBenchArgs),
+    /// Agents: wall and CPU seconds, updates/s and GFLOP/s of CQL, IQL and BC updates.
+    Agents(super::nets::AgentsBenchArgs),
 }
 
 /// Arguments of `bench sim`.
@@ -66,5 +68,6 @@ pub fn run(cmd: BenchCommand) -> Result<()> {
         }
         BenchCommand::Nn(args) => super::nn::bench(&args),
         BenchCommand::Data(args) => super::data::bench(&args),
+        BenchCommand::Agents(args) => super::nets::bench_agents(&args),
     }
 }

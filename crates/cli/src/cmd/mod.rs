@@ -2,6 +2,7 @@
 pub mod bench;
 pub mod collect;
 pub mod data;
+pub mod nets;
 pub mod eval;
 pub mod nn;
 pub mod sim;

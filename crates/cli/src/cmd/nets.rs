@@ -1,0 +1,299 @@
+//! `equirl nets` (every network of an algorithm: size and measured
+//! equivariance) and `equirl bench agents` (cost of one update).
+
+use anyhow::{Context, Result};
+use burn::tensor::Device;
+use clap::{Args, ValueEnum};
+use equirl_agents::bench::{UpdateBench, UpdateTiming, bench_update, best, load_average};
+use equirl_agents::config::{AlgoKind, NetKind, load_config};
+use equirl_agents::nets::check::network_reports;
+use equirl_nn::CheckOptions;
+
+/// An algorithm on the command line.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum AlgoArg {
+    /// Conservative Q-Learning.
+    Cql,
+    /// Implicit Q-Learning.
+    Iql,
+    /// Behaviour cloning.
+    Bc,
+}
+
+impl From<AlgoArg> for AlgoKind {
+    fn from(a: AlgoArg) -> Self {
+        match a {
+            AlgoArg::Cql => AlgoKind::Cql,
+            AlgoArg::Iql => AlgoKind::Iql,
+            AlgoArg::Bc => AlgoKind::Bc,
+        }
+    }
+}
+
+/// A network kind on the command line.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum KindArg {
+    /// Steerable C_N networks.
+    Equivariant,
+    /// Plain CNNs.
+    Cnn,
+}
+
+impl From<KindArg> for NetKind {
+    fn from(k: KindArg) -> Self {
+        match k {
+            KindArg::Equivariant => NetKind::Equivariant,
+            KindArg::Cnn => NetKind::Cnn,
+        }
+    }
+}
+
+fn kind_name(kind: NetKind) -> &'static str {
+    match kind {
+        NetKind::Equivariant => "equivariant",
+        NetKind::Cnn => "cnn",
+    }
+}
+
+/// Arguments of `nets`.
+#[derive(Debug, Args)]
+pub struct NetsArgs {
+    /// Preset (paper, cpu, tiny) or path to a TOML config.
+    #[arg(long, default_value = "paper")]
+    pub preset: String,
+    /// Algorithm whose networks are shown (default: the preset's `algo`).
+    #[arg(long, value_enum)]
+    pub algo: Option<AlgoArg>,
+    /// Override a config key, e.g. `--set nets.critic=cnn` (repeatable, applied last).
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    pub set: Vec<String>,
+    /// States per equivariance check.
+    #[arg(long, default_value_t = 2)]
+    pub batch: usize,
+    /// Seed of the check's random inputs (the networks use the config's seed).
+    #[arg(long, default_value_t = 0)]
+    pub check_seed: u64,
+}
+
+/// Prints each network of the algorithm with its parameter count and its
+/// equivariance error at 90° and 45°.
+pub fn nets(args: &NetsArgs) -> Result<()> {
+    let mut overrides = Vec::new();
+    if let Some(a) = args.algo {
+        overrides.push(format!("algo={}", AlgoKind::from(a).name()));
+    }
+    overrides.extend(args.set.iter().cloned());
+    let cfg = load_config(&args.preset, &overrides).context("--preset / --set")?;
+    let options = CheckOptions {
+        batch: args.batch.max(1),
+        seed: args.check_seed,
+        ..CheckOptions::default()
+    };
+    let reports = network_reports(&cfg, &options, &Device::default())
+        .context("building and checking the networks")?;
+    println!(
+        "{} networks: preset {}, H {}, n_hidden {}, group C{} (seed {})",
+        cfg.algo.name(),
+        args.preset,
+        cfg.env.obs_size,
+        cfg.nets.n_hidden,
+        cfg.nets.group_order,
+        cfg.seed
+    );
+    println!(
+        "error = max|f(g·x) − g·f(x)| / max|g·f(x)| (rms: ‖·‖₂ ratio); 90°: random inputs, exact \
+         pixel permutation; 45°: smooth disk-faded inputs, bilinear rotation"
+    );
+    println!(
+        "{:<13} {:<12} {:>10} {:>11} {:>11} {:>11}  output checked",
+        "network", "kind", "params", "90° max", "45° max", "45° rms"
+    );
+    for r in &reports {
+        let (e90, e45) = (r.error_at(90), r.error_at(45));
+        println!(
+            "{:<13} {:<12} {:>10} {:>11.2e} {:>11.2e} {:>11.2e}  {}",
+            r.role,
+            kind_name(r.kind),
+            r.params,
+            e90.max_rel,
+            e45.max_rel,
+            e45.rms_rel,
+            r.checked
+        );
+    }
+    Ok(())
+}
+
+/// Arguments of `bench agents`.
+#[derive(Debug, Args)]
+pub struct AgentsBenchArgs {
+    /// Presets to measure (names or TOML paths), comma separated.
+    #[arg(long, value_delimiter = ',', default_value = "paper,cpu")]
+    pub preset: Vec<String>,
+    /// Algorithms, comma separated.
+    #[arg(long, value_enum, value_delimiter = ',', default_value = "cql,iql,bc")]
+    pub algo: Vec<AlgoArg>,
+    /// Network kinds (applied to actor, critic and value), comma separated.
+    #[arg(
+        long,
+        value_enum,
+        value_delimiter = ',',
+        default_value = "equivariant,cnn"
+    )]
+    pub kind: Vec<KindArg>,
+    /// Timed updates per configuration, after one warm-up update.
+    #[arg(long, default_value_t = 3)]
+    pub updates: usize,
+    /// Override a config key for every configuration (repeatable, applied last),
+    /// e.g. `--set nets.critic=cnn` for an ablation.
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    pub set: Vec<String>,
+}
+
+/// Measures and prints updates/s, wall and CPU seconds and GFLOP/s per configuration.
+pub fn bench_agents(args: &AgentsBenchArgs) -> Result<()> {
+    let device = Device::default();
+    let threads = std::thread::available_parallelism().map_or(1, |n| n.get());
+    println!(
+        "one update = the algorithm's full update (every loss, backward, Adam steps, target \
+         update) on a fixed synthetic batch; 1 warm-up excluded, then {} timed; {threads} hardware \
+         threads; load average at start {}",
+        args.updates.max(1),
+        fmt_load(load_average())
+    );
+    println!(
+        "FLOPs: convolutions and linear layers (multiply–add = 2) plus steerable filter \
+         expansion; backward = 2× forward (1× for the input layer and the expansion)"
+    );
+    println!(
+        "{:<6} {:<4} {:<12} {:>10} {:>9} {:>9} {:>9} {:>9} {:>9} {:>8} {:>8} {:>8} {:>7}",
+        "preset",
+        "algo",
+        "kind",
+        "params",
+        "GFLOP/up",
+        "wall med",
+        "wall min",
+        "CPU med",
+        "CPU min",
+        "upd/s",
+        "GFLOP/s",
+        "/CPU-s",
+        "load1"
+    );
+    for preset in &args.preset {
+        for &algo in &args.algo {
+            for &kind in &args.kind {
+                let bench = UpdateBench {
+                    preset: preset.clone(),
+                    algo: algo.into(),
+                    kind: kind.into(),
+                    updates: args.updates,
+                    overrides: args.set.clone(),
+                };
+                let t = bench_update(&bench, &device).with_context(|| {
+                    format!(
+                        "benchmarking {} {} on preset {preset}",
+                        bench.algo.name(),
+                        kind_name(bench.kind)
+                    )
+                })?;
+                print_row(&t);
+            }
+        }
+    }
+    Ok(())
+}
+
+fn fmt_load(load: Option<[f64; 3]>) -> String {
+    load.map_or("unknown".into(), |[a, b, c]| {
+        format!("{a:.2} {b:.2} {c:.2}")
+    })
+}
+
+fn print_row(t: &UpdateTiming) {
+    let preset = std::path::Path::new(&t.bench.preset)
+        .file_stem()
+        .map_or(t.bench.preset.clone(), |s| s.to_string_lossy().into_owned());
+    println!(
+        "{:<6} {:<4} {:<12} {:>10} {:>9.1} {:>9.3} {:>9.3} {:>9.3} {:>9.3} {:>8.3} {:>8.1} {:>8.1} {:>7}",
+        preset,
+        t.bench.algo.name(),
+        kind_name(t.bench.kind),
+        t.params,
+        t.flops / 1e9,
+        t.wall_median(),
+        best(&t.wall_secs),
+        t.cpu_median(),
+        best(&t.cpu_secs),
+        t.updates_per_sec(),
+        t.gflops(),
+        t.gflops_per_cpu_sec(),
+        t.load_average
+            .map_or("?".into(), |l| format!("{:.2}", l[0]))
+    );
+}
+
+#[cfg(test)]
+mod tests {
+    /// The real entry point on the tiny preset, and the errors a user would meet.
+    #[test]
+    fn nets_and_bench_agents_through_the_cli() {
+        for algo in ["cql", "iql", "bc"] {
+            crate::run(["equirl", "nets", "--preset", "tiny", "--algo", algo]).unwrap();
+        }
+        crate::run([
+            "equirl",
+            "nets",
+            "--preset",
+            "tiny",
+            "--set",
+            "nets.actor=cnn",
+        ])
+        .unwrap();
+        let err = format!(
+            "{:#}",
+            crate::run([
+                "equirl",
+                "nets",
+                "--preset",
+                "tiny",
+                "--set",
+                "nets.group_order=2"
+            ])
+            .unwrap_err()
+        );
+        assert!(
+            err.contains("(dx, dy)") && err.contains("C_N with N ≥ 3"),
+            "{err}"
+        );
+        let err = format!(
+            "{:#}",
+            crate::run([
+                "equirl",
+                "nets",
+                "--preset",
+                "tiny",
+                "--set",
+                "nets.actr=cnn"
+            ])
+            .unwrap_err()
+        );
+        assert!(err.contains("nets.actr"), "{err}");
+        crate::run([
+            "equirl",
+            "bench",
+            "agents",
+            "--preset",
+            "tiny",
+            "--algo",
+            "iql,bc",
+            "--kind",
+            "equivariant",
+            "--updates",
+            "1",
+        ])
+        .unwrap();
+        assert!(crate::run(["equirl", "bench", "agents", "--algo", "sac"]).is_err());
+    }
+}

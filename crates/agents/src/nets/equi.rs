@@ -697,6 +697,53 @@ mod tests {
         assert!((q1[0] - q2[0]).abs() > 1e-7);
     }
 
+    /// An equivariant agent saved and loaded mid-run continues exactly: the
+    /// steerable coefficients round-trip, the constant bases are rebuilt, and
+    /// the filter caches of the loaded targets start empty.
+    #[test]
+    fn equivariant_agents_resume_exactly() {
+        use crate::algos::Agent;
+        use crate::checkpoint::Checkpoints;
+        use crate::testutil::fixed_batch;
+        let device = Device::default();
+        for algo in ["cql", "iql", "bc"] {
+            let cfg = crate::config::load_config("tiny", &[format!("algo={algo}")]).unwrap();
+            let (b, h) = (cfg.train.batch_size, cfg.env.obs_size);
+            let data: Vec<_> = (0..4)
+                .map(|i| fixed_batch(40 + i, b, h, &device).0)
+                .collect();
+            let mut straight = Agent::new(&cfg, &device).unwrap();
+            let mut expected = Vec::new();
+            for batch in &data {
+                expected = straight.update(batch).unwrap();
+            }
+            let mut first = Agent::new(&cfg, &device).unwrap();
+            for batch in &data[..2] {
+                first.update(batch).unwrap();
+            }
+            let dir = std::env::temp_dir()
+                .join(format!("equirl-equi-resume-{algo}-{}", std::process::id()));
+            let _ = std::fs::remove_dir_all(&dir);
+            let checkpoints = Checkpoints::new(&dir, 1);
+            checkpoints
+                .save(&first, &cfg, &serde_json::Value::Null)
+                .unwrap();
+            let mut resumed = checkpoints.load_latest(&device).unwrap().unwrap().agent;
+            let mut got = Vec::new();
+            for batch in &data[2..] {
+                got = resumed.update(batch).unwrap();
+            }
+            assert_eq!(got, expected, "{algo}");
+            let obs = data[0].obs.clone();
+            assert_eq!(
+                values(resumed.actor().forward(obs.clone()).mean),
+                values(straight.actor().forward(obs).mean),
+                "{algo}"
+            );
+            std::fs::remove_dir_all(&dir).unwrap();
+        }
+    }
+
     #[test]
     fn same_seed_same_network() {
         let device = Device::default();

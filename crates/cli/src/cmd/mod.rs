@@ -2,8 +2,8 @@
 pub mod bench;
 pub mod collect;
 pub mod data;
-pub mod nets;
 pub mod eval;
+pub mod nets;
 pub mod nn;
 pub mod sim;
 pub mod train;

@@ -156,6 +156,36 @@ fn parse_cpu_secs(stat: &str) -> Option<f64> {
     Some((utime + stime) as f64 / USER_HZ)
 }
 
+/// The backend's attainable matrix-multiply rate on this machine — the
+/// ceiling an update's GFLOP/s is compared with: the best of `reps` products
+/// of two `n × n` matrices (2n³ FLOPs each) on `device` after one warm-up, as
+/// (GFLOP per wall second, GFLOP per CPU second).
+pub fn matmul_gflops(n: usize, reps: usize, device: &Device) -> Result<(f64, f64), AgentError> {
+    let mut rng = AgentRng::seed_from_u64(0);
+    let a = rng.uniform::<2>([n, n], -1.0, 1.0, device);
+    let b = rng.uniform::<2>([n, n], -1.0, 1.0, device);
+    let sync = || {
+        device.sync().map_err(|e| AgentError::Unsupported {
+            what: format!("synchronising {device:?}"),
+            hint: format!("{e:?}"),
+        })
+    };
+    let (mut wall, mut cpu) = (f64::INFINITY, f64::INFINITY);
+    for i in 0..=reps.max(1) {
+        let cpu0 = process_cpu_secs()?;
+        let t = Instant::now();
+        let c = a.clone().matmul(b.clone());
+        sync()?;
+        drop(c);
+        if i > 0 {
+            wall = wall.min(t.elapsed().as_secs_f64());
+            cpu = cpu.min(process_cpu_secs()? - cpu0);
+        }
+    }
+    let gflop = 2.0 * (n as f64).powi(3) / 1e9;
+    Ok((gflop / wall, gflop / cpu))
+}
+
 /// The 1-, 5- and 15-minute load averages from `/proc/loadavg`, if readable.
 pub fn load_average() -> Option<[f64; 3]> {
     let text = std::fs::read_to_string("/proc/loadavg").ok()?;
@@ -324,6 +354,8 @@ mod tests {
         assert_eq!(median(&[3.0, 1.0, 2.0]), 2.0);
         assert_eq!(median(&[4.0, 1.0, 2.0, 3.0]), 2.5);
         assert_eq!(best(&[4.0, 1.0, 2.0]), 1.0);
+        let (wall, cpu) = matmul_gflops(128, 2, &Device::default()).unwrap();
+        assert!(wall.is_finite() && wall > 0.1 && cpu > 0.1, "{wall} {cpu}");
     }
 
     /// The tiny preset runs end to end for every algorithm and kind, with

@@ -4,7 +4,9 @@
 use anyhow::{Context, Result};
 use burn::tensor::Device;
 use clap::{Args, ValueEnum};
-use equirl_agents::bench::{UpdateBench, UpdateTiming, bench_update, best, load_average};
+use equirl_agents::bench::{
+    UpdateBench, UpdateTiming, bench_update, best, load_average, matmul_gflops,
+};
 use equirl_agents::config::{AlgoKind, NetKind, load_config};
 use equirl_agents::nets::check::network_reports;
 use equirl_nn::CheckOptions;
@@ -164,6 +166,11 @@ pub fn bench_agents(args: &AgentsBenchArgs) -> Result<()> {
     println!(
         "FLOPs: convolutions and linear layers (multiply–add = 2) plus steerable filter \
          expansion; backward = 2× forward (1× for the input layer and the expansion)"
+    );
+    let (wall, cpu) = matmul_gflops(2048, 3, &device).context("measuring the matmul rate")?;
+    println!(
+        "backend ceiling: a 2048 × 2048 matmul runs at {wall:.1} GFLOP/s ({cpu:.1} GFLOP per \
+         CPU-s) on this device"
     );
     println!(
         "{:<6} {:<4} {:<12} {:>10} {:>9} {:>9} {:>9} {:>9} {:>9} {:>8} {:>8} {:>8} {:>7}",

@@ -86,9 +86,9 @@ pub enum AgentError {
     Network {
         /// Which network or layer was being built.
         what: String,
-        /// The nn crate's error.
+        /// The nn crate's error (boxed: it is large, and rare).
         #[source]
-        source: equirl_nn::NnError,
+        source: Box<equirl_nn::NnError>,
     },
     /// Input data of the wrong size or shape.
     #[error("{what}: expected {expected}, got {got}")]

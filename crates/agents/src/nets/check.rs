@@ -45,7 +45,7 @@ fn check_gspace() -> GSpace {
 fn nn_error(what: &'static str) -> impl Fn(equirl_nn::NnError) -> AgentError {
     move |source| AgentError::Network {
         what: format!("checking {what}"),
-        source,
+        source: Box::new(source),
     }
 }
 

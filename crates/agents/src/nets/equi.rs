@@ -76,7 +76,7 @@ pub fn action_type(gspace: GSpace) -> Result<FieldType, AgentError> {
 fn nn_error(what: &'static str) -> impl Fn(NnError) -> AgentError {
     move |source| AgentError::Network {
         what: format!("building {what}"),
-        source,
+        source: Box::new(source),
     }
 }
 

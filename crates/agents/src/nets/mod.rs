@@ -191,6 +191,10 @@ pub(crate) fn features_with_actions(features: &CriticFeatures, actions: Tensor<2
 
 /// The policy network.
 #[derive(Module, Debug)]
+#[expect(
+    clippy::large_enum_variant,
+    reason = "burn's Module derive has no Box<T> impl, and an agent holds a handful of networks"
+)]
 pub enum Actor {
     /// C_N-equivariant actor: (dx, dy) rotates with the scene, the rest is invariant.
     Equivariant(EquiActor),
@@ -227,6 +231,10 @@ impl Actor {
 
 /// The twin-head Q network.
 #[derive(Module, Debug)]
+#[expect(
+    clippy::large_enum_variant,
+    reason = "burn's Module derive has no Box<T> impl, and an agent holds a handful of networks"
+)]
 pub enum Critic {
     /// Invariant critic: Q(g·s, g·a) = Q(s, a) for every g in C_N.
     Equivariant(EquiCritic),
@@ -289,6 +297,10 @@ impl Critic {
 
 /// The state-value network (IQL).
 #[derive(Module, Debug)]
+#[expect(
+    clippy::large_enum_variant,
+    reason = "burn's Module derive has no Box<T> impl, and an agent holds a handful of networks"
+)]
 pub enum Value {
     /// Invariant value network: V(g·s) = V(s) for every g in C_N.
     Equivariant(EquiValue),

@@ -1,0 +1,1222 @@
+//! Sweeps: the paper's experiments as grids of training runs.
+//!
+//! A sweep spec (TOML, see `experiments/README.md`) names a preset, the
+//! tasks, the datasets (expert datasets the sweep collects itself, or
+//! directories made elsewhere, such as the sub-optimal ones), the algorithm
+//! variants (the tables' columns: Equi-CQL, CQL, the ablations, the 8×
+//! C8-expanded baseline…) and the seeds. [`Grid::new`] expands it into one
+//! [`Cell`] per task × dataset × variant × seed — in that nesting order, so a
+//! cell's index is stable for a given spec and a cluster array task can name
+//! its cell by index alone — and checks every cell's configuration before
+//! anything runs.
+//!
+//! # Layout
+//!
+//! ```text
+//! ROOT/
+//!   sweep.json                       the grid (Manifest): labels, order, cells
+//!   datasets/<task>/expert-<n>/      expert datasets the sweep collected
+//!   datasets/<task>/expert-<m>t/     (m transitions)
+//!   <task>/<dataset>/<variant>/seed-<s>/   one run directory per cell
+//!                                    (layout: `crate::run`)
+//!   logs/                            worker logs, one file per cell
+//! ```
+//!
+//! # Resuming
+//!
+//! A cell's [`CellStatus`] comes from its run directory: `complete` cells
+//! (summary says complete, at the updates the spec asks for) are skipped,
+//! `partial` ones (interrupted, killed, or complete at fewer updates than the
+//! spec now asks) resume from their latest checkpoint ([`StartMode::Resume`]:
+//! bitwise the uninterrupted run), and a directory with files but no
+//! checkpoint yet (killed before the first one) is replaced. Diverged cells
+//! are left as they are: a resume would meet the same non-finite loss.
+//!
+//! # Workers and threads
+//!
+//! [`run_pool`] runs cells on K workers, each training one run at a time
+//! with T threads (see [`pool_size`]: by default T = 1 and K = cores when
+//! there are several cells). How a worker runs a cell is the caller's
+//! choice: [`run_cell`] trains in this process (the training loop installs
+//! its own rayon pool of T threads, so burn-flex's kernels and gemm use
+//! exactly T threads, and the evaluation environments get T simulator
+//! threads); the `equirl` binary runs each cell in a child process of
+//! itself instead, which isolates crashes and process-wide state (burn's
+//! autodiff graph lock, allocator) between runs.
+
+use std::collections::BTreeSet;
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
+use std::sync::mpsc;
+
+use burn::tensor::Device;
+use equirl_data::DataError;
+use equirl_data::collect::{CollectConfig, Limit, collect_expert};
+use equirl_data::minari::{Expect, read_dataset, write_dataset};
+use serde::{Deserialize, Serialize};
+
+use crate::checkpoint::Checkpoints;
+use crate::config::{AlgoKind, NetKind, RunConfig, TaskName, load_config};
+use crate::error::{AgentError, ConfigError};
+use crate::eval::{sim_env_config, sim_task};
+use crate::run::{RunError, RunStatus, RunSummary, read_json, write_json};
+use crate::train::{KEEP_CHECKPOINTS, Phase, RunSpec, StartMode, TrainPlan, TrainProgress, train};
+
+/// The grid file a sweep writes into its root.
+pub const MANIFEST_FILE: &str = "sweep.json";
+/// Where a sweep collects its expert datasets, under the root (default).
+pub const DATASETS_DIR: &str = "datasets";
+/// Where worker logs go, under the root.
+pub const LOGS_DIR: &str = "logs";
+
+/// Errors of sweeps.
+#[derive(Debug, thiserror::Error)]
+pub enum SweepError {
+    /// The spec file could not be read.
+    #[error("cannot read the sweep spec {path}: {source}")]
+    Read {
+        /// The spec file.
+        path: PathBuf,
+        /// The I/O error.
+        #[source]
+        source: std::io::Error,
+    },
+    /// The spec is malformed or inconsistent; the message names the key.
+    #[error("sweep spec {origin}: {message}")]
+    Spec {
+        /// The spec file (or `inline`).
+        origin: String,
+        /// What is wrong, naming the key and the value.
+        message: String,
+    },
+    /// A cell's configuration does not resolve.
+    #[error("sweep spec {origin}: run {cell}: {source}")]
+    Config {
+        /// The spec file.
+        origin: String,
+        /// The cell, `task/dataset/variant/seed-s`.
+        cell: String,
+        /// The configuration error (names the key).
+        #[source]
+        source: ConfigError,
+    },
+    /// A dataset referred to by path is absent.
+    #[error(
+        "dataset `{name}` for {task}: {path} does not exist; create it first (for sub-optimal \
+         data: `equirl collect suboptimal --task {task} … --out {path}`) or fix `path` in the spec"
+    )]
+    MissingDataset {
+        /// The dataset's name in the spec.
+        name: String,
+        /// The task.
+        task: String,
+        /// The expected directory.
+        path: PathBuf,
+    },
+    /// Collecting, writing or reading a dataset failed.
+    #[error("dataset {path}: {source}")]
+    Data {
+        /// The dataset directory.
+        path: PathBuf,
+        /// The data crate's error.
+        #[source]
+        source: DataError,
+    },
+    /// A dataset already on disk is not the one the spec describes.
+    #[error(
+        "dataset {path} holds {found} but the sweep expects {expected}; move it away or point \
+         `datasets_dir` elsewhere"
+    )]
+    DatasetMismatch {
+        /// The dataset directory.
+        path: PathBuf,
+        /// What it holds.
+        found: String,
+        /// What the spec asks for.
+        expected: String,
+    },
+    /// A training run failed.
+    #[error("run {run_dir}: {source}")]
+    Run {
+        /// The run directory.
+        run_dir: PathBuf,
+        /// The training error.
+        #[source]
+        source: Box<RunError>,
+    },
+    /// Reading or writing sweep files failed.
+    #[error(transparent)]
+    Agent(#[from] AgentError),
+    /// `--only-index` outside the grid.
+    #[error("run index {index} is outside the grid of {len} runs (0 to {last})")]
+    NoSuchCell {
+        /// The index asked for.
+        index: usize,
+        /// Number of cells.
+        len: usize,
+        /// The last valid index.
+        last: usize,
+    },
+}
+
+/// What datasets a spec entry stands for.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum DatasetKind {
+    /// Scripted-expert data, collected by the sweep when missing.
+    Expert,
+    /// A dataset directory made elsewhere (e.g. `equirl collect suboptimal`).
+    Path,
+}
+
+/// One `[[datasets]]` entry of a spec.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct DatasetSpec {
+    /// `expert` or `path`.
+    pub kind: DatasetKind,
+    /// expert: one dataset per entry, of this many whole episodes (e.g. `[1, 5, 10]`).
+    #[serde(default)]
+    pub episodes: Vec<usize>,
+    /// expert: one dataset per entry, of exactly this many transitions (e.g. `[1000]`).
+    #[serde(default)]
+    pub transitions: Vec<usize>,
+    /// expert: base collection seed; episode i resets with seed + i (default: 0).
+    #[serde(default)]
+    pub seed: u64,
+    /// path: the row's name, also its directory name in the run layout.
+    pub name: Option<String>,
+    /// path: the dataset directory; `{task}` is replaced by the task name.
+    pub path: Option<String>,
+    /// Row label in tables (default: the episode count, `M transitions`, or the name).
+    pub label: Option<String>,
+}
+
+/// One `[[variants]]` entry of a spec: a column of the tables.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct VariantSpec {
+    /// Directory name, e.g. `equi_cql`.
+    pub name: String,
+    /// Column title, e.g. `Equi CQL` (default: the name).
+    pub label: Option<String>,
+    /// Algorithm.
+    pub algo: AlgoKind,
+    /// Actor kind.
+    pub actor: NetKind,
+    /// Critic kind (CQL and IQL).
+    pub critic: NetKind,
+    /// IQL value-network kind (default: the critic's).
+    pub value: Option<NetKind>,
+    /// Gradient updates of this variant (default: the spec's `updates`, else the preset's).
+    pub updates: Option<u64>,
+    /// Extra `dotted.key=value` overrides, applied last (e.g. `augment.expand_cn=true`).
+    #[serde(default)]
+    pub set: Vec<String>,
+}
+
+/// A sweep spec file.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SweepSpec {
+    /// Name of the sweep (default: the spec file's stem).
+    pub name: Option<String>,
+    /// Caption of the report's tables.
+    pub title: Option<String>,
+    /// Header of the tables' dataset column (default: `Num. Demos` when every
+    /// dataset is an expert episode count, else `Dataset`).
+    pub dataset_column: Option<String>,
+    /// Preset name (`paper`, `cpu`, `tiny`) or path to a TOML config.
+    pub preset: String,
+    /// Output root (relative paths: to the current directory).
+    pub root: PathBuf,
+    /// Where expert datasets are collected (default: `ROOT/datasets`).
+    pub datasets_dir: Option<PathBuf>,
+    /// Tasks (rows, outer).
+    pub tasks: Vec<TaskName>,
+    /// Training seeds of every cell.
+    pub seeds: Vec<u64>,
+    /// Gradient updates of every run (default: the preset's).
+    pub updates: Option<u64>,
+    /// Evaluate every this many updates (default: the preset's).
+    pub eval_every: Option<u64>,
+    /// Episodes per evaluation (default: the preset's).
+    pub eval_episodes: Option<usize>,
+    /// `dotted.key=value` overrides of every run, applied first.
+    #[serde(default)]
+    pub set: Vec<String>,
+    /// Worker processes (default: cores / threads).
+    pub workers: Option<usize>,
+    /// Threads per run (default: 1 when several workers run).
+    pub threads: Option<usize>,
+    /// Datasets (rows, inner).
+    pub datasets: Vec<DatasetSpec>,
+    /// Algorithm variants (columns).
+    pub variants: Vec<VariantSpec>,
+}
+
+impl SweepSpec {
+    /// Reads a spec file.
+    pub fn from_file(path: &Path) -> Result<Self, SweepError> {
+        let text = std::fs::read_to_string(path).map_err(|e| SweepError::Read {
+            path: path.to_path_buf(),
+            source: e,
+        })?;
+        let mut spec = Self::from_toml_str(&text, &path.display().to_string())?;
+        if spec.name.is_none() {
+            spec.name = path
+                .file_stem()
+                .map(|s| s.to_string_lossy().into_owned());
+        }
+        Ok(spec)
+    }
+
+    /// Parses a spec; `origin` names it in errors.
+    pub fn from_toml_str(text: &str, origin: &str) -> Result<Self, SweepError> {
+        toml::from_str(text).map_err(|e| SweepError::Spec {
+            origin: origin.to_string(),
+            message: e.to_string().trim().to_string(),
+        })
+    }
+}
+
+/// The snake_case name of a task (directory names, `{task}` in paths).
+pub fn task_str(task: TaskName) -> &'static str {
+    sim_task(task).name()
+}
+
+/// The paper's row label of a task.
+pub fn task_label(task: TaskName) -> &'static str {
+    match task {
+        TaskName::DrawerOpening => "Drawer-Opening",
+        TaskName::BlockInBowl => "Block-in-Bowl",
+        TaskName::BlockStacking => "Block-Stacking",
+    }
+}
+
+/// Where a cell's dataset comes from.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum DatasetSource {
+    /// Expert episodes, collected when missing.
+    ExpertEpisodes {
+        /// Whole episodes.
+        episodes: usize,
+        /// Base seed.
+        seed: u64,
+    },
+    /// Exactly this many expert transitions, collected when missing.
+    ExpertTransitions {
+        /// Transitions.
+        transitions: usize,
+        /// Base seed.
+        seed: u64,
+    },
+    /// A directory that must exist.
+    Given,
+}
+
+/// A dataset row of the grid (independent of the task).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct DatasetRow {
+    /// Directory name in the run layout (`expert-5`, `medium-10`).
+    pub name: String,
+    /// Row label in tables.
+    pub label: String,
+    /// Where it comes from.
+    pub source: DatasetSource,
+    /// For `Given`: the path template (`{task}` replaced per task).
+    pub path: Option<String>,
+}
+
+/// A variant column of the grid.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct VariantColumn {
+    /// Directory name.
+    pub name: String,
+    /// Column title.
+    pub label: String,
+}
+
+/// One training run of the grid.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Cell {
+    /// Position in the grid (task, dataset, variant, seed nesting).
+    pub index: usize,
+    /// Task.
+    pub task: TaskName,
+    /// Dataset row name.
+    pub dataset: String,
+    /// Variant column name.
+    pub variant: String,
+    /// Training seed.
+    pub seed: u64,
+    /// Dataset directory.
+    pub dataset_path: PathBuf,
+    /// Run directory.
+    pub run_dir: PathBuf,
+    /// Overrides of the preset, in order.
+    pub overrides: Vec<String>,
+    /// Gradient updates the run is configured for.
+    pub updates: u64,
+}
+
+impl Cell {
+    /// `task/dataset/variant/seed-s`, the cell's name in messages.
+    pub fn name(&self) -> String {
+        format!(
+            "{}/{}/{}/seed-{}",
+            task_str(self.task),
+            self.dataset,
+            self.variant,
+            self.seed
+        )
+    }
+
+    /// The cell's worker log file under the sweep root.
+    pub fn log_path(&self, root: &Path) -> PathBuf {
+        root.join(LOGS_DIR).join(format!(
+            "{:04}-{}.log",
+            self.index,
+            self.name().replace('/', "__")
+        ))
+    }
+}
+
+/// A sweep expanded into cells, validated.
+#[derive(Debug, Clone)]
+pub struct Grid {
+    /// The spec it came from.
+    pub spec: SweepSpec,
+    /// `spec.name` or `sweep`.
+    pub name: String,
+    /// Output root.
+    pub root: PathBuf,
+    /// Dataset rows, in spec order.
+    pub datasets: Vec<DatasetRow>,
+    /// Variant columns, in spec order.
+    pub variants: Vec<VariantColumn>,
+    /// Every run, by index.
+    pub cells: Vec<Cell>,
+    /// The resolved configuration of the first cell of each task (its
+    /// environment is what expert datasets are collected with).
+    env_configs: Vec<(TaskName, RunConfig)>,
+}
+
+/// A directory-safe name: ASCII letters, digits, `-`, `_`, `.`, not starting with `.`.
+fn check_name(origin: &str, key: &str, name: &str) -> Result<(), SweepError> {
+    let ok = !name.is_empty()
+        && !name.starts_with('.')
+        && name
+            .chars()
+            .all(|c| c.is_ascii_alphanumeric() || matches!(c, '-' | '_' | '.'));
+    if ok {
+        Ok(())
+    } else {
+        Err(SweepError::Spec {
+            origin: origin.into(),
+            message: format!(
+                "{key} = {name:?}: expected a directory name of ASCII letters, digits, `-`, `_` \
+                 or `.`"
+            ),
+        })
+    }
+}
+
+fn kind_name(kind: NetKind) -> &'static str {
+    match kind {
+        NetKind::Equivariant => "equivariant",
+        NetKind::Cnn => "cnn",
+    }
+}
+
+impl Grid {
+    /// Expands and validates a spec: names, duplicates, dataset entries, and
+    /// every cell's configuration (preset + overrides).
+    pub fn new(spec: SweepSpec, origin: &str) -> Result<Self, SweepError> {
+        let bad = |message: String| SweepError::Spec {
+            origin: origin.into(),
+            message,
+        };
+        let name = spec.name.clone().unwrap_or_else(|| "sweep".into());
+        if spec.tasks.is_empty() {
+            return Err(bad("tasks = []: expected at least one task".into()));
+        }
+        if spec.seeds.is_empty() {
+            return Err(bad("seeds = []: expected at least one seed".into()));
+        }
+        if spec.variants.is_empty() {
+            return Err(bad("no [[variants]]: expected at least one".into()));
+        }
+        for (key, list) in [
+            ("tasks", spec.tasks.iter().map(|t| task_str(*t).to_string()).collect::<Vec<_>>()),
+            ("seeds", spec.seeds.iter().map(u64::to_string).collect()),
+        ] {
+            let unique: BTreeSet<&String> = list.iter().collect();
+            if unique.len() != list.len() {
+                return Err(bad(format!("{key} = [{}]: duplicate entries", list.join(", "))));
+            }
+        }
+        if matches!(spec.workers, Some(0)) || matches!(spec.threads, Some(0)) {
+            return Err(bad("workers and threads must be at least 1 when given".into()));
+        }
+        let datasets = dataset_rows(&spec, origin)?;
+        if datasets.is_empty() {
+            return Err(bad("no [[datasets]]: expected at least one".into()));
+        }
+        let mut variants = Vec::new();
+        for (i, v) in spec.variants.iter().enumerate() {
+            check_name(origin, &format!("variants[{i}].name"), &v.name)?;
+            variants.push(VariantColumn {
+                name: v.name.clone(),
+                label: v.label.clone().unwrap_or_else(|| v.name.clone()),
+            });
+        }
+        let unique = |names: Vec<&String>, key: &str| -> Result<(), SweepError> {
+            let mut seen = BTreeSet::new();
+            for n in names {
+                if !seen.insert(n) {
+                    return Err(bad(format!("{key} name `{n}` appears twice")));
+                }
+            }
+            Ok(())
+        };
+        unique(variants.iter().map(|v| &v.name).collect(), "variant")?;
+        unique(datasets.iter().map(|d| &d.name).collect(), "dataset")?;
+
+        let datasets_dir = spec
+            .datasets_dir
+            .clone()
+            .unwrap_or_else(|| spec.root.join(DATASETS_DIR));
+        let mut cells = Vec::new();
+        let mut env_configs: Vec<(TaskName, RunConfig)> = Vec::new();
+        for &task in &spec.tasks {
+            for row in &datasets {
+                let dataset_path = match &row.path {
+                    Some(template) => PathBuf::from(template.replace("{task}", task_str(task))),
+                    None => datasets_dir.join(task_str(task)).join(&row.name),
+                };
+                for (v, column) in spec.variants.iter().zip(&variants) {
+                    for &seed in &spec.seeds {
+                        let overrides = cell_overrides(&spec, task, v, seed);
+                        let run_dir = spec
+                            .root
+                            .join(task_str(task))
+                            .join(&row.name)
+                            .join(&column.name)
+                            .join(format!("seed-{seed}"));
+                        let mut cell = Cell {
+                            index: cells.len(),
+                            task,
+                            dataset: row.name.clone(),
+                            variant: column.name.clone(),
+                            seed,
+                            dataset_path: dataset_path.clone(),
+                            run_dir,
+                            overrides,
+                            updates: 0,
+                        };
+                        let config = load_config(&spec.preset, &cell.overrides).map_err(|e| {
+                            SweepError::Config {
+                                origin: origin.into(),
+                                cell: cell.name(),
+                                source: e,
+                            }
+                        })?;
+                        cell.updates = config.train.updates;
+                        match env_configs.iter().find(|(t, _)| *t == task) {
+                            None => env_configs.push((task, config)),
+                            Some((_, first)) if first.env != config.env => {
+                                return Err(bad(format!(
+                                    "variant `{}` changes the environment of {} ({:?} vs {:?}); \
+                                     every variant must train and evaluate on the same datasets \
+                                     and scenes",
+                                    v.name,
+                                    task_str(task),
+                                    config.env,
+                                    first.env
+                                )));
+                            }
+                            Some(_) => {}
+                        }
+                        cells.push(cell);
+                    }
+                }
+            }
+        }
+        Ok(Self {
+            root: spec.root.clone(),
+            spec,
+            name,
+            datasets,
+            variants,
+            cells,
+            env_configs,
+        })
+    }
+
+    /// Reads and expands a spec file.
+    pub fn from_file(path: &Path) -> Result<Self, SweepError> {
+        Self::new(SweepSpec::from_file(path)?, &path.display().to_string())
+    }
+
+    /// The cell of an index.
+    pub fn cell(&self, index: usize) -> Result<&Cell, SweepError> {
+        self.cells.get(index).ok_or(SweepError::NoSuchCell {
+            index,
+            len: self.cells.len(),
+            last: self.cells.len().saturating_sub(1),
+        })
+    }
+
+    /// The grid's description for reports.
+    pub fn manifest(&self) -> Manifest {
+        let all_demos = self
+            .datasets
+            .iter()
+            .all(|d| matches!(d.source, DatasetSource::ExpertEpisodes { .. }));
+        Manifest {
+            name: self.name.clone(),
+            title: self.spec.title.clone(),
+            dataset_column: self.spec.dataset_column.clone().unwrap_or_else(|| {
+                if all_demos { "Num. Demos" } else { "Dataset" }.to_string()
+            }),
+            preset: self.spec.preset.clone(),
+            tasks: self.spec.tasks.clone(),
+            datasets: self
+                .datasets
+                .iter()
+                .map(|d| Label {
+                    name: d.name.clone(),
+                    label: d.label.clone(),
+                })
+                .collect(),
+            variants: self
+                .variants
+                .iter()
+                .map(|v| Label {
+                    name: v.name.clone(),
+                    label: v.label.clone(),
+                })
+                .collect(),
+            seeds: self.spec.seeds.clone(),
+            cells: self
+                .cells
+                .iter()
+                .map(|c| ManifestCell {
+                    index: c.index,
+                    task: c.task,
+                    dataset: c.dataset.clone(),
+                    variant: c.variant.clone(),
+                    seed: c.seed,
+                    run_dir: c
+                        .run_dir
+                        .strip_prefix(&self.root)
+                        .unwrap_or(&c.run_dir)
+                        .to_path_buf(),
+                    updates: c.updates,
+                })
+                .collect(),
+        }
+    }
+
+    /// Writes `ROOT/sweep.json` (atomically).
+    pub fn write_manifest(&self) -> Result<(), SweepError> {
+        std::fs::create_dir_all(&self.root)
+            .map_err(|e| AgentError::io("create", &self.root, e))?;
+        write_json(&self.root.join(MANIFEST_FILE), &self.manifest())?;
+        Ok(())
+    }
+
+    /// The datasets the grid needs, one per task × dataset row, in grid order.
+    pub fn needed_datasets(&self) -> Vec<NeededDataset> {
+        let mut out: Vec<NeededDataset> = Vec::new();
+        for cell in &self.cells {
+            if out.iter().any(|d| d.path == cell.dataset_path) {
+                continue;
+            }
+            let row = self
+                .datasets
+                .iter()
+                .find(|d| d.name == cell.dataset)
+                .expect("cells name grid rows");
+            out.push(NeededDataset {
+                task: cell.task,
+                name: row.name.clone(),
+                source: row.source.clone(),
+                path: cell.dataset_path.clone(),
+            });
+        }
+        out
+    }
+
+    /// Makes sure one needed dataset exists: expert datasets are collected
+    /// (with the environment of the task's resolved configuration, on
+    /// `threads` parallel environments) and written atomically when absent,
+    /// and checked against the spec when present; given ones must exist.
+    /// Returns whether it was collected now.
+    pub fn ensure_dataset(
+        &self,
+        needed: &NeededDataset,
+        threads: usize,
+        progress: impl FnMut(usize, usize),
+    ) -> Result<bool, SweepError> {
+        let path = &needed.path;
+        let limit = match needed.source {
+            DatasetSource::Given => {
+                if path.exists() {
+                    return Ok(false);
+                }
+                return Err(SweepError::MissingDataset {
+                    name: needed.name.clone(),
+                    task: task_str(needed.task).into(),
+                    path: path.clone(),
+                });
+            }
+            DatasetSource::ExpertEpisodes { episodes, .. } => Limit::Episodes(episodes),
+            DatasetSource::ExpertTransitions { transitions, .. } => Limit::Transitions(transitions),
+        };
+        let seed = match needed.source {
+            DatasetSource::ExpertEpisodes { seed, .. }
+            | DatasetSource::ExpertTransitions { seed, .. } => seed,
+            DatasetSource::Given => unreachable!("returned above"),
+        };
+        let (_, config) = self
+            .env_configs
+            .iter()
+            .find(|(t, _)| *t == needed.task)
+            .expect("every task of the grid has a config");
+        let env = sim_env_config(&config.env);
+        let check = |dataset: &equirl_data::Dataset| -> Result<(), SweepError> {
+            let meta = dataset.meta();
+            let (n_eps, n_steps) = (dataset.episodes().len(), dataset.total_steps());
+            let count_ok = match limit {
+                Limit::Episodes(n) => n_eps == n,
+                Limit::Transitions(m) => n_steps == m,
+            };
+            if count_ok
+                && meta.task == env.task
+                && meta.obs_size == env.obs_size
+                && meta.seed == seed
+                && meta.policy == "expert"
+            {
+                Ok(())
+            } else {
+                Err(SweepError::DatasetMismatch {
+                    path: path.clone(),
+                    found: format!(
+                        "{n_eps} {} episodes ({n_steps} transitions) of {} at {} px, seed {}",
+                        meta.policy, meta.task, meta.obs_size, meta.seed
+                    ),
+                    expected: format!(
+                        "{limit:?} of expert {} at {} px, seed {seed}",
+                        env.task, env.obs_size
+                    ),
+                })
+            }
+        };
+        let read = || {
+            read_dataset(path, &Expect::default()).map_err(|e| SweepError::Data {
+                path: path.clone(),
+                source: e,
+            })
+        };
+        if path.exists() {
+            check(&read()?)?;
+            return Ok(false);
+        }
+        let (total, unit) = match limit {
+            Limit::Episodes(n) => (n, "episodes"),
+            Limit::Transitions(m) => (m, "transitions"),
+        };
+        let collect = CollectConfig {
+            env: env.clone(),
+            limit,
+            seed,
+            threads: threads.max(1),
+            dataset_id: None,
+            description: format!(
+                "{total} expert {unit} of {} at {} px, seed {seed}, collected by `equirl sweep`",
+                env.task, env.obs_size
+            ),
+        };
+        let dataset = collect_expert(&collect, progress).map_err(|e| SweepError::Data {
+            path: path.clone(),
+            source: e,
+        })?;
+        match write_dataset(path, &dataset, false) {
+            Ok(()) => Ok(true),
+            // Another process (a cluster array task) finished the same dataset first.
+            Err(_) if path.join("data").join("metadata.json").is_file() => {
+                check(&read()?)?;
+                Ok(false)
+            }
+            Err(e) => Err(SweepError::Data {
+                path: path.clone(),
+                source: e,
+            }),
+        }
+    }
+}
+
+/// A dataset the grid trains on.
+#[derive(Debug, Clone, PartialEq)]
+pub struct NeededDataset {
+    /// Task.
+    pub task: TaskName,
+    /// Row name.
+    pub name: String,
+    /// Where it comes from.
+    pub source: DatasetSource,
+    /// Directory.
+    pub path: PathBuf,
+}
+
+/// The dataset rows of a spec, validated.
+fn dataset_rows(spec: &SweepSpec, origin: &str) -> Result<Vec<DatasetRow>, SweepError> {
+    let bad = |message: String| SweepError::Spec {
+        origin: origin.into(),
+        message,
+    };
+    let mut rows = Vec::new();
+    for (i, d) in spec.datasets.iter().enumerate() {
+        let key = format!("datasets[{i}]");
+        match d.kind {
+            DatasetKind::Expert => {
+                if d.name.is_some() || d.path.is_some() {
+                    return Err(bad(format!(
+                        "{key}: `name` and `path` are for kind = \"path\"; an expert entry is \
+                         named by its episodes or transitions"
+                    )));
+                }
+                if d.episodes.is_empty() && d.transitions.is_empty() {
+                    return Err(bad(format!(
+                        "{key}: kind = \"expert\" needs `episodes = [...]` or `transitions = [...]`"
+                    )));
+                }
+                if d.label.is_some() && d.episodes.len() + d.transitions.len() > 1 {
+                    return Err(bad(format!(
+                        "{key}.label: one label for {} datasets; split the entry",
+                        d.episodes.len() + d.transitions.len()
+                    )));
+                }
+                for &n in &d.episodes {
+                    if n == 0 {
+                        return Err(bad(format!("{key}.episodes: 0 is not a dataset size")));
+                    }
+                    rows.push(DatasetRow {
+                        name: format!("expert-{n}"),
+                        label: d.label.clone().unwrap_or_else(|| n.to_string()),
+                        source: DatasetSource::ExpertEpisodes {
+                            episodes: n,
+                            seed: d.seed,
+                        },
+                        path: None,
+                    });
+                }
+                for &m in &d.transitions {
+                    if m == 0 {
+                        return Err(bad(format!("{key}.transitions: 0 is not a dataset size")));
+                    }
+                    rows.push(DatasetRow {
+                        name: format!("expert-{m}t"),
+                        label: d.label.clone().unwrap_or_else(|| format!("{m} transitions")),
+                        source: DatasetSource::ExpertTransitions {
+                            transitions: m,
+                            seed: d.seed,
+                        },
+                        path: None,
+                    });
+                }
+            }
+            DatasetKind::Path => {
+                let (Some(name), Some(path)) = (&d.name, &d.path) else {
+                    return Err(bad(format!(
+                        "{key}: kind = \"path\" needs `name` and `path` (`{{task}}` in the path is \
+                         replaced by the task name)"
+                    )));
+                };
+                if !d.episodes.is_empty() || !d.transitions.is_empty() {
+                    return Err(bad(format!(
+                        "{key}: `episodes`/`transitions` are for kind = \"expert\""
+                    )));
+                }
+                check_name(origin, &format!("{key}.name"), name)?;
+                rows.push(DatasetRow {
+                    name: name.clone(),
+                    label: d.label.clone().unwrap_or_else(|| name.clone()),
+                    source: DatasetSource::Given,
+                    path: Some(path.clone()),
+                });
+            }
+        }
+    }
+    Ok(rows)
+}
+
+/// The overrides of one cell, in the order applied: the spec's `set`, then
+/// task, algorithm, network kinds, updates, evaluation, seed, and the
+/// variant's own `set` last.
+fn cell_overrides(spec: &SweepSpec, task: TaskName, v: &VariantSpec, seed: u64) -> Vec<String> {
+    let mut o = spec.set.clone();
+    o.push(format!("env.task={}", task_str(task)));
+    o.push(format!("algo={}", v.algo.name()));
+    o.push(format!("nets.actor={}", kind_name(v.actor)));
+    o.push(format!("nets.critic={}", kind_name(v.critic)));
+    o.push(format!("nets.value={}", kind_name(v.value.unwrap_or(v.critic))));
+    if let Some(n) = v.updates.or(spec.updates) {
+        o.push(format!("train.updates={n}"));
+    }
+    if let Some(k) = spec.eval_every {
+        o.push(format!("eval.every={k}"));
+    }
+    if let Some(n) = spec.eval_episodes {
+        o.push(format!("eval.episodes={n}"));
+    }
+    o.push(format!("seed={seed}"));
+    o.extend(v.set.iter().cloned());
+    o
+}
+
+/// A row or column name with its label.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Label {
+    /// Directory name.
+    pub name: String,
+    /// Table label.
+    pub label: String,
+}
+
+/// A cell as recorded in the manifest.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ManifestCell {
+    /// Grid index.
+    pub index: usize,
+    /// Task.
+    pub task: TaskName,
+    /// Dataset row name.
+    pub dataset: String,
+    /// Variant column name.
+    pub variant: String,
+    /// Training seed.
+    pub seed: u64,
+    /// Run directory, relative to the sweep root.
+    pub run_dir: PathBuf,
+    /// Updates the run is configured for.
+    pub updates: u64,
+}
+
+/// `ROOT/sweep.json`: what a report needs to lay out a sweep's tables
+/// (row and column order and labels, the expected seeds) without the spec.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Manifest {
+    /// Sweep name.
+    pub name: String,
+    /// Table caption.
+    pub title: Option<String>,
+    /// Header of the dataset column.
+    pub dataset_column: String,
+    /// Preset.
+    pub preset: String,
+    /// Tasks, in row order.
+    pub tasks: Vec<TaskName>,
+    /// Dataset rows, in order.
+    pub datasets: Vec<Label>,
+    /// Variant columns, in order.
+    pub variants: Vec<Label>,
+    /// Seeds.
+    pub seeds: Vec<u64>,
+    /// Every cell.
+    pub cells: Vec<ManifestCell>,
+}
+
+impl Manifest {
+    /// Reads `ROOT/sweep.json`, if there is one.
+    pub fn read(root: &Path) -> Result<Option<Self>, AgentError> {
+        let path = root.join(MANIFEST_FILE);
+        if path.is_file() {
+            read_json(&path).map(Some)
+        } else {
+            Ok(None)
+        }
+    }
+}
+
+/// Where a cell stands, from its run directory.
+#[derive(Debug, Clone, PartialEq)]
+pub enum CellStatus {
+    /// Nothing run yet (or killed before its first checkpoint).
+    Pending,
+    /// Started and not finished: resumes from the checkpoint at `step`.
+    Partial {
+        /// Updates done (latest checkpoint).
+        step: u64,
+    },
+    /// Finished at the updates the spec asks for.
+    Complete {
+        /// The run's summary.
+        summary: Box<RunSummary>,
+    },
+    /// Stopped by a non-finite loss; not retried.
+    Diverged {
+        /// The update the last good checkpoint holds.
+        step: u64,
+        /// The error recorded in the summary.
+        error: String,
+    },
+}
+
+impl CellStatus {
+    /// A short word for listings.
+    pub fn word(&self) -> String {
+        match self {
+            CellStatus::Pending => "pending".into(),
+            CellStatus::Partial { step } => format!("partial@{step}"),
+            CellStatus::Complete { .. } => "complete".into(),
+            CellStatus::Diverged { step, .. } => format!("diverged@{step}"),
+        }
+    }
+
+    /// Whether a sweep runs this cell (pending or partial).
+    pub fn runnable(&self) -> bool {
+        matches!(self, CellStatus::Pending | CellStatus::Partial { .. })
+    }
+}
+
+/// The status of a cell, read from its run directory.
+pub fn cell_status(cell: &Cell) -> Result<CellStatus, SweepError> {
+    let latest = Checkpoints::new(&cell.run_dir, KEEP_CHECKPOINTS).latest()?;
+    let checkpoint_step = || -> Option<u64> {
+        latest
+            .as_ref()?
+            .file_name()?
+            .to_str()?
+            .strip_prefix("step-")?
+            .parse()
+            .ok()
+    };
+    let summary = match RunSummary::read(&cell.run_dir) {
+        Ok(s) => Some(s),
+        Err(_) if !cell.run_dir.join(crate::run::SUMMARY_FILE).exists() => None,
+        Err(e) => return Err(e.into()),
+    };
+    Ok(match summary {
+        Some(s) if s.status == RunStatus::Complete && s.step >= cell.updates => {
+            CellStatus::Complete {
+                summary: Box::new(s),
+            }
+        }
+        Some(s) if s.status == RunStatus::Diverged => CellStatus::Diverged {
+            step: checkpoint_step().unwrap_or(0),
+            error: s.error.unwrap_or_default(),
+        },
+        _ => match checkpoint_step() {
+            Some(step) => CellStatus::Partial { step },
+            None => CellStatus::Pending,
+        },
+    })
+}
+
+/// How a runnable cell starts: fresh into an empty directory, replacing the
+/// files of a run killed before its first checkpoint, or resuming.
+pub fn start_mode(cell: &Cell, status: &CellStatus) -> StartMode {
+    match status {
+        CellStatus::Partial { .. } => StartMode::Resume,
+        _ if dir_has_entries(&cell.run_dir) => StartMode::Replace,
+        _ => StartMode::Fresh,
+    }
+}
+
+fn dir_has_entries(dir: &Path) -> bool {
+    std::fs::read_dir(dir).is_ok_and(|mut d| d.next().is_some())
+}
+
+/// The training request of a cell.
+pub fn run_spec(grid: &Grid, cell: &Cell, start: StartMode, threads: usize) -> RunSpec {
+    RunSpec {
+        source: grid.spec.preset.clone(),
+        overrides: cell.overrides.clone(),
+        dataset: cell.dataset_path.clone(),
+        run_dir: cell.run_dir.clone(),
+        start,
+        threads,
+    }
+}
+
+/// Trains one cell in this process (fresh, replacing or resuming as its
+/// directory requires) on `threads` threads; a finished cell returns its
+/// summary without training. `stop` ends it after a checkpoint.
+pub fn run_cell(
+    grid: &Grid,
+    cell: &Cell,
+    threads: usize,
+    device: &Device,
+    stop: Option<Arc<AtomicBool>>,
+    progress: &mut (dyn FnMut(&CellProgress) + Send),
+) -> Result<RunSummary, SweepError> {
+    let status = cell_status(cell)?;
+    match status {
+        CellStatus::Complete { summary } => return Ok(*summary),
+        CellStatus::Diverged { .. } => {
+            return Ok(RunSummary::read(&cell.run_dir)?);
+        }
+        _ => {}
+    }
+    let run_err = |e: RunError| SweepError::Run {
+        run_dir: cell.run_dir.clone(),
+        source: Box::new(e),
+    };
+    let spec = run_spec(grid, cell, start_mode(cell, &status), threads);
+    let mut plan = TrainPlan::new(spec, device.clone()).map_err(run_err)?;
+    if let Some(flag) = stop {
+        plan = plan.with_stop(flag);
+    }
+    train(&plan, &mut |p: &TrainProgress| progress(&CellProgress::from(p))).map_err(run_err)
+}
+
+/// A cell's progress as a worker reports it (also one JSON line of the
+/// `equirl sweep --worker` protocol between a sweep and its child processes).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct CellProgress {
+    /// Updates applied.
+    pub step: u64,
+    /// Updates the run is configured for.
+    pub updates: u64,
+    /// Updates per second in this segment.
+    pub updates_per_s: f64,
+    /// Latest evaluation: (update, mean return, success rate).
+    pub last_eval: Option<(u64, f64, f64)>,
+    /// Best evaluation return so far.
+    pub best_return: Option<f64>,
+    /// Evaluation episodes done / total while evaluating.
+    pub evaluating: Option<(usize, usize)>,
+}
+
+impl From<&TrainProgress> for CellProgress {
+    fn from(p: &TrainProgress) -> Self {
+        Self {
+            step: p.step,
+            updates: p.updates,
+            updates_per_s: p.updates_per_s,
+            last_eval: p
+                .last_eval
+                .map(|e| (e.step, e.mean_return, e.success_rate)),
+            best_return: p.best_eval.map(|e| e.mean_return),
+            evaluating: match p.phase {
+                Phase::Evaluating { done, total } => Some((done, total)),
+                Phase::Updating => None,
+            },
+        }
+    }
+}
+
+/// Splits `cores` into K workers × T threads per run for `cells` runnable
+/// cells: both given → as given; only T → K = cores / T; only K → T =
+/// cores / K; neither → T = 1 and K = cores. K never exceeds the cells
+/// (and is at least 1), T is at least 1.
+pub fn pool_size(
+    cores: usize,
+    cells: usize,
+    workers: Option<usize>,
+    threads: Option<usize>,
+) -> (usize, usize) {
+    let cores = cores.max(1);
+    let (k, t) = match (workers, threads) {
+        (Some(k), Some(t)) => (k, t),
+        (None, Some(t)) => ((cores / t.max(1)).max(1), t),
+        (Some(k), None) => (k, (cores / k.max(1)).max(1)),
+        (None, None) => (cores, 1),
+    };
+    (k.min(cells).max(1), t.max(1))
+}
+
+/// What a worker pool reports to the caller's thread.
+#[derive(Debug, Clone)]
+pub enum PoolEvent {
+    /// Worker `worker` started cell `index`.
+    Started {
+        /// Worker slot.
+        worker: usize,
+        /// Cell index.
+        index: usize,
+    },
+    /// Progress of the cell a worker runs.
+    Progress {
+        /// Worker slot.
+        worker: usize,
+        /// Cell index.
+        index: usize,
+        /// Where it stands.
+        progress: CellProgress,
+    },
+    /// A cell ended (complete, interrupted, or failed).
+    Finished {
+        /// Worker slot.
+        worker: usize,
+        /// Cell index.
+        index: usize,
+        /// Its summary, or the error message.
+        result: Result<RunSummary, String>,
+    },
+}
+
+/// Runs `cells` (grid indices) on `workers` threads, each calling
+/// `execute(worker, cell_index, report)` for one cell at a time, in order;
+/// events arrive at `on_event` on the calling thread. When `stop` is set no
+/// further cell is started (the executor should stop the running ones
+/// itself). Returns each started cell's result, in start order.
+pub fn run_pool<E>(
+    cells: &[usize],
+    workers: usize,
+    stop: &AtomicBool,
+    execute: E,
+    mut on_event: impl FnMut(&PoolEvent),
+) -> Vec<(usize, Result<RunSummary, String>)>
+where
+    E: Fn(usize, usize, &mut (dyn FnMut(CellProgress) + Send)) -> Result<RunSummary, String> + Sync,
+{
+    let next = AtomicUsize::new(0);
+    let (tx, rx) = mpsc::channel::<PoolEvent>();
+    let mut results = Vec::new();
+    std::thread::scope(|scope| {
+        for worker in 0..workers.max(1) {
+            let tx = tx.clone();
+            let (next, execute) = (&next, &execute);
+            scope.spawn(move || {
+                loop {
+                    if stop.load(Ordering::SeqCst) {
+                        break;
+                    }
+                    let slot = next.fetch_add(1, Ordering::SeqCst);
+                    let Some(&index) = cells.get(slot) else { break };
+                    let _ = tx.send(PoolEvent::Started { worker, index });
+                    let mut report = |progress: CellProgress| {
+                        let _ = tx.send(PoolEvent::Progress {
+                            worker,
+                            index,
+                            progress,
+                        });
+                    };
+                    let result = execute(worker, index, &mut report);
+                    let _ = tx.send(PoolEvent::Finished {
+                        worker,
+                        index,
+                        result,
+                    });
+                }
+            });
+        }
+        drop(tx);
+        for event in rx {
+            if let PoolEvent::Finished { index, result, .. } = &event {
+                results.push((*index, result.clone()));
+            }
+            on_event(&event);
+        }
+    });
+    results
+}
+
+#[cfg(test)]
+mod tests;

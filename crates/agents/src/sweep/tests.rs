@@ -1,0 +1,371 @@
+use std::sync::Mutex;
+
+use super::*;
+
+fn temp_root(tag: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("equirl-sweep-{tag}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    dir
+}
+
+/// A tiny grid: 1 task × 1 expert dataset (2 episodes) × 2 CNN variants × 2
+/// seeds, 6 updates with evaluations at 3 and 6 on 2 episodes.
+fn tiny_spec(root: &Path) -> String {
+    format!(
+        r#"
+preset = "tiny"
+root = "{}"
+tasks = ["block_in_bowl"]
+seeds = [0, 1]
+updates = 6
+eval_every = 3
+eval_episodes = 2
+set = ["train.checkpoint_every=2"]
+
+[[datasets]]
+kind = "expert"
+episodes = [2]
+
+[[variants]]
+name = "bc"
+label = "BC"
+algo = "bc"
+actor = "cnn"
+critic = "cnn"
+
+[[variants]]
+name = "iql"
+label = "Non-Equi IQL"
+algo = "iql"
+actor = "cnn"
+critic = "cnn"
+set = ["iql.beta=1.0"]
+"#,
+        root.display()
+    )
+}
+
+fn grid_of(text: &str) -> Result<Grid, SweepError> {
+    Grid::new(SweepSpec::from_toml_str(text, "test.toml")?, "test.toml")
+}
+
+#[test]
+fn a_spec_expands_into_named_cells_in_grid_order() {
+    let root = PathBuf::from("out/optimal");
+    let text = format!(
+        r#"
+preset = "paper"
+root = "{}"
+tasks = ["drawer_opening", "block_stacking"]
+seeds = [0, 1, 2]
+updates = 1000
+
+[[datasets]]
+kind = "expert"
+episodes = [1, 5]
+transitions = [1000]
+
+[[datasets]]
+kind = "path"
+name = "medium-5"
+label = "Medium"
+path = "data/{{task}}/medium-5"
+
+[[variants]]
+name = "equi_cql"
+label = "Equi CQL"
+algo = "cql"
+actor = "equivariant"
+critic = "equivariant"
+
+[[variants]]
+name = "cql"
+algo = "cql"
+actor = "cnn"
+critic = "cnn"
+updates = 2000
+
+[[variants]]
+name = "iql_8x"
+algo = "iql"
+actor = "cnn"
+critic = "cnn"
+set = ["augment.expand_cn=true"]
+"#,
+        root.display()
+    );
+    let grid = grid_of(&text).unwrap();
+    assert_eq!(grid.cells.len(), 2 * 4 * 3 * 3);
+    let names: Vec<&str> = grid.datasets.iter().map(|d| d.name.as_str()).collect();
+    assert_eq!(names, ["expert-1", "expert-5", "expert-1000t", "medium-5"]);
+    let labels: Vec<&str> = grid.datasets.iter().map(|d| d.label.as_str()).collect();
+    assert_eq!(labels, ["1", "5", "1000 transitions", "Medium"]);
+    // Seeds innermost, then variants, datasets, tasks.
+    let c = &grid.cells[0];
+    assert_eq!(c.name(), "drawer_opening/expert-1/equi_cql/seed-0");
+    assert_eq!(c.run_dir, root.join("drawer_opening/expert-1/equi_cql/seed-0"));
+    assert_eq!(
+        c.dataset_path,
+        root.join("datasets/drawer_opening/expert-1")
+    );
+    let c = &grid.cells[4];
+    assert_eq!(c.name(), "drawer_opening/expert-1/cql/seed-1");
+    assert_eq!(c.updates, 2000);
+    let last = grid.cells.last().unwrap();
+    assert_eq!(last.index, 71);
+    assert_eq!(last.name(), "block_stacking/medium-5/iql_8x/seed-2");
+    assert_eq!(last.dataset_path, PathBuf::from("data/block_stacking/medium-5"));
+    assert_eq!(last.updates, 1000);
+    assert_eq!(
+        last.overrides,
+        [
+            "env.task=block_stacking",
+            "algo=iql",
+            "nets.actor=cnn",
+            "nets.critic=cnn",
+            "nets.value=cnn",
+            "train.updates=1000",
+            "seed=2",
+            "augment.expand_cn=true"
+        ]
+    );
+    assert!(
+        grid.cells
+            .iter()
+            .enumerate()
+            .all(|(i, c)| c.index == i)
+    );
+    assert_eq!(
+        grid.cells[0].log_path(&root),
+        root.join("logs/0000-drawer_opening__expert-1__equi_cql__seed-0.log")
+    );
+
+    // The manifest keeps order and labels, with run directories relative to the root.
+    let m = grid.manifest();
+    assert_eq!(m.dataset_column, "Dataset");
+    assert_eq!(m.variants[0].label, "Equi CQL");
+    assert_eq!(m.variants[1].label, "cql");
+    assert_eq!(
+        m.cells[71].run_dir,
+        PathBuf::from("block_stacking/medium-5/iql_8x/seed-2")
+    );
+    let needed = grid.needed_datasets();
+    assert_eq!(needed.len(), 8);
+    assert_eq!(
+        needed[2].source,
+        DatasetSource::ExpertTransitions {
+            transitions: 1000,
+            seed: 0
+        }
+    );
+    let e = grid.cell(72).unwrap_err().to_string();
+    assert!(e.contains("72") && e.contains("0 to 71"), "{e}");
+}
+
+#[test]
+fn spec_errors_name_the_key_and_value() {
+    let base = tiny_spec(Path::new("x"));
+    let err = |from: &str, to: &str| {
+        assert!(base.contains(from), "{from}");
+        grid_of(&base.replacen(from, to, 1)).unwrap_err().to_string()
+    };
+    let e = err("updates = 6", "updatez = 6");
+    assert!(e.contains("updatez") && e.contains("test.toml"), "{e}");
+    let e = err("name = \"bc\"", "name = \"b c\"");
+    assert!(e.contains("variants[0].name") && e.contains("\"b c\""), "{e}");
+    let e = err("name = \"iql\"", "name = \"bc\"");
+    assert!(e.contains("`bc` appears twice"), "{e}");
+    let e = err("seeds = [0, 1]", "seeds = [0, 0]");
+    assert!(e.contains("seeds") && e.contains("duplicate"), "{e}");
+    let e = err("episodes = [2]", "episodes = []");
+    assert!(e.contains("datasets[0]") && e.contains("episodes"), "{e}");
+    let e = err("kind = \"expert\"", "kind = \"path\"");
+    assert!(e.contains("datasets[0]") && e.contains("`name` and `path`"), "{e}");
+    let e = err("iql.beta=1.0", "iql.betta=1.0");
+    assert!(
+        e.contains("block_in_bowl/expert-2/iql/seed-0") && e.contains("iql.betta"),
+        "{e}"
+    );
+    let e = err("actor = \"cnn\"", "actor = \"steerable\"");
+    assert!(e.contains("steerable"), "{e}");
+    let e = err("set = [\"iql.beta=1.0\"]", "set = [\"env.obs_size=16\"]");
+    assert!(e.contains("changes the environment"), "{e}");
+}
+
+#[test]
+fn pool_sizes_split_the_cores() {
+    assert_eq!(pool_size(2, 10, None, None), (2, 1));
+    assert_eq!(pool_size(2, 1, None, None), (1, 1));
+    assert_eq!(pool_size(16, 100, None, Some(4)), (4, 4));
+    assert_eq!(pool_size(16, 100, Some(2), None), (2, 8));
+    assert_eq!(pool_size(2, 100, Some(3), Some(2)), (3, 2));
+    assert_eq!(pool_size(0, 0, None, None), (1, 1));
+}
+
+/// The pool runs every cell once on its workers and stops handing out cells
+/// when asked.
+#[test]
+fn the_pool_runs_each_cell_once_and_honours_stop() {
+    let ran = Mutex::new(Vec::new());
+    let stop = AtomicBool::new(false);
+    let cells: Vec<usize> = (10..17).collect();
+    let mut events = 0;
+    let results = run_pool(
+        &cells,
+        3,
+        &stop,
+        |worker, index, report| {
+            assert!(worker < 3);
+            report(CellProgress {
+                step: 1,
+                updates: 2,
+                updates_per_s: 0.0,
+                last_eval: None,
+                best_return: None,
+                evaluating: None,
+            });
+            ran.lock().unwrap().push(index);
+            if index == 13 {
+                Err("boom".into())
+            } else {
+                Err(format!("no summary for {index}"))
+            }
+        },
+        |_| events += 1,
+    );
+    let mut ran = ran.into_inner().unwrap();
+    ran.sort();
+    assert_eq!(ran, cells);
+    assert_eq!(results.len(), 7);
+    assert_eq!(events, 7 * 3);
+    assert!(results.iter().any(|(i, r)| *i == 13 && r == &Err("boom".into())));
+
+    let stop = AtomicBool::new(false);
+    let count = AtomicUsize::new(0);
+    let results = run_pool(
+        &cells,
+        1,
+        &stop,
+        |_, _, _| {
+            if count.fetch_add(1, Ordering::SeqCst) == 1 {
+                stop.store(true, Ordering::SeqCst);
+            }
+            Err("x".into())
+        },
+        |_| {},
+    );
+    assert_eq!(results.len(), 2);
+}
+
+/// Real tiny runs: collect the dataset, run half the grid, stop; the status
+/// listing shows it; a second sweep skips the finished cells and resumes an
+/// interrupted one, ending with every cell complete.
+#[test]
+fn an_interrupted_sweep_resumes_and_skips_finished_runs() {
+    let root = temp_root("resume");
+    let grid = grid_of(&tiny_spec(&root)).unwrap();
+    assert_eq!(grid.cells.len(), 4);
+    for needed in grid.needed_datasets() {
+        assert!(grid.ensure_dataset(&needed, 1, |_, _| {}).unwrap());
+        // Present and matching: not collected again.
+        assert!(!grid.ensure_dataset(&needed, 1, |_, _| {}).unwrap());
+    }
+    let status = |i: usize| cell_status(&grid.cells[i]).unwrap();
+    assert!((0..4).all(|i| status(i) == CellStatus::Pending));
+    let device = Device::default();
+
+    // First sweep: cell 0 completes, cell 1 is interrupted at update 4; the
+    // stop flag then keeps cells 2 and 3 from starting.
+    let stop = Arc::new(AtomicBool::new(false));
+    let started = Mutex::new(Vec::new());
+    let armed = AtomicBool::new(true);
+    let execute = |_: usize, index: usize, report: &mut (dyn FnMut(CellProgress) + Send)| {
+        started.lock().unwrap().push(index);
+        let cell = &grid.cells[index];
+        let flag = stop.clone();
+        run_cell(&grid, cell, 1, &device, Some(stop.clone()), &mut |p| {
+            if index == 1 && p.step == 4 && armed.load(Ordering::SeqCst) {
+                flag.store(true, Ordering::SeqCst);
+            }
+            report(p.clone());
+        })
+        .map_err(|e| e.to_string())
+    };
+    let results = run_pool(&[0, 1, 2, 3], 1, &stop, &execute, |_| {});
+    assert_eq!(results.len(), 2);
+    assert_eq!(results[0].1.as_ref().unwrap().status, RunStatus::Complete);
+    assert_eq!(results[1].1.as_ref().unwrap().status, RunStatus::Interrupted);
+    assert!(matches!(status(0), CellStatus::Complete { .. }));
+    assert_eq!(status(1), CellStatus::Partial { step: 4 });
+    assert_eq!(status(2), CellStatus::Pending);
+    assert_eq!(start_mode(&grid.cells[1], &status(1)), StartMode::Resume);
+    assert_eq!(start_mode(&grid.cells[2], &status(2)), StartMode::Fresh);
+    let finished = std::fs::read(grid.cells[0].run_dir.join("summary.json")).unwrap();
+
+    // Second sweep over the runnable cells only.
+    stop.store(false, Ordering::SeqCst);
+    armed.store(false, Ordering::SeqCst);
+    started.lock().unwrap().clear();
+    let runnable: Vec<usize> = (0..4).filter(|&i| status(i).runnable()).collect();
+    assert_eq!(runnable, [1, 2, 3]);
+    let results = run_pool(&runnable, 2, &stop, &execute, |_| {});
+    assert_eq!(results.len(), 3);
+    let mut again = started.lock().unwrap().clone();
+    again.sort();
+    assert_eq!(again, [1, 2, 3]);
+    for (i, r) in &results {
+        let s = r.as_ref().unwrap();
+        assert_eq!((s.status, s.step, s.evaluations), (RunStatus::Complete, 6, 2), "cell {i}");
+    }
+    assert!((0..4).all(|i| matches!(status(i), CellStatus::Complete { .. })));
+    // The finished run was not touched.
+    assert_eq!(
+        std::fs::read(grid.cells[0].run_dir.join("summary.json")).unwrap(),
+        finished
+    );
+    // Running a complete cell returns its summary without training.
+    let s = run_cell(&grid, &grid.cells[0], 1, &device, None, &mut |_| {
+        panic!("a complete cell trained")
+    })
+    .unwrap();
+    assert_eq!(s.step, 6);
+
+    // Asking for more updates makes complete cells partial (to be extended).
+    let longer = grid_of(&tiny_spec(&root).replace("updates = 6", "updates = 9")).unwrap();
+    assert_eq!(
+        cell_status(&longer.cells[0]).unwrap(),
+        CellStatus::Partial { step: 6 }
+    );
+
+    // A dataset on disk that is not the spec's is refused, naming both.
+    let other = grid_of(&tiny_spec(&root).replace("episodes = [2]", "episodes = [3]")).unwrap();
+    let mut needed = other.needed_datasets().remove(0);
+    needed.path = grid.cells[0].dataset_path.clone();
+    let e = other
+        .ensure_dataset(&needed, 1, |_, _| {})
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("2 expert episodes") && e.contains("Episodes(3)"), "{e}");
+    std::fs::remove_dir_all(&root).unwrap();
+}
+
+#[test]
+fn a_missing_given_dataset_is_a_clear_error() {
+    let root = temp_root("missing");
+    let text = tiny_spec(&root).replace(
+        "kind = \"expert\"\nepisodes = [2]",
+        "kind = \"path\"\nname = \"medium-5\"\npath = \"/nonexistent/{task}/medium-5\"",
+    );
+    let grid = grid_of(&text).unwrap();
+    let needed = grid.needed_datasets();
+    let e = grid
+        .ensure_dataset(&needed[0], 1, |_, _| {})
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains("/nonexistent/block_in_bowl/medium-5")
+            && e.contains("does not exist")
+            && e.contains("collect suboptimal"),
+        "{e}"
+    );
+}

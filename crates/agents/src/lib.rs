@@ -15,6 +15,8 @@
 //!   checkpoint, exact resume) behind `equirl train`.
 //! - [`eval`]: greedy evaluation on fixed seeds in parallel environments.
 //! - [`run`]: the run directory's layout, summary and errors.
+//! - [`sweep`]: grids of runs (tasks × datasets × variants × seeds): expansion,
+//!   datasets, status, resuming, worker pool.
 //! - [`gif`]: animated GIFs of an episode's observations.
 //! - [`bench`]: measured cost of one update (`equirl bench agents`).
 //!
@@ -39,6 +41,7 @@ pub(crate) mod paths;
 pub mod policy;
 pub mod rng;
 pub mod run;
+pub mod sweep;
 pub mod target;
 pub mod train;
 #[cfg(test)]

@@ -10,8 +10,8 @@ use crate::batch::{BatchSlices, TensorBatch};
 use crate::config::{AlgoKind, RunConfig, load_config};
 use crate::rng::AgentRng;
 
-/// The `tiny` preset for `algo` with CNN networks and extra overrides.
-pub(crate) fn tiny_config(algo: AlgoKind, extra: &[&str]) -> RunConfig {
+/// Overrides selecting `algo` with CNN networks, then `extra`.
+pub(crate) fn cnn_overrides(algo: AlgoKind, extra: &[&str]) -> Vec<String> {
     let mut overrides: Vec<String> = vec![
         format!("algo={}", algo.name()),
         "nets.actor=cnn".into(),
@@ -19,7 +19,12 @@ pub(crate) fn tiny_config(algo: AlgoKind, extra: &[&str]) -> RunConfig {
         "nets.value=cnn".into(),
     ];
     overrides.extend(extra.iter().map(|s| s.to_string()));
-    load_config("tiny", &overrides).unwrap()
+    overrides
+}
+
+/// The `tiny` preset for `algo` with CNN networks and extra overrides.
+pub(crate) fn tiny_config(algo: AlgoKind, extra: &[&str]) -> RunConfig {
+    load_config("tiny", &cnn_overrides(algo, extra)).unwrap()
 }
 
 /// The raw arrays of a batch.

@@ -883,7 +883,7 @@ impl<'a> Trainer<'a> {
     fn diverged(&self, error: AgentError, previous: u64) -> RunError {
         let dir = &self.plan.spec.run_dir;
         let checkpoint = match self.checkpoints.latest() {
-            Ok(Some(path)) => format!("{} (resume with --resume)", path.display()),
+            Ok(Some(path)) => path.display().to_string(),
             Ok(None) => "none".into(),
             Err(e) => format!("unreadable ({e})"),
         };
@@ -978,7 +978,7 @@ mod tests {
     use crate::checkpoint::load_checkpoint;
     use crate::config::AlgoKind;
     use crate::run::SUMMARY_FILE;
-    use crate::testutil::{fixed_batch, weight_tensors};
+    use crate::testutil::{cnn_overrides, fixed_batch, weight_tensors};
 
     /// Three expert episodes of block in bowl at 32 px, collected with the
     /// data crate once per test binary.
@@ -1013,16 +1013,9 @@ mod tests {
     /// The tiny preset with CNN networks (the equivariant ones are not needed
     /// to test the loop) and `extra` overrides.
     fn spec(dir: &Path, algo: AlgoKind, extra: &[&str], start: StartMode) -> RunSpec {
-        let mut overrides: Vec<String> = vec![
-            format!("algo={}", algo.name()),
-            "nets.actor=cnn".into(),
-            "nets.critic=cnn".into(),
-            "nets.value=cnn".into(),
-        ];
-        overrides.extend(extra.iter().map(|s| s.to_string()));
         RunSpec {
             source: "tiny".into(),
-            overrides,
+            overrides: cnn_overrides(algo, extra),
             dataset: tiny_dataset().to_path_buf(),
             run_dir: dir.to_path_buf(),
             start,
@@ -1310,22 +1303,30 @@ mod tests {
     /// uninterrupted one (weights, Adam state, RNG, metrics, summary, best).
     #[test]
     fn a_resumed_run_ends_identical_to_an_uninterrupted_one() {
-        let cases: [(AlgoKind, &[&str]); 2] = [
+        // The third case is the tiny preset's own networks: equivariant.
+        let equivariant = [
+            "nets.actor=equivariant",
+            "nets.critic=equivariant",
+            "nets.value=equivariant",
+        ];
+        let cases: [(AlgoKind, &[&str]); 3] = [
             (AlgoKind::Cql, &["augment.rotation=cn"]),
             (
                 AlgoKind::Iql,
                 &["augment.expand_cn=true", "train.batch_size=2"],
             ),
+            (AlgoKind::Iql, &equivariant),
         ];
-        for (algo, extra) in cases {
-            let straight = run_dir(&format!("straight-{}", algo.name()));
+        for (case, (algo, extra)) in cases.into_iter().enumerate() {
+            let what = format!("{} {extra:?}", algo.name());
+            let straight = run_dir(&format!("straight-{case}"));
             train(
                 &plan(spec(&straight, algo, extra, StartMode::Fresh)),
                 &mut quiet,
             )
             .unwrap();
 
-            let split = run_dir(&format!("split-{}", algo.name()));
+            let split = run_dir(&format!("split-{case}"));
             let stop = Arc::new(AtomicBool::new(false));
             let first = plan(spec(&split, algo, extra, StartMode::Fresh)).with_stop(stop.clone());
             let flag = stop.clone();
@@ -1348,7 +1349,7 @@ mod tests {
             assert_eq!(resumed.overrides, first.spec.overrides);
             let summary = train(&plan(resumed), &mut quiet).unwrap();
             assert_eq!(summary.status, RunStatus::Complete);
-            assert_same_run(&straight, &split, algo.name());
+            assert_same_run(&straight, &split, &what);
 
             // Resuming a finished run changes nothing; extending it continues.
             let again = train(&plan(RunSpec::of_run_dir(&split).unwrap()), &mut quiet).unwrap();
@@ -1495,7 +1496,7 @@ mod tests {
                 && message.contains(&last_good.display().to_string()),
             "{message}"
         );
-        assert!(checkpoint.contains("--resume"));
+        assert_eq!(checkpoint, &last_good.display().to_string());
         let loaded = load_checkpoint(&last_good, &Device::default()).unwrap();
         assert_eq!(loaded.agent.step(), *previous);
         let summary = RunSummary::read(&dir).unwrap();

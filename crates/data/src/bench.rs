@@ -138,6 +138,7 @@ fn synthetic_dataset(obs_size: usize, episodes: usize, len: usize) -> Result<Dat
         seed: 0,
         env_config: serde_json::Value::Null,
         description: "benchmark data: random frames".into(),
+        provenance: serde_json::Value::Null,
     };
     Dataset::new(meta, eps)
 }

@@ -137,6 +137,7 @@ where
         env_config: serde_json::to_value(&config.env)
             .map_err(|e| DataError::Usage(format!("cannot serialise the simulator config: {e}")))?,
         description: config.description.clone(),
+        provenance: serde_json::Value::Null,
     };
     Dataset::new(meta, episodes)
 }

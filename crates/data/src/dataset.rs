@@ -29,6 +29,12 @@ pub struct DatasetMeta {
     pub env_config: serde_json::Value,
     /// Free-text description (Minari's `description`).
     pub description: String,
+    /// How the acting policy was obtained, for data a learnt policy recorded
+    /// (sub-optimal datasets: the training run, the return threshold, the
+    /// return reached, the environment steps it took); `null` for the
+    /// scripted expert. Free-form JSON, so the data crate stays ignorant of
+    /// how agents are trained.
+    pub provenance: serde_json::Value,
 }
 
 impl DatasetMeta {
@@ -275,6 +281,7 @@ mod tests {
             seed: 0,
             env_config: serde_json::json!({}),
             description: String::new(),
+            provenance: serde_json::Value::Null,
         }
     }
 

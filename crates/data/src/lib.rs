@@ -27,6 +27,7 @@
 //!     seed: 0,
 //!     env_config: serde_json::json!({}),
 //!     description: "doc example".into(),
+//!     provenance: serde_json::Value::Null,
 //! };
 //! let dataset = Dataset::new(meta, vec![rec.finish(Some(0))?])?;
 //!

@@ -112,6 +112,10 @@ struct EquirlFile {
     gamma: f64,
     mean_return: f64,
     success_rate: f64,
+    /// [`DatasetMeta::provenance`]; absent for expert data (older files
+    /// never have it, so it is optional rather than a format change).
+    #[serde(default, skip_serializing_if = "serde_json::Value::is_null")]
+    provenance: serde_json::Value,
 }
 
 /// An episode's `metadata.json`.
@@ -269,6 +273,7 @@ fn write_tree(root: &Path, dataset: &Dataset) -> Result<()> {
             gamma: GAMMA,
             mean_return: dataset.mean_return(),
             success_rate: dataset.success_rate(),
+            provenance: meta.provenance.clone(),
         },
     };
     write_json(&data.join(METADATA_FILE), &file)?;
@@ -528,6 +533,7 @@ pub fn read_dataset(path: &Path, expect: &Expect) -> Result<Dataset> {
         seed: eq.seed,
         env_config: eq.env_config.clone(),
         description: file.description.clone(),
+        provenance: eq.provenance.clone(),
     };
     let dataset =
         Dataset::new(meta, episodes).map_err(|e| DataError::invalid(&meta_path, e.to_string()))?;

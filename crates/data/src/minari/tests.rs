@@ -94,6 +94,32 @@ fn metadata_has_minaris_keys() {
     assert_eq!(ep["id"], 0);
     assert_eq!(ep["total_steps"], ds.episodes()[0].len());
     assert_eq!(ep["seed"], ds.episodes()[0].seed().unwrap());
+    // Expert data carries no provenance key at all.
+    assert!(meta["equirl"].get("provenance").is_none(), "{meta}");
+}
+
+#[test]
+fn provenance_is_stored_under_equirl_and_read_back() {
+    let dir = TempDir::new("provenance");
+    let (meta, episodes) = random_dataset(12, TaskKind::BlockStacking, 4, 2).into_parts();
+    let provenance =
+        serde_json::json!({"threshold": 0.4, "reached_return": 0.4375, "env_steps": 3000});
+    let ds = Dataset::new(
+        DatasetMeta {
+            provenance: provenance.clone(),
+            ..meta
+        },
+        episodes,
+    )
+    .unwrap();
+    let path = dir.path().join("ds");
+    write_dataset(&path, &ds, false).unwrap();
+    let file: serde_json::Value =
+        serde_json::from_slice(&fs::read(path.join("data/metadata.json")).unwrap()).unwrap();
+    assert_eq!(file["equirl"]["provenance"], provenance);
+    let back = read_dataset(&path, &Expect::default()).unwrap();
+    assert_eq!(back.meta().provenance, provenance);
+    assert_eq!(back, ds);
 }
 
 #[test]

@@ -2,9 +2,11 @@
 //!
 //! Built from plain row-major `f32` slices plus the batch size and observation
 //! side, so the data crate's array `Batch` (and any other source) converts
-//! without the data crate knowing about burn.
+//! without the data crate knowing about burn; [`TensorBatch::from_data_batch`]
+//! is that conversion.
 
 use burn::tensor::{Device, Tensor, TensorData};
+use equirl_data::Batch;
 
 use crate::error::AgentError;
 use crate::nets::{ACTION_DIM, OBS_CHANNELS};
@@ -39,6 +41,10 @@ pub struct TensorBatch {
     pub next_obs: Tensor<4>,
     /// `[B]`, 0.0 or 1.0.
     pub terminated: Tensor<1>,
+    /// `[B]`, 1.0 where the transition comes from an expert demonstration
+    /// (SACfD's behaviour-cloning term is taken on those rows); `None` when
+    /// the source did not say.
+    pub expert: Option<Tensor<1>>,
 }
 
 impl TensorBatch {
@@ -90,7 +96,46 @@ impl TensorBatch {
                 TensorData::new(slices.terminated.to_vec(), [batch]),
                 device,
             ),
+            expert: None,
         })
+    }
+
+    /// The same batch with one expert flag per transition attached.
+    pub fn with_expert(mut self, expert: &[bool]) -> Result<Self, AgentError> {
+        let b = self.len();
+        if expert.len() != b {
+            return Err(AgentError::Shape {
+                what: "batch expert flags".into(),
+                expected: format!("{b} values (one per transition)"),
+                got: format!("{} values", expert.len()),
+            });
+        }
+        let mask: Vec<f32> = expert.iter().map(|&e| f32::from(u8::from(e))).collect();
+        let device = self.rewards.device();
+        self.expert = Some(Tensor::from_data(TensorData::new(mask, [b]), &device));
+        Ok(self)
+    }
+
+    /// Uploads a data-crate batch (a replay buffer's sample), its expert flags included.
+    pub fn from_data_batch(batch: &Batch, device: &Device) -> Result<Self, AgentError> {
+        let terminated: Vec<f32> = batch
+            .terminated
+            .iter()
+            .map(|&t| f32::from(u8::from(t)))
+            .collect();
+        Self::from_slices(
+            BatchSlices {
+                obs: &batch.obs,
+                actions: &batch.actions,
+                rewards: &batch.rewards,
+                next_obs: &batch.next_obs,
+                terminated: &terminated,
+            },
+            batch.len(),
+            batch.obs_size,
+            device,
+        )?
+        .with_expert(&batch.expert)
     }
 
     /// Number of transitions B.
@@ -129,7 +174,7 @@ mod tests {
         let batch = TensorBatch::from_slices(slices, b, h, &device).unwrap();
         assert_eq!(batch.len(), 2);
         assert_eq!(batch.obs.dims(), [2, 2, 8, 8]);
-        let back = batch.obs.into_data().try_to_vec::<f32>().unwrap();
+        let back = batch.obs.clone().into_data().try_to_vec::<f32>().unwrap();
         assert_eq!(back, obs);
         let e = TensorBatch::from_slices(
             BatchSlices {
@@ -158,5 +203,33 @@ mod tests {
         .unwrap_err()
         .to_string();
         assert!(e.contains("0.5"), "{e}");
+        assert!(batch.expert.is_none());
+        let e = batch.clone().with_expert(&[true]).unwrap_err().to_string();
+        assert!(e.contains("expert flags") && e.contains("2 values"), "{e}");
+    }
+
+    #[test]
+    fn data_batches_upload_with_their_flags() {
+        let device = Device::default();
+        let h = 4;
+        let mut data = Batch::with_capacity(h, 3);
+        for i in 0..3 {
+            data.obs
+                .extend((0..2 * h * h).map(|k| (k + i) as f32 * 1e-3));
+            data.next_obs
+                .extend((0..2 * h * h).map(|k| (k * i) as f32 * 1e-3));
+            data.actions.extend([0.1 * i as f32; 5]);
+            data.rewards.push(f32::from(u8::from(i == 1)));
+            data.terminated.push(i == 1);
+            data.truncated.push(i == 2);
+            data.expert.push(i != 0);
+        }
+        let batch = TensorBatch::from_data_batch(&data, &device).unwrap();
+        let v = |t: Tensor<1>| t.into_data().try_to_vec::<f32>().unwrap();
+        assert_eq!(v(batch.terminated.clone()), [0.0, 1.0, 0.0]);
+        assert_eq!(v(batch.expert.clone().unwrap()), [0.0, 1.0, 1.0]);
+        assert_eq!(v(batch.rewards.clone()), data.rewards);
+        let next = batch.next_obs.into_data().try_to_vec::<f32>().unwrap();
+        assert_eq!(next, data.next_obs);
     }
 }

@@ -32,6 +32,7 @@ use serde::{Deserialize, Serialize};
 use crate::algos::bc::BcConfig;
 use crate::algos::cql::CqlConfig;
 use crate::algos::iql::IqlConfig;
+use crate::algos::sac::SacConfig;
 use crate::error::ConfigError;
 
 /// The embedded presets: (name, TOML text).
@@ -41,7 +42,8 @@ pub const PRESETS: &[(&str, &str)] = &[
     ("tiny", include_str!("../../../configs/presets/tiny.toml")),
 ];
 
-/// Which offline RL algorithm a run trains.
+/// Which RL algorithm a run trains (CQL, IQL and BC offline; SAC and SACfD
+/// online, for the sub-optimal datasets).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum AlgoKind {
@@ -51,6 +53,11 @@ pub enum AlgoKind {
     Iql,
     /// Behaviour cloning, the reference floor.
     Bc,
+    /// Soft actor-critic (SPEC §4), trained online.
+    Sac,
+    /// SAC from demonstrations: SAC plus a behaviour-cloning term on the
+    /// expert transitions of its replay buffer (SPEC §4).
+    Sacfd,
 }
 
 impl AlgoKind {
@@ -60,6 +67,8 @@ impl AlgoKind {
             AlgoKind::Cql => "cql",
             AlgoKind::Iql => "iql",
             AlgoKind::Bc => "bc",
+            AlgoKind::Sac => "sac",
+            AlgoKind::Sacfd => "sacfd",
         }
     }
 }
@@ -188,6 +197,37 @@ pub struct EvalConfig {
     pub envs: usize,
 }
 
+/// Online training over the simulator's parallel environments (SAC / SACfD,
+/// SPEC §4–5): the loop of `equirl collect suboptimal`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct OnlineConfig {
+    /// Parallel training environments; one gradient update per vector step (paper: 5).
+    pub envs: usize,
+    /// Transitions per update (paper: 32).
+    pub batch_size: usize,
+    /// Expert episodes seeding the replay buffer, flagged expert for SACfD's BC term
+    /// (paper: 100).
+    pub expert_episodes: usize,
+    /// Expert episode i resets with seed `expert_seed_base + i` (default: 2 000 000, away
+    /// from evaluation and recording seeds).
+    pub expert_seed_base: u64,
+    /// Replay-buffer capacity in transitions, the oldest (expert ones included) evicted
+    /// first (default: 100 000).
+    pub buffer_capacity: usize,
+    /// Environment steps played with the policy before the first update (default: 0: the
+    /// expert episodes already fill the buffer; the authors waited for 100 transitions).
+    pub warmup_env_steps: u64,
+    /// Greedy evaluation every this many environment steps (paper: 1000).
+    pub eval_every: u64,
+    /// Record the training scalars (means over the window) every this many
+    /// environment steps (default: 100).
+    pub log_every: u64,
+    /// Environment steps after which a run that has not reached its return threshold
+    /// gives up (default: 100 000).
+    pub max_env_steps: u64,
+}
+
 /// Everything a training run needs, as resolved from a preset plus overrides.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -208,6 +248,10 @@ pub struct RunConfig {
     pub iql: IqlConfig,
     /// BC hyper-parameters.
     pub bc: BcConfig,
+    /// SAC / SACfD hyper-parameters.
+    pub sac: SacConfig,
+    /// Online training (SAC / SACfD).
+    pub online: OnlineConfig,
     /// Augmentation.
     pub augment: AugmentConfig,
     /// Evaluation.
@@ -391,8 +435,41 @@ impl RunConfig {
             self.eval.envs,
             "at least 1",
         )?;
+        let o = &self.online;
+        check(o.envs >= 1, "online.envs", o.envs, "at least 1")?;
+        check(
+            o.batch_size >= 1,
+            "online.batch_size",
+            o.batch_size,
+            "at least 1",
+        )?;
+        check(
+            o.buffer_capacity >= o.batch_size,
+            "online.buffer_capacity",
+            o.buffer_capacity,
+            "at least online.batch_size transitions",
+        )?;
+        check(
+            o.eval_every >= 1,
+            "online.eval_every",
+            o.eval_every,
+            "at least 1 environment step",
+        )?;
+        check(
+            o.log_every >= 1,
+            "online.log_every",
+            o.log_every,
+            "at least 1 environment step",
+        )?;
+        check(
+            o.max_env_steps >= 1,
+            "online.max_env_steps",
+            o.max_env_steps,
+            "at least 1 environment step",
+        )?;
         self.cql.validate()?;
         self.iql.validate()?;
+        self.sac.validate()?;
         Ok(())
     }
 
@@ -489,6 +566,15 @@ mod tests {
         assert!((c.env.drot - std::f64::consts::FRAC_PI_8).abs() < 1e-12);
         assert_eq!(c.env.max_steps, 50);
         assert_eq!(c.nets.actor, NetKind::Equivariant);
+        // SAC / SACfD and the online loop (SPEC §4).
+        assert_eq!(
+            (c.sac.alpha_init, c.sac.alpha_lr, c.sac.target_entropy),
+            (0.01, 1e-3, -5.0)
+        );
+        assert_eq!(c.sac.bc_weight, 1.0);
+        assert_eq!((c.online.envs, c.online.batch_size), (5, 32));
+        assert_eq!(c.online.expert_episodes, 100);
+        assert_eq!(c.online.eval_every, 1000);
     }
 
     #[test]

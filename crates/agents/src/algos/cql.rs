@@ -267,7 +267,7 @@ pub fn critic_loss(
     conservative1: Tensor<1>,
     conservative2: Tensor<1>,
 ) -> (Tensor<1>, Tensor<1>) {
-    let td = (q1 - target.clone()).powi_scalar(2).mean() + (q2 - target).powi_scalar(2).mean();
+    let td = super::sac::critic_loss(q1, q2, target);
     (td.clone() + conservative1 + conservative2, td)
 }
 

@@ -1,6 +1,7 @@
-//! The offline RL algorithms and the [`Agent`] a training loop drives.
+//! The RL algorithms and the [`Agent`] a training loop drives: CQL, IQL and
+//! BC offline, SAC and SACfD online (`crate::online`).
 //!
-//! Each algorithm file (`cql.rs`, `iql.rs`, `bc.rs`) holds its config and
+//! Each algorithm file (`cql.rs`, `iql.rs`, `bc.rs`, `sac.rs`) holds its config and
 //! pure loss functions named for the paper's terms, returning the loss and
 //! the scalars worth logging; its `update` only sequences them: target
 //! quantities without autodiff, every loss from the pre-update networks, a
@@ -16,6 +17,7 @@
 pub mod bc;
 pub mod cql;
 pub mod iql;
+pub mod sac;
 
 use burn::module::{Module, Param};
 use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
@@ -168,6 +170,8 @@ pub enum Agent {
     Iql(Box<iql::Iql>),
     /// Behaviour cloning.
     Bc(Box<bc::Bc>),
+    /// SAC, or SACfD with its behaviour-cloning term (online).
+    Sac(Box<sac::Sac>),
 }
 
 impl Agent {
@@ -181,6 +185,9 @@ impl Agent {
             AlgoKind::Cql => Agent::Cql(Box::new(cql::Cql::new(config, shape, rng, &device)?)),
             AlgoKind::Iql => Agent::Iql(Box::new(iql::Iql::new(config, shape, rng, &device)?)),
             AlgoKind::Bc => Agent::Bc(Box::new(bc::Bc::new(config, shape, rng, &device)?)),
+            AlgoKind::Sac | AlgoKind::Sacfd => {
+                Agent::Sac(Box::new(sac::Sac::new(config, shape, rng, &device)?))
+            }
         })
     }
 
@@ -191,6 +198,7 @@ impl Agent {
             Agent::Cql(a) => a.update(batch),
             Agent::Iql(a) => a.update(batch),
             Agent::Bc(a) => a.update(batch),
+            Agent::Sac(a) => a.update(batch),
         }
     }
 
@@ -200,6 +208,7 @@ impl Agent {
             Agent::Cql(_) => AlgoKind::Cql,
             Agent::Iql(_) => AlgoKind::Iql,
             Agent::Bc(_) => AlgoKind::Bc,
+            Agent::Sac(a) => a.algo(),
         }
     }
 
@@ -209,6 +218,7 @@ impl Agent {
             Agent::Cql(a) => a.step,
             Agent::Iql(a) => a.step,
             Agent::Bc(a) => a.step,
+            Agent::Sac(a) => a.step,
         }
     }
 
@@ -219,6 +229,7 @@ impl Agent {
             Agent::Cql(a) => a.metric_names(),
             Agent::Iql(_) => iql::METRICS,
             Agent::Bc(_) => bc::METRICS,
+            Agent::Sac(a) => a.metric_names(),
         }
     }
 
@@ -228,6 +239,7 @@ impl Agent {
             Agent::Cql(a) => &a.actor.net,
             Agent::Iql(a) => &a.actor.net,
             Agent::Bc(a) => &a.actor.net,
+            Agent::Sac(a) => &a.actor.net,
         }
     }
 
@@ -236,6 +248,7 @@ impl Agent {
         match self {
             Agent::Cql(a) => Some(&a.critic.online.net),
             Agent::Iql(a) => Some(&a.critic.online.net),
+            Agent::Sac(a) => Some(&a.critic.online.net),
             Agent::Bc(_) => None,
         }
     }
@@ -251,6 +264,7 @@ impl Agent {
             Agent::Cql(a) => &a.rng,
             Agent::Iql(a) => &a.rng,
             Agent::Bc(a) => &a.rng,
+            Agent::Sac(a) => &a.rng,
         }
     }
 
@@ -260,6 +274,7 @@ impl Agent {
             Agent::Cql(a) => (a.step, a.rng) = (step, rng),
             Agent::Iql(a) => (a.step, a.rng) = (step, rng),
             Agent::Bc(a) => (a.step, a.rng) = (step, rng),
+            Agent::Sac(a) => (a.step, a.rng) = (step, rng),
         }
     }
 
@@ -269,6 +284,7 @@ impl Agent {
             Agent::Cql(a) => a.save_parts(w),
             Agent::Iql(a) => a.save_parts(w),
             Agent::Bc(a) => a.save_parts(w),
+            Agent::Sac(a) => a.save_parts(w),
         }
     }
 
@@ -278,6 +294,7 @@ impl Agent {
             Agent::Cql(a) => Agent::Cql(Box::new(a.load_parts(r)?)),
             Agent::Iql(a) => Agent::Iql(Box::new(a.load_parts(r)?)),
             Agent::Bc(a) => Agent::Bc(Box::new(a.load_parts(r)?)),
+            Agent::Sac(a) => Agent::Sac(Box::new(a.load_parts(r)?)),
         })
     }
 }
@@ -303,6 +320,22 @@ mod tests {
     use super::*;
     use crate::testutil::*;
 
+    /// Every algorithm; the fixed batches carry expert flags for SACfD.
+    const ALGOS: [AlgoKind; 5] = [
+        AlgoKind::Cql,
+        AlgoKind::Iql,
+        AlgoKind::Bc,
+        AlgoKind::Sac,
+        AlgoKind::Sacfd,
+    ];
+
+    /// `fixed_batch` with every other transition flagged expert.
+    fn flagged_batch(seed: u64, b: usize, h: usize, device: &Device) -> (TensorBatch, RawBatch) {
+        let (batch, raw) = fixed_batch(seed, b, h, device);
+        let flags: Vec<bool> = (0..b).map(|i| i % 2 == 1).collect();
+        (batch.with_expert(&flags).unwrap(), raw)
+    }
+
     /// The tiny preset's equivariant networks and both ablations (an
     /// equivariant actor with a CNN critic and value, and the reverse) build
     /// and train for every algorithm.
@@ -315,7 +348,7 @@ mod tests {
             ["equivariant", "cnn", "cnn"],
             ["cnn", "equivariant", "equivariant"],
         ];
-        for algo in [AlgoKind::Cql, AlgoKind::Iql, AlgoKind::Bc] {
+        for algo in ALGOS {
             for [actor, critic, value] in kinds {
                 let set = [
                     format!("nets.actor={actor}"),
@@ -338,7 +371,7 @@ mod tests {
                 }
                 let (b, h) = (cfg.train.batch_size, cfg.env.obs_size);
                 for seed in [1, 2] {
-                    let m = agent.update(&fixed_batch(seed, b, h, &device).0).unwrap();
+                    let m = agent.update(&flagged_batch(seed, b, h, &device).0).unwrap();
                     assert!(
                         m.iter().all(|(_, v)| v.is_finite()),
                         "{algo:?} {set:?}: {m:?}"
@@ -352,12 +385,12 @@ mod tests {
     #[test]
     fn agents_report_their_declared_metrics_and_act_greedily() {
         let device = Device::default();
-        for algo in [AlgoKind::Cql, AlgoKind::Iql, AlgoKind::Bc] {
+        for algo in ALGOS {
             let cfg = tiny_config(algo, &[]);
             let mut agent = Agent::new(&cfg, &device).unwrap();
             assert_eq!(agent.algo(), algo);
             let (b, h) = (cfg.train.batch_size, cfg.env.obs_size);
-            let (batch, raw) = fixed_batch(1, b, h, &device);
+            let (batch, raw) = flagged_batch(1, b, h, &device);
             let m = agent.update(&batch).unwrap();
             let names: Vec<&str> = m.iter().map(|(n, _)| *n).collect();
             assert_eq!(names, agent.metric_names(), "{algo:?}");

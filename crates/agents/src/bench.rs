@@ -231,6 +231,8 @@ pub fn synthetic_batch(b: usize, h: usize, seed: u64, device: &Device) -> Tensor
 /// - IQL: target critic on (s, a) and V(s') without autodiff; V(s), actor
 ///   and critic on s (tracked).
 /// - BC: actor on s (tracked).
+/// - Any other (SAC-style) algorithm: CQL's passes without the conservative
+///   term's sampled actions.
 ///
 /// `value` is the IQL value network's count (ignored otherwise).
 pub fn update_flops(agent: &Agent, config: &RunConfig, value: Option<NetFlops>) -> f64 {
@@ -238,24 +240,27 @@ pub fn update_flops(agent: &Agent, config: &RunConfig, value: Option<NetFlops>) 
     let b = config.train.batch_size;
     let actor = agent.actor().flops(shape);
     let critic = agent.critic().map(|c| c.flops(shape)).unwrap_or_default();
-    match agent.algo() {
-        AlgoKind::Cql => {
-            let k = 1 + config.cql.n_random + 2 * config.cql.n_policy;
-            actor.training(b, b)
-                + critic.training(b, b * k)
-                + critic.heads_training(b)
-                + actor.inference(b, b)
-                + critic.inference(b, b)
-        }
-        AlgoKind::Iql => {
-            let value = value.unwrap_or_default();
-            critic.inference(b, b)
-                + value.inference(b, b)
-                + value.training(b, b)
-                + actor.training(b, b)
-                + critic.training(b, b)
-        }
-        AlgoKind::Bc => actor.training(b, b),
+    let algo = agent.algo();
+    if algo == AlgoKind::Iql {
+        let value = value.unwrap_or_default();
+        critic.inference(b, b)
+            + value.inference(b, b)
+            + value.training(b, b)
+            + actor.training(b, b)
+            + critic.training(b, b)
+    } else if algo == AlgoKind::Bc {
+        actor.training(b, b)
+    } else {
+        let k = if algo == AlgoKind::Cql {
+            1 + config.cql.n_random + 2 * config.cql.n_policy
+        } else {
+            1
+        };
+        actor.training(b, b)
+            + critic.training(b, b * k)
+            + critic.heads_training(b)
+            + actor.inference(b, b)
+            + critic.inference(b, b)
     }
 }
 
@@ -337,19 +342,21 @@ mod tests {
         assert_eq!(parse_cpu_secs("12 (x) R 1 2"), None);
         let stat = || parse_cpu_secs(&std::fs::read_to_string("/proc/self/stat").unwrap());
         let (t0, s0) = (process_cpu_secs().unwrap(), stat().unwrap());
+        // Spin until 0.2 CPU-s are counted (however loaded the machine is).
         let mut x = 0u64;
         let start = Instant::now();
-        while start.elapsed().as_secs_f64() < 0.15 {
-            x = x.wrapping_mul(6364136223846793005).wrapping_add(1);
+        while process_cpu_secs().unwrap() - t0 < 0.2 && start.elapsed().as_secs() < 20 {
+            for _ in 0..10_000 {
+                x = x.wrapping_mul(6364136223846793005).wrapping_add(1);
+            }
         }
         std::hint::black_box(x);
-        let used = process_cpu_secs().unwrap() - t0;
-        let used_stat = stat().unwrap() - s0;
-        // Other test threads may run meanwhile, so only lower bounds hold.
-        assert!(used >= 0.1, "busy 0.15 s but {used} CPU-s counted");
+        let (used, used_stat) = (process_cpu_secs().unwrap() - t0, stat().unwrap() - s0);
+        assert!(used >= 0.2, "spun 20 s but {used} CPU-s counted");
+        // Both counters see the whole process: they agree up to stat's ticks.
         assert!(
-            used_stat >= 0.09,
-            "busy 0.15 s but {used_stat} CPU-s in stat"
+            (used_stat - used).abs() <= 0.05 + 0.1 * used,
+            "schedstat {used} vs stat {used_stat}"
         );
         assert_eq!(median(&[3.0, 1.0, 2.0]), 2.0);
         assert_eq!(median(&[4.0, 1.0, 2.0, 3.0]), 2.5);

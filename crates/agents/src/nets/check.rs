@@ -16,15 +16,22 @@
 //! 90° (exact on the pixel grid) and 45° (interpolated) errors are reported
 //! for every network; a CNN is measured the same way and shows how far from
 //! equivariant it is. Networks must live on `device` without autodiff.
+//!
+//! Errors are relative to the outputs ([`ErrorScale::Output`], nn's
+//! definition) or to their spread over the batch ([`ErrorScale::Spread`]):
+//! a freshly initialised network's scalar output can be mostly a constant
+//! (a CNN value net's bias), which makes any error look small next to it;
+//! centring the outputs over the batch (a linear map that commutes with every
+//! g, so the check stays valid) measures the error against how much the
+//! output actually depends on the input.
 
+use burn::module::Module;
 use burn::tensor::{Device, Tensor};
 use equirl_nn::check::ElementError;
 use equirl_nn::{
     CheckOptions, EquivarianceReport, FieldType, GSpace, GeometricTensor, GroupElement, InputSpec,
     check_equivariance_multi,
 };
-
-use burn::module::Module;
 
 use super::equi::action_type;
 use super::{
@@ -56,9 +63,23 @@ fn obs_input(obs_size: usize) -> InputSpec {
     }
 }
 
-/// A `[B, C]` tensor as a 1 × 1 geometric tensor of type `ty`.
-fn pixel(x: Tensor<2>, ty: &FieldType) -> equirl_nn::Result<GeometricTensor> {
+/// What a check's errors are relative to.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum ErrorScale {
+    /// The outputs as they are: max |g·f(x)| (and their ℓ2 norm).
+    Output,
+    /// The outputs minus their mean over the batch (needs a batch ≥ 2).
+    Spread,
+}
+
+/// A `[B, C]` tensor as a 1 × 1 geometric tensor of type `ty`, centred over
+/// the batch for [`ErrorScale::Spread`].
+fn pixel(x: Tensor<2>, ty: &FieldType, scale: ErrorScale) -> equirl_nn::Result<GeometricTensor> {
     let [b, c] = x.dims();
+    let x = match scale {
+        ErrorScale::Output => x,
+        ErrorScale::Spread => x.clone() - x.mean_dim(0),
+    };
     GeometricTensor::new(x.reshape([b, c, 1, 1]), ty.clone())
 }
 
@@ -66,6 +87,7 @@ fn pixel(x: Tensor<2>, ty: &FieldType) -> equirl_nn::Result<GeometricTensor> {
 pub fn check_actor(
     actor: &Actor,
     obs_size: usize,
+    scale: ErrorScale,
     options: &CheckOptions,
     device: &Device,
 ) -> Result<EquivarianceReport, AgentError> {
@@ -74,7 +96,11 @@ pub fn check_actor(
     check_equivariance_multi(
         |mut xs| {
             let out = actor.forward(xs.remove(0).into_tensor());
-            pixel(Tensor::cat(vec![out.mean, out.log_std], 1), &out_type)
+            pixel(
+                Tensor::cat(vec![out.mean, out.log_std], 1),
+                &out_type,
+                scale,
+            )
         },
         &[obs_input(obs_size)],
         options,
@@ -89,12 +115,13 @@ pub fn check_actor(
 pub fn check_greedy(
     actor: &Actor,
     obs_size: usize,
+    scale: ErrorScale,
     options: &CheckOptions,
     device: &Device,
 ) -> Result<EquivarianceReport, AgentError> {
     let out_type = action_type(check_gspace())?;
     check_equivariance_multi(
-        |mut xs| pixel(actor.greedy(xs.remove(0).into_tensor()), &out_type),
+        |mut xs| pixel(actor.greedy(xs.remove(0).into_tensor()), &out_type, scale),
         &[obs_input(obs_size)],
         options,
         device,
@@ -108,6 +135,7 @@ pub fn check_critic(
     critic: &Critic,
     obs_size: usize,
     actions_per_state: usize,
+    scale: ErrorScale,
     options: &CheckOptions,
     device: &Device,
 ) -> Result<EquivarianceReport, AgentError> {
@@ -134,6 +162,7 @@ pub fn check_critic(
             pixel(
                 Tensor::cat(vec![q1.reshape([b, k]), q2.reshape([b, k])], 1),
                 &out_type,
+                scale,
             )
         },
         &inputs,
@@ -147,6 +176,7 @@ pub fn check_critic(
 pub fn check_value(
     value: &Value,
     obs_size: usize,
+    scale: ErrorScale,
     options: &CheckOptions,
     device: &Device,
 ) -> Result<EquivarianceReport, AgentError> {
@@ -155,7 +185,7 @@ pub fn check_value(
         |mut xs| {
             let v = value.forward(xs.remove(0).into_tensor());
             let b = v.dims()[0];
-            pixel(v.reshape([b, 1]), &out_type)
+            pixel(v.reshape([b, 1]), &out_type, scale)
         },
         &[obs_input(obs_size)],
         options,
@@ -193,14 +223,38 @@ pub struct NetworkReport {
     pub params: usize,
     /// What the check compares (output types, actions per state).
     pub checked: String,
-    /// Errors per element of C8.
+    /// Errors per element of C8, relative to the outputs.
     pub report: EquivarianceReport,
+    /// The same, relative to the outputs' spread over the batch.
+    pub spread: EquivarianceReport,
 }
 
 impl NetworkReport {
-    /// The error of the rotation by `degrees` (a multiple of 45°).
+    fn new(
+        role: &'static str,
+        kind: NetKind,
+        params: usize,
+        checked: String,
+        check: impl Fn(ErrorScale) -> Result<EquivarianceReport, AgentError>,
+    ) -> Result<Self, AgentError> {
+        Ok(Self {
+            role,
+            kind,
+            params,
+            checked,
+            report: check(ErrorScale::Output)?,
+            spread: check(ErrorScale::Spread)?,
+        })
+    }
+
+    /// The error of the rotation by `degrees` (a multiple of 45°), relative to the outputs.
     pub fn error_at(&self, degrees: usize) -> &ElementError {
         error_at(&self.report, degrees)
+    }
+
+    /// The error of the rotation by `degrees`, relative to the outputs' spread.
+    pub fn spread_error_at(&self, degrees: usize) -> &ElementError {
+        error_at(&self.spread, degrees)
     }
 }
 
@@ -208,7 +262,8 @@ impl NetworkReport {
 /// with the same initial weights, as `Agent::new` (drawn from `config.seed`
 /// in the same order) — on `device` (no autodiff) and measures each one's
 /// equivariance. The critic is checked on the actions per state its
-/// algorithm scores in one encoding (CQL: 1 + n_random + 2·n_policy).
+/// algorithm scores in one encoding (CQL: 1 + n_random + 2·n_policy). The
+/// spread-relative errors need `options.batch` ≥ 2.
 pub fn network_reports(
     config: &RunConfig,
     options: &CheckOptions,
@@ -217,31 +272,28 @@ pub fn network_reports(
     let shape = NetShape::new(config.env.obs_size, &config.nets);
     let h = shape.obs_size;
     let mut rng = AgentRng::seed_from_u64(config.seed);
-    let std = match config.algo {
-        AlgoKind::Cql => ActorStd::StateDependent,
-        AlgoKind::Iql => ActorStd::Learned {
+    // IQL and BC learn a state-independent std; the SAC-based algorithms
+    // (CQL, and any other) predict it.
+    let std = if config.algo == AlgoKind::Iql {
+        ActorStd::Learned {
             init: config.iql.log_std_init,
-        },
-        AlgoKind::Bc => ActorStd::Learned {
+        }
+    } else if config.algo == AlgoKind::Bc {
+        ActorStd::Learned {
             init: config.bc.log_std_init,
-        },
+        }
+    } else {
+        ActorStd::StateDependent
     };
     let actor = build_actor(config.nets.actor, shape, std, &mut rng, device)?;
+    let (kind, params) = (actor.kind(), actor.num_params());
     let mut out = vec![
-        NetworkReport {
-            role: "actor",
-            kind: actor.kind(),
-            params: actor.num_params(),
-            checked: "mean + log-std".into(),
-            report: check_actor(&actor, h, options, device)?,
-        },
-        NetworkReport {
-            role: "actor greedy",
-            kind: actor.kind(),
-            params: actor.num_params(),
-            checked: "tanh(mean)".into(),
-            report: check_greedy(&actor, h, options, device)?,
-        },
+        NetworkReport::new("actor", kind, params, "mean + log-std".into(), |scale| {
+            check_actor(&actor, h, scale, options, device)
+        })?,
+        NetworkReport::new("actor greedy", kind, params, "tanh(mean)".into(), |scale| {
+            check_greedy(&actor, h, scale, options, device)
+        })?,
     ];
     drop(actor);
     if config.algo == AlgoKind::Bc {
@@ -252,23 +304,23 @@ pub fn network_reports(
         AlgoKind::Cql => 1 + config.cql.n_random + 2 * config.cql.n_policy,
         _ => 1,
     };
-    out.push(NetworkReport {
-        role: "critic",
-        kind: critic.kind(),
-        params: critic.num_params(),
-        checked: format!("Q1, Q2 of {k} action(s) per state"),
-        report: check_critic(&critic, h, k, options, device)?,
-    });
+    out.push(NetworkReport::new(
+        "critic",
+        critic.kind(),
+        critic.num_params(),
+        format!("Q1, Q2 of {k} action(s) per state"),
+        |scale| check_critic(&critic, h, k, scale, options, device),
+    )?);
     drop(critic);
     if config.algo == AlgoKind::Iql {
         let value = build_value(config.nets.value, shape, &mut rng, device)?;
-        out.push(NetworkReport {
-            role: "value",
-            kind: value.kind(),
-            params: value.num_params(),
-            checked: "V".into(),
-            report: check_value(&value, h, options, device)?,
-        });
+        out.push(NetworkReport::new(
+            "value",
+            value.kind(),
+            value.num_params(),
+            "V".into(),
+            |scale| check_value(&value, h, scale, options, device),
+        )?);
     }
     Ok(out)
 }
@@ -306,6 +358,8 @@ mod tests {
                     r.role,
                     r.report
                 );
+                let s = r.spread_error_at(90).max_rel;
+                assert!(s < 1e-4, "{algo} {}\n{}", r.role, r.spread);
                 assert!(!r.error_at(45).exact && r.error_at(45).max_rel.is_finite());
             }
         }
@@ -319,5 +373,7 @@ mod tests {
             "{}",
             reports[2].report
         );
+        let s = reports[2].spread_error_at(90).max_rel;
+        assert!(s > 1e-1, "{}", reports[2].spread);
     }
 }

@@ -236,19 +236,11 @@ mod tests {
     use crate::config::NetKind;
     use crate::nets::{build_actor, build_critic, build_value};
 
-    fn paper_shape() -> NetShape {
-        NetShape {
-            obs_size: 128,
-            n_hidden: 64,
-            group_order: 8,
-        }
-    }
-
     #[test]
     fn paper_preset_parameter_counts_match_the_reference() {
         let device = Device::default();
         let mut rng = AgentRng::seed_from_u64(0);
-        let shape = paper_shape();
+        let shape = NetShape::paper();
         let iql_actor = build_actor(
             NetKind::Cnn,
             shape,

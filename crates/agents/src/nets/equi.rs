@@ -481,6 +481,7 @@ impl EquiValue {
 mod tests {
     use super::*;
     use crate::config::NetKind;
+    use crate::nets::check::ErrorScale::{Output, Spread};
     use crate::nets::check::{check_actor, check_critic, check_greedy, check_value, error_at};
     use crate::nets::{Actor, Critic, Value, build_actor, build_critic, build_value};
     use burn::module::Module;
@@ -511,11 +512,7 @@ mod tests {
     #[test]
     fn paper_preset_parameter_counts_match_the_reference() {
         let device = Device::default();
-        let shape = NetShape {
-            obs_size: 128,
-            n_hidden: 64,
-            group_order: 8,
-        };
+        let shape = NetShape::paper();
         let mut rng = AgentRng::seed_from_u64(0);
         let encoder = EquiEncoder::new(shape, &mut rng, &device).unwrap();
         let reference = equirl_nn::bench::ReferenceArch::paper()
@@ -576,13 +573,15 @@ mod tests {
         let mut rng = AgentRng::seed_from_u64(1);
         for std in [ActorStd::StateDependent, ActorStd::Learned { init: -1.0 }] {
             let actor = build_actor(NetKind::Equivariant, small(), std, &mut rng, &device).unwrap();
-            let report = check_actor(&actor, 32, &options(), &device).unwrap();
-            assert!(report.max_exact_rel() < TOL, "{std:?}\n{report}");
-            let greedy = check_greedy(&actor, 32, &options(), &device).unwrap();
-            assert!(greedy.max_exact_rel() < TOL, "{std:?} greedy\n{greedy}");
+            for scale in [Output, Spread] {
+                let report = check_actor(&actor, 32, scale, &options(), &device).unwrap();
+                assert!(report.max_exact_rel() < TOL, "{std:?} {scale:?}\n{report}");
+                let greedy = check_greedy(&actor, 32, scale, &options(), &device).unwrap();
+                assert!(greedy.max_exact_rel() < TOL, "{std:?} {scale:?}\n{greedy}");
+                assert!(error_at(&report, 90).exact && !error_at(&report, 45).exact);
+            }
             // Not vacuous: a quarter turn really moves (dx, dy) — the
             // outputs at s and g·s differ — and the CNN fails the same check.
-            assert!(error_at(&report, 90).max_abs > 0.0);
             let x = rng.uniform([2, 2, 32, 32], -1.0, 1.0, &device);
             // A quarter turn as displayed: out[r][c] = in[c][H − 1 − r].
             let turned = x.clone().flip([3]).swap_dims(2, 3);
@@ -597,7 +596,7 @@ mod tests {
                 assert!((a[1] - b[1]).abs() > 1e-6, "(dx, dy) did not move: {a:?}");
             }
             let cnn = build_actor(NetKind::Cnn, small(), std, &mut rng, &device).unwrap();
-            let report = check_actor(&cnn, 32, &options(), &device).unwrap();
+            let report = check_actor(&cnn, 32, Output, &options(), &device).unwrap();
             assert!(report.max_exact_rel() > 1e-2, "CNN\n{report}");
         }
     }
@@ -607,13 +606,15 @@ mod tests {
         let device = Device::default();
         let mut rng = AgentRng::seed_from_u64(2);
         let critic = build_critic(NetKind::Equivariant, small(), &mut rng, &device).unwrap();
-        for k in [1, 4] {
-            let report = check_critic(&critic, 32, k, &options(), &device).unwrap();
-            assert!(report.max_exact_rel() < TOL, "K = {k}\n{report}");
-        }
         let value = build_value(NetKind::Equivariant, small(), &mut rng, &device).unwrap();
-        let report = check_value(&value, 32, &options(), &device).unwrap();
-        assert!(report.max_exact_rel() < TOL, "{report}");
+        for scale in [Output, Spread] {
+            for k in [1, 4] {
+                let report = check_critic(&critic, 32, k, scale, &options(), &device).unwrap();
+                assert!(report.max_exact_rel() < TOL, "K = {k} {scale:?}\n{report}");
+            }
+            let report = check_value(&value, 32, scale, &options(), &device).unwrap();
+            assert!(report.max_exact_rel() < TOL, "{scale:?}\n{report}");
+        }
 
         // Not vacuous: Q depends on the state and on (dx, dy), and the CNN fails.
         let obs = rng.uniform([2, 2, 32, 32], 0.0, 0.3, &device);
@@ -635,10 +636,10 @@ mod tests {
         let v = values(value.forward(obs));
         assert!((v[0] - v[1]).abs() > 1e-7, "{v:?}");
         let cnn = build_critic(NetKind::Cnn, small(), &mut rng, &device).unwrap();
-        let report = check_critic(&cnn, 32, 2, &options(), &device).unwrap();
+        let report = check_critic(&cnn, 32, 2, Spread, &options(), &device).unwrap();
         assert!(report.max_exact_rel() > 1e-2, "CNN\n{report}");
         let cnn = build_value(NetKind::Cnn, small(), &mut rng, &device).unwrap();
-        let report = check_value(&cnn, 32, &options(), &device).unwrap();
+        let report = check_value(&cnn, 32, Spread, &options(), &device).unwrap();
         assert!(report.max_exact_rel() > 1e-2, "CNN\n{report}");
     }
 
@@ -660,13 +661,13 @@ mod tests {
             let kind = NetKind::Equivariant;
             let std = ActorStd::StateDependent;
             let actor = build_actor(kind, shape, std, &mut rng, &device).unwrap();
-            let r = check_actor(&actor, obs_size, &opts, &device).unwrap();
+            let r = check_actor(&actor, obs_size, Output, &opts, &device).unwrap();
             assert!(r.max_exact_rel() < TOL, "{shape:?}\n{r}");
             let critic = build_critic(kind, shape, &mut rng, &device).unwrap();
-            let r = check_critic(&critic, obs_size, 2, &opts, &device).unwrap();
+            let r = check_critic(&critic, obs_size, 2, Output, &opts, &device).unwrap();
             assert!(r.max_exact_rel() < TOL, "{shape:?}\n{r}");
             let value = build_value(kind, shape, &mut rng, &device).unwrap();
-            let r = check_value(&value, obs_size, &opts, &device).unwrap();
+            let r = check_value(&value, obs_size, Output, &opts, &device).unwrap();
             assert!(r.max_exact_rel() < TOL, "{shape:?}\n{r}");
         }
     }

@@ -249,11 +249,7 @@ mod tests {
     #[test]
     fn encoder_flops_match_the_layers() {
         let device = Device::default();
-        let shape = NetShape {
-            obs_size: 128,
-            n_hidden: 64,
-            group_order: 8,
-        };
+        let shape = NetShape::paper();
         let mut rng = AgentRng::seed_from_u64(0);
         let actor = build_actor(
             NetKind::Equivariant,

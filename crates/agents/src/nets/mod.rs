@@ -342,6 +342,16 @@ pub struct NetShape {
 }
 
 impl NetShape {
+    /// The paper preset's shape: H 128, n 64, C8 (for tests).
+    #[cfg(test)]
+    pub(crate) fn paper() -> Self {
+        Self {
+            obs_size: 128,
+            n_hidden: 64,
+            group_order: 8,
+        }
+    }
+
     /// The shape of a run's networks.
     pub fn new(obs_size: usize, nets: &NetsConfig) -> Self {
         Self {

@@ -69,8 +69,8 @@ pub struct NetsArgs {
     /// Override a config key, e.g. `--set nets.critic=cnn` (repeatable, applied last).
     #[arg(long = "set", value_name = "KEY=VALUE")]
     pub set: Vec<String>,
-    /// States per equivariance check.
-    #[arg(long, default_value_t = 2)]
+    /// States per equivariance check (at least 2: the spread is taken over them).
+    #[arg(long, default_value_t = 4)]
     pub batch: usize,
     /// Seed of the check's random inputs (the networks use the config's seed).
     #[arg(long, default_value_t = 0)]
@@ -87,7 +87,7 @@ pub fn nets(args: &NetsArgs) -> Result<()> {
     overrides.extend(args.set.iter().cloned());
     let cfg = load_config(&args.preset, &overrides).context("--preset / --set")?;
     let options = CheckOptions {
-        batch: args.batch.max(1),
+        batch: args.batch.max(2),
         seed: args.check_seed,
         ..CheckOptions::default()
     };
@@ -103,23 +103,25 @@ pub fn nets(args: &NetsArgs) -> Result<()> {
         cfg.seed
     );
     println!(
-        "error = max|f(g·x) − g·f(x)| / max|g·f(x)| (rms: ‖·‖₂ ratio); 90°: random inputs, exact \
-         pixel permutation; 45°: smooth disk-faded inputs, bilinear rotation"
+        "error = max|f(g·x) − g·f(x)| / max|g·f(x)| over {} inputs; \"vs spread\": the same with \
+         every output minus its batch mean (so a constant part cannot hide the error); 90°: \
+         random inputs, exact pixel permutation; 45°: smooth disk-faded inputs, bilinear rotation",
+        options.batch
     );
     println!(
-        "{:<13} {:<12} {:>10} {:>11} {:>11} {:>11}  output checked",
-        "network", "kind", "params", "90° max", "45° max", "45° rms"
+        "{:<13} {:<12} {:>10} {:>10} {:>10} {:>11} {:>11}  output checked",
+        "network", "kind", "params", "90°", "45°", "90° spread", "45° spread"
     );
     for r in &reports {
-        let (e90, e45) = (r.error_at(90), r.error_at(45));
         println!(
-            "{:<13} {:<12} {:>10} {:>11.2e} {:>11.2e} {:>11.2e}  {}",
+            "{:<13} {:<12} {:>10} {:>10.2e} {:>10.2e} {:>11.2e} {:>11.2e}  {}",
             r.role,
             kind_name(r.kind),
             r.params,
-            e90.max_rel,
-            e45.max_rel,
-            e45.rms_rel,
+            r.error_at(90).max_rel,
+            r.error_at(45).max_rel,
+            r.spread_error_at(90).max_rel,
+            r.spread_error_at(45).max_rel,
             r.checked
         );
     }
@@ -258,34 +260,16 @@ mod tests {
             "nets.actor=cnn",
         ])
         .unwrap();
-        let err = format!(
-            "{:#}",
-            crate::run([
-                "equirl",
-                "nets",
-                "--preset",
-                "tiny",
-                "--set",
-                "nets.group_order=2"
-            ])
-            .unwrap_err()
-        );
+        let fails = |set: &str| {
+            let args = ["equirl", "nets", "--preset", "tiny", "--set", set];
+            format!("{:#}", crate::run(args).unwrap_err())
+        };
+        let err = fails("nets.group_order=2");
         assert!(
             err.contains("(dx, dy)") && err.contains("C_N with N ≥ 3"),
             "{err}"
         );
-        let err = format!(
-            "{:#}",
-            crate::run([
-                "equirl",
-                "nets",
-                "--preset",
-                "tiny",
-                "--set",
-                "nets.actr=cnn"
-            ])
-            .unwrap_err()
-        );
+        let err = fails("nets.actr=cnn");
         assert!(err.contains("nets.actr"), "{err}");
         crate::run([
             "equirl",

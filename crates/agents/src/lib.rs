@@ -15,6 +15,7 @@
 //!   checkpoint, exact resume) behind `equirl train`.
 //! - [`eval`]: greedy evaluation on fixed seeds in parallel environments.
 //! - [`run`]: the run directory's layout, summary and errors.
+//! - [`analysis`]: the invariant-critic analysis (ΔQ of rotated (s, a) per angle).
 //! - [`sweep`]: grids of runs (tasks × datasets × variants × seeds): expansion,
 //!   datasets, status, resuming, worker pool.
 //! - [`gif`]: animated GIFs of an episode's observations.
@@ -26,6 +27,7 @@
 #![warn(missing_docs)]
 
 pub mod algos;
+pub mod analysis;
 pub mod batch;
 pub mod bench;
 pub mod checkpoint;
@@ -43,17 +45,17 @@ pub mod rng;
 pub mod run;
 pub mod sweep;
 pub mod target;
-pub mod train;
 #[cfg(test)]
 pub(crate) mod testutil;
+pub mod train;
 
 pub use algos::{Agent, UpdateMetrics};
 pub use batch::{BatchSlices, TensorBatch};
 pub use checkpoint::{Checkpoints, LoadedCheckpoint, load_checkpoint};
 pub use config::{RunConfig, load_config};
 pub use error::{AgentError, ConfigError};
-pub use metrics::MetricsWriter;
 pub use eval::{EvalResult, EvalSettings, Evaluator, evaluate};
+pub use metrics::MetricsWriter;
 pub use policy::GreedyPolicy;
 pub use run::{EvalRecord, RunError, RunStatus, RunSummary};
 pub use train::{RunSpec, StartMode, TrainPlan, TrainProgress, train};

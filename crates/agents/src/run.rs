@@ -63,7 +63,7 @@ pub enum RunError {
     #[error(transparent)]
     Agent(#[from] AgentError),
     /// The dataset could not be read or failed validation.
-    #[error("dataset {path}: {source}")]
+    #[error("reading the dataset {path}")]
     Dataset {
         /// The dataset directory given.
         path: PathBuf,
@@ -72,10 +72,10 @@ pub enum RunError {
         source: DataError,
     },
     /// Sampling or augmenting a batch failed.
-    #[error("building a training batch: {0}")]
+    #[error("building a training batch")]
     Batch(#[source] DataError),
     /// The simulator rejected a configuration or failed during evaluation.
-    #[error("simulator: {0}")]
+    #[error(transparent)]
     Sim(#[from] SimError),
     /// The configuration disagrees with the dataset it is to be trained on.
     #[error(
@@ -135,13 +135,13 @@ pub enum RunError {
     },
     /// A loss became non-finite: the run stopped, nothing written was lost.
     #[error(
-        "training stopped: {source}. Metrics and summary in {run_dir} are intact up to update \
+        "training stopped: {cause}. Metrics and summary in {run_dir} are intact up to update \
          {previous}; last good checkpoint: {checkpoint}"
     )]
     Diverged {
-        /// The agent's [`AgentError::NonFiniteLoss`] (loss, value, step).
-        #[source]
-        source: Box<AgentError>,
+        /// The agent's [`AgentError::NonFiniteLoss`] (loss, value, step); part of
+        /// the message, so not repeated as a source.
+        cause: Box<AgentError>,
         /// The last update applied.
         previous: u64,
         /// The run directory.

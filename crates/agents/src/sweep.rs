@@ -265,9 +265,7 @@ impl SweepSpec {
         })?;
         let mut spec = Self::from_toml_str(&text, &path.display().to_string())?;
         if spec.name.is_none() {
-            spec.name = path
-                .file_stem()
-                .map(|s| s.to_string_lossy().into_owned());
+            spec.name = path.file_stem().map(|s| s.to_string_lossy().into_owned());
         }
         Ok(spec)
     }
@@ -279,6 +277,45 @@ impl SweepSpec {
             message: e.to_string().trim().to_string(),
         })
     }
+}
+
+/// The table column of a run outside a sweep, from its configuration:
+/// (directory-style name, the paper's label). Fully equivariant runs are
+/// `equi_<algo>` ("Equi CQL"), CNN runs `<algo>` ("Non-Equi CQL"), the
+/// ablations `equi_<algo>_cnn_actor` ("Equi CQL w/ Non-Equi Actor") and
+/// `equi_<algo>_cnn_critic` ("Equi CQL w/ Non-Invar Critic"); the C_N-expanded
+/// batch baseline adds `_<N>x`, no augmentation `_noaug`.
+pub fn infer_variant(config: &RunConfig) -> (String, String) {
+    let algo = config.algo.name();
+    let upper = algo.to_uppercase();
+    let nets = &config.nets;
+    let equi = |k: NetKind| k == NetKind::Equivariant;
+    let (mut name, mut label) = match (config.algo, equi(nets.actor), equi(nets.critic)) {
+        (AlgoKind::Bc, true, _) | (_, true, true) => {
+            (format!("equi_{algo}"), format!("Equi {upper}"))
+        }
+        (AlgoKind::Bc, false, _) | (_, false, false) => {
+            (algo.to_string(), format!("Non-Equi {upper}"))
+        }
+        (_, false, true) => (
+            format!("equi_{algo}_cnn_actor"),
+            format!("Equi {upper} w/ Non-Equi Actor"),
+        ),
+        (_, true, false) => (
+            format!("equi_{algo}_cnn_critic"),
+            format!("Equi {upper} w/ Non-Invar Critic"),
+        ),
+    };
+    if config.augment.expand_cn {
+        let n = nets.group_order;
+        name.push_str(&format!("_{n}x"));
+        label.push_str(&format!(" ({n}× C{n} batch)"));
+    }
+    if !config.augment.enabled {
+        name.push_str("_noaug");
+        label.push_str(" (no aug.)");
+    }
+    (name, label)
 }
 
 /// The snake_case name of a task (directory names, `{task}` in paths).
@@ -450,16 +487,27 @@ impl Grid {
             return Err(bad("no [[variants]]: expected at least one".into()));
         }
         for (key, list) in [
-            ("tasks", spec.tasks.iter().map(|t| task_str(*t).to_string()).collect::<Vec<_>>()),
+            (
+                "tasks",
+                spec.tasks
+                    .iter()
+                    .map(|t| task_str(*t).to_string())
+                    .collect::<Vec<_>>(),
+            ),
             ("seeds", spec.seeds.iter().map(u64::to_string).collect()),
         ] {
             let unique: BTreeSet<&String> = list.iter().collect();
             if unique.len() != list.len() {
-                return Err(bad(format!("{key} = [{}]: duplicate entries", list.join(", "))));
+                return Err(bad(format!(
+                    "{key} = [{}]: duplicate entries",
+                    list.join(", ")
+                )));
             }
         }
         if matches!(spec.workers, Some(0)) || matches!(spec.threads, Some(0)) {
-            return Err(bad("workers and threads must be at least 1 when given".into()));
+            return Err(bad(
+                "workers and threads must be at least 1 when given".into()
+            ));
         }
         let datasets = dataset_rows(&spec, origin)?;
         if datasets.is_empty() {
@@ -579,9 +627,11 @@ impl Grid {
         Manifest {
             name: self.name.clone(),
             title: self.spec.title.clone(),
-            dataset_column: self.spec.dataset_column.clone().unwrap_or_else(|| {
-                if all_demos { "Num. Demos" } else { "Dataset" }.to_string()
-            }),
+            dataset_column: self
+                .spec
+                .dataset_column
+                .clone()
+                .unwrap_or_else(|| if all_demos { "Num. Demos" } else { "Dataset" }.to_string()),
             preset: self.spec.preset.clone(),
             tasks: self.spec.tasks.clone(),
             datasets: self
@@ -623,8 +673,7 @@ impl Grid {
 
     /// Writes `ROOT/sweep.json` (atomically).
     pub fn write_manifest(&self) -> Result<(), SweepError> {
-        std::fs::create_dir_all(&self.root)
-            .map_err(|e| AgentError::io("create", &self.root, e))?;
+        std::fs::create_dir_all(&self.root).map_err(|e| AgentError::io("create", &self.root, e))?;
         write_json(&self.root.join(MANIFEST_FILE), &self.manifest())?;
         Ok(())
     }
@@ -821,7 +870,10 @@ fn dataset_rows(spec: &SweepSpec, origin: &str) -> Result<Vec<DatasetRow>, Sweep
                     }
                     rows.push(DatasetRow {
                         name: format!("expert-{m}t"),
-                        label: d.label.clone().unwrap_or_else(|| format!("{m} transitions")),
+                        label: d
+                            .label
+                            .clone()
+                            .unwrap_or_else(|| format!("{m} transitions")),
                         source: DatasetSource::ExpertTransitions {
                             transitions: m,
                             seed: d.seed,
@@ -864,7 +916,10 @@ fn cell_overrides(spec: &SweepSpec, task: TaskName, v: &VariantSpec, seed: u64) 
     o.push(format!("algo={}", v.algo.name()));
     o.push(format!("nets.actor={}", kind_name(v.actor)));
     o.push(format!("nets.critic={}", kind_name(v.critic)));
-    o.push(format!("nets.value={}", kind_name(v.value.unwrap_or(v.critic))));
+    o.push(format!(
+        "nets.value={}",
+        kind_name(v.value.unwrap_or(v.critic))
+    ));
     if let Some(n) = v.updates.or(spec.updates) {
         o.push(format!("train.updates={n}"));
     }
@@ -1072,7 +1127,10 @@ pub fn run_cell(
     if let Some(flag) = stop {
         plan = plan.with_stop(flag);
     }
-    train(&plan, &mut |p: &TrainProgress| progress(&CellProgress::from(p))).map_err(run_err)
+    train(&plan, &mut |p: &TrainProgress| {
+        progress(&CellProgress::from(p))
+    })
+    .map_err(run_err)
 }
 
 /// A cell's progress as a worker reports it (also one JSON line of the
@@ -1099,9 +1157,7 @@ impl From<&TrainProgress> for CellProgress {
             step: p.step,
             updates: p.updates,
             updates_per_s: p.updates_per_s,
-            last_eval: p
-                .last_eval
-                .map(|e| (e.step, e.mean_return, e.success_rate)),
+            last_eval: p.last_eval.map(|e| (e.step, e.mean_return, e.success_rate)),
             best_return: p.best_eval.map(|e| e.mean_return),
             evaluating: match p.phase {
                 Phase::Evaluating { done, total } => Some((done, total)),

@@ -892,7 +892,7 @@ impl<'a> Trainer<'a> {
             return e.into();
         }
         RunError::Diverged {
-            source: Box::new(error),
+            cause: Box::new(error),
             previous,
             run_dir: dir.clone(),
             checkpoint,
@@ -1475,7 +1475,7 @@ mod tests {
         let p = plan(spec(&dir, AlgoKind::Iql, &extra, StartMode::Fresh));
         let e = train(&p, &mut quiet).unwrap_err();
         let RunError::Diverged {
-            source,
+            cause,
             previous,
             checkpoint,
             ..
@@ -1483,8 +1483,8 @@ mod tests {
         else {
             panic!("expected a divergence, got {e}");
         };
-        let AgentError::NonFiniteLoss { step, loss, .. } = source.as_ref() else {
-            panic!("{source}");
+        let AgentError::NonFiniteLoss { step, loss, .. } = cause.as_ref() else {
+            panic!("{cause}");
         };
         assert_eq!(*step, previous + 1);
         assert!(*previous >= 1, "diverged at the first update");

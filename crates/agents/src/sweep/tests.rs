@@ -103,7 +103,10 @@ set = ["augment.expand_cn=true"]
     // Seeds innermost, then variants, datasets, tasks.
     let c = &grid.cells[0];
     assert_eq!(c.name(), "drawer_opening/expert-1/equi_cql/seed-0");
-    assert_eq!(c.run_dir, root.join("drawer_opening/expert-1/equi_cql/seed-0"));
+    assert_eq!(
+        c.run_dir,
+        root.join("drawer_opening/expert-1/equi_cql/seed-0")
+    );
     assert_eq!(
         c.dataset_path,
         root.join("datasets/drawer_opening/expert-1")
@@ -114,7 +117,10 @@ set = ["augment.expand_cn=true"]
     let last = grid.cells.last().unwrap();
     assert_eq!(last.index, 71);
     assert_eq!(last.name(), "block_stacking/medium-5/iql_8x/seed-2");
-    assert_eq!(last.dataset_path, PathBuf::from("data/block_stacking/medium-5"));
+    assert_eq!(
+        last.dataset_path,
+        PathBuf::from("data/block_stacking/medium-5")
+    );
     assert_eq!(last.updates, 1000);
     assert_eq!(
         last.overrides,
@@ -129,12 +135,7 @@ set = ["augment.expand_cn=true"]
             "augment.expand_cn=true"
         ]
     );
-    assert!(
-        grid.cells
-            .iter()
-            .enumerate()
-            .all(|(i, c)| c.index == i)
-    );
+    assert!(grid.cells.iter().enumerate().all(|(i, c)| c.index == i));
     assert_eq!(
         grid.cells[0].log_path(&root),
         root.join("logs/0000-drawer_opening__expert-1__equi_cql__seed-0.log")
@@ -167,12 +168,17 @@ fn spec_errors_name_the_key_and_value() {
     let base = tiny_spec(Path::new("x"));
     let err = |from: &str, to: &str| {
         assert!(base.contains(from), "{from}");
-        grid_of(&base.replacen(from, to, 1)).unwrap_err().to_string()
+        grid_of(&base.replacen(from, to, 1))
+            .unwrap_err()
+            .to_string()
     };
     let e = err("updates = 6", "updatez = 6");
     assert!(e.contains("updatez") && e.contains("test.toml"), "{e}");
     let e = err("name = \"bc\"", "name = \"b c\"");
-    assert!(e.contains("variants[0].name") && e.contains("\"b c\""), "{e}");
+    assert!(
+        e.contains("variants[0].name") && e.contains("\"b c\""),
+        "{e}"
+    );
     let e = err("name = \"iql\"", "name = \"bc\"");
     assert!(e.contains("`bc` appears twice"), "{e}");
     let e = err("seeds = [0, 1]", "seeds = [0, 0]");
@@ -180,7 +186,10 @@ fn spec_errors_name_the_key_and_value() {
     let e = err("episodes = [2]", "episodes = []");
     assert!(e.contains("datasets[0]") && e.contains("episodes"), "{e}");
     let e = err("kind = \"expert\"", "kind = \"path\"");
-    assert!(e.contains("datasets[0]") && e.contains("`name` and `path`"), "{e}");
+    assert!(
+        e.contains("datasets[0]") && e.contains("`name` and `path`"),
+        "{e}"
+    );
     let e = err("iql.beta=1.0", "iql.betta=1.0");
     assert!(
         e.contains("block_in_bowl/expert-2/iql/seed-0") && e.contains("iql.betta"),
@@ -238,7 +247,11 @@ fn the_pool_runs_each_cell_once_and_honours_stop() {
     assert_eq!(ran, cells);
     assert_eq!(results.len(), 7);
     assert_eq!(events, 7 * 3);
-    assert!(results.iter().any(|(i, r)| *i == 13 && r == &Err("boom".into())));
+    assert!(
+        results
+            .iter()
+            .any(|(i, r)| *i == 13 && r == &Err("boom".into()))
+    );
 
     let stop = AtomicBool::new(false);
     let count = AtomicUsize::new(0);
@@ -294,7 +307,10 @@ fn an_interrupted_sweep_resumes_and_skips_finished_runs() {
     let results = run_pool(&[0, 1, 2, 3], 1, &stop, &execute, |_| {});
     assert_eq!(results.len(), 2);
     assert_eq!(results[0].1.as_ref().unwrap().status, RunStatus::Complete);
-    assert_eq!(results[1].1.as_ref().unwrap().status, RunStatus::Interrupted);
+    assert_eq!(
+        results[1].1.as_ref().unwrap().status,
+        RunStatus::Interrupted
+    );
     assert!(matches!(status(0), CellStatus::Complete { .. }));
     assert_eq!(status(1), CellStatus::Partial { step: 4 });
     assert_eq!(status(2), CellStatus::Pending);
@@ -315,7 +331,11 @@ fn an_interrupted_sweep_resumes_and_skips_finished_runs() {
     assert_eq!(again, [1, 2, 3]);
     for (i, r) in &results {
         let s = r.as_ref().unwrap();
-        assert_eq!((s.status, s.step, s.evaluations), (RunStatus::Complete, 6, 2), "cell {i}");
+        assert_eq!(
+            (s.status, s.step, s.evaluations),
+            (RunStatus::Complete, 6, 2),
+            "cell {i}"
+        );
     }
     assert!((0..4).all(|i| matches!(status(i), CellStatus::Complete { .. })));
     // The finished run was not touched.
@@ -345,7 +365,10 @@ fn an_interrupted_sweep_resumes_and_skips_finished_runs() {
         .ensure_dataset(&needed, 1, |_, _| {})
         .unwrap_err()
         .to_string();
-    assert!(e.contains("2 expert episodes") && e.contains("Episodes(3)"), "{e}");
+    assert!(
+        e.contains("2 expert episodes") && e.contains("Episodes(3)"),
+        "{e}"
+    );
     std::fs::remove_dir_all(&root).unwrap();
 }
 
@@ -368,4 +391,61 @@ fn a_missing_given_dataset_is_a_clear_error() {
             && e.contains("collect suboptimal"),
         "{e}"
     );
+}
+
+#[test]
+fn runs_outside_a_sweep_get_the_paper_column_names() {
+    let cases = [
+        (
+            "cql",
+            "equivariant",
+            "equivariant",
+            &[][..],
+            "equi_cql",
+            "Equi CQL",
+        ),
+        ("iql", "cnn", "cnn", &[][..], "iql", "Non-Equi IQL"),
+        (
+            "cql",
+            "cnn",
+            "equivariant",
+            &[][..],
+            "equi_cql_cnn_actor",
+            "Equi CQL w/ Non-Equi Actor",
+        ),
+        (
+            "iql",
+            "equivariant",
+            "cnn",
+            &[][..],
+            "equi_iql_cnn_critic",
+            "Equi IQL w/ Non-Invar Critic",
+        ),
+        (
+            "iql",
+            "cnn",
+            "cnn",
+            &["augment.expand_cn=true"][..],
+            "iql_8x",
+            "Non-Equi IQL (8× C8 batch)",
+        ),
+        (
+            "bc",
+            "cnn",
+            "equivariant",
+            &["augment.enabled=false"][..],
+            "bc_noaug",
+            "Non-Equi BC (no aug.)",
+        ),
+    ];
+    for (algo, actor, critic, extra, name, label) in cases {
+        let mut o = vec![
+            format!("algo={algo}"),
+            format!("nets.actor={actor}"),
+            format!("nets.critic={critic}"),
+        ];
+        o.extend(extra.iter().map(|s| s.to_string()));
+        let cfg = load_config("tiny", &o).unwrap();
+        assert_eq!(infer_variant(&cfg), (name.to_string(), label.to_string()));
+    }
 }

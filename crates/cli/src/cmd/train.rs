@@ -136,7 +136,7 @@ pub fn run(args: &TrainArgs) -> Result<()> {
     }
     let cfg = &plan.config;
     eprintln!(
-        "training {} on {} ({} transitions, {} px) for {} updates, seed {}, {} threads → {}",
+        "training {} on {} ({} transitions, {} px) for {} updates, seed {}, {} thread{} → {}",
         cfg.algo.name(),
         plan.dataset.meta().dataset_id,
         plan.dataset.total_steps(),
@@ -144,6 +144,7 @@ pub fn run(args: &TrainArgs) -> Result<()> {
         cfg.train.updates,
         cfg.seed,
         plan.threads,
+        if plan.threads == 1 { "" } else { "s" },
         plan.spec.run_dir.display()
     );
 

@@ -1,0 +1,296 @@
+//! The invariant-critic analysis (the paper's appendix "Analysis of the
+//! Invariant Critic", SPEC §6).
+//!
+//! Every dataset transition's (s, a) is rotated by K angles θ_k = 2πk/K,
+//! k = 0 … K−1 (K = 128 in the paper), with the data crate's rotation — the
+//! observation about the image centre (bilinear, edges extended), (dx, dy) by
+//! ρ1 and clipped to [−1, 1], exactly as training augments — and the critic
+//! scores every rotated pair by the mean of its two heads. Subtracting the
+//! unrotated pair's value, ΔQ_k(s, a) = Q(g_k s, g_k a) − Q(s, a), removes
+//! the large spread of Q across the dataset, so what is left shows how the
+//! critic treats rotated copies of the data: an invariant C_N critic gives
+//! ΔQ = 0 at the multiples of 2π/N that are exact on the pixel grid (90° for
+//! any N divisible by 4), a CNN critic does not.
+//!
+//! Rotated copies are scored in batches of `rows_per_forward` (state, action)
+//! rows, one critic forward each.
+
+use burn::module::Module;
+use burn::tensor::{Device, Tensor, TensorData};
+use equirl_data::{Dataset, ReplayBuffer, rotate_batch};
+use serde::{Deserialize, Serialize};
+
+use crate::error::AgentError;
+use crate::nets::{ACTION_DIM, Critic, OBS_CHANNELS};
+use crate::run::RunError;
+
+/// How the analysis is run.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub struct AnalysisSettings {
+    /// Number of angles K over [0, 2π) (paper: 128).
+    pub angles: usize,
+    /// Use at most this many transitions, evenly spaced over the dataset
+    /// (default: all, as the paper).
+    pub max_transitions: Option<usize>,
+    /// (state, action) rows per critic forward.
+    pub rows_per_forward: usize,
+}
+
+impl Default for AnalysisSettings {
+    fn default() -> Self {
+        Self {
+            angles: 128,
+            max_transitions: None,
+            rows_per_forward: 256,
+        }
+    }
+}
+
+/// ΔQ per angle over the analysed transitions.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct CriticAnalysis {
+    /// θ_k in radians.
+    pub angles: Vec<f64>,
+    /// Mean of ΔQ_k over transitions.
+    pub mean: Vec<f64>,
+    /// Standard deviation of ΔQ_k over transitions (population: divided by n).
+    pub std: Vec<f64>,
+    /// Transitions analysed.
+    pub transitions: usize,
+    /// Mean and std of the unrotated Q(s, a) (the scale ΔQ is relative to).
+    pub q_mean: f64,
+    /// See `q_mean`.
+    pub q_std: f64,
+}
+
+/// The transition indices analysed: all, or `max` evenly spaced ones.
+fn chosen(len: usize, max: Option<usize>) -> Vec<usize> {
+    match max {
+        Some(m) if m < len && m > 0 => (0..m).map(|i| i * len / m).collect(),
+        _ => (0..len).collect(),
+    }
+}
+
+/// Population mean and standard deviation.
+pub fn mean_std(values: &[f64]) -> (f64, f64) {
+    let n = values.len().max(1) as f64;
+    let mean = values.iter().sum::<f64>() / n;
+    let var = values.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / n;
+    (mean, var.sqrt())
+}
+
+/// Mean-of-heads Q values of rows `rows` (pairs (transition, angle index)).
+fn score(
+    critic: &Critic,
+    buffer: &ReplayBuffer,
+    rows: &[(usize, usize)],
+    angles: &[f64],
+    device: &Device,
+) -> Result<Vec<f64>, RunError> {
+    let indices: Vec<usize> = rows.iter().map(|&(i, _)| i).collect();
+    let mut batch = buffer.gather(&indices).map_err(RunError::Batch)?;
+    let row_angles: Vec<f64> = rows.iter().map(|&(_, k)| angles[k]).collect();
+    rotate_batch(&mut batch, &row_angles).map_err(RunError::Batch)?;
+    let (n, h) = (batch.len(), batch.obs_size);
+    let obs = Tensor::<4>::from_data(TensorData::new(batch.obs, [n, OBS_CHANNELS, h, h]), device);
+    let actions = Tensor::<2>::from_data(TensorData::new(batch.actions, [n, ACTION_DIM]), device);
+    let (q1, q2) = critic.forward(obs, actions);
+    let q = (q1 + q2).div_scalar(2.0).into_data();
+    let q = q.try_to_vec::<f32>().map_err(|e| AgentError::Shape {
+        what: "critic output".into(),
+        expected: format!("[{n}] f32"),
+        got: format!("{e:?}"),
+    })?;
+    Ok(q.into_iter().map(f64::from).collect())
+}
+
+/// Runs the analysis of `critic` (any kind; autodiff is dropped) on every
+/// transition of `dataset`. `progress(done, total)` counts scored rows.
+pub fn critic_rotation_analysis(
+    critic: &Critic,
+    dataset: &Dataset,
+    settings: &AnalysisSettings,
+    mut progress: impl FnMut(usize, usize),
+) -> Result<CriticAnalysis, RunError> {
+    if settings.angles == 0 || settings.rows_per_forward == 0 {
+        return Err(RunError::Usage(format!(
+            "the critic analysis needs at least one angle and one row per forward (got {} \
+             angles, {} rows)",
+            settings.angles, settings.rows_per_forward
+        )));
+    }
+    let critic = critic.valid();
+    let device = critic.devices().into_iter().next().unwrap_or_default();
+    let buffer = ReplayBuffer::from_dataset(dataset, true);
+    let transitions = chosen(buffer.len(), settings.max_transitions);
+    if transitions.is_empty() {
+        return Err(RunError::Usage("the dataset has no transitions".into()));
+    }
+    let k = settings.angles;
+    let angles: Vec<f64> = (0..k)
+        .map(|j| std::f64::consts::TAU * j as f64 / k as f64)
+        .collect();
+    let rows: Vec<(usize, usize)> = transitions
+        .iter()
+        .flat_map(|&i| (0..k).map(move |j| (i, j)))
+        .collect();
+    let mut q = Vec::with_capacity(rows.len());
+    for chunk in rows.chunks(settings.rows_per_forward) {
+        q.extend(score(&critic, &buffer, chunk, &angles, &device)?);
+        progress(q.len(), rows.len());
+    }
+    // q[t·K + j] is transition t at angle j; angle 0 is the identity (the
+    // data crate leaves it bit-exact), so ΔQ at θ_0 is exactly 0.
+    let base: Vec<f64> = (0..transitions.len()).map(|t| q[t * k]).collect();
+    let (mut mean, mut std) = (Vec::with_capacity(k), Vec::with_capacity(k));
+    for j in 0..k {
+        let delta: Vec<f64> = (0..transitions.len())
+            .map(|t| q[t * k + j] - base[t])
+            .collect();
+        let (m, s) = mean_std(&delta);
+        mean.push(m);
+        std.push(s);
+    }
+    let (q_mean, q_std) = mean_std(&base);
+    Ok(CriticAnalysis {
+        angles,
+        mean,
+        std,
+        transitions: transitions.len(),
+        q_mean,
+        q_std,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use equirl_data::collect::{CollectConfig, Limit, collect_expert};
+    use equirl_sim::{EnvConfig, TaskKind};
+
+    use super::*;
+    use crate::config::AlgoKind;
+    use crate::config::NetKind;
+    use crate::nets::{NetShape, build_critic};
+    use crate::rng::AgentRng;
+    use crate::testutil::tiny_config;
+
+    fn dataset() -> Dataset {
+        let config = CollectConfig {
+            env: EnvConfig {
+                obs_size: 32,
+                ..EnvConfig::for_task(TaskKind::BlockInBowl)
+            },
+            limit: Limit::Episodes(1),
+            seed: 3,
+            threads: 1,
+            dataset_id: None,
+            description: "critic analysis tests".into(),
+        };
+        collect_expert(&config, |_, _| {}).unwrap()
+    }
+
+    fn critic(kind: NetKind, group_order: usize) -> Critic {
+        let cfg = tiny_config(AlgoKind::Cql, &[&format!("nets.group_order={group_order}")]);
+        let shape = NetShape::new(cfg.env.obs_size, &cfg.nets);
+        build_critic(
+            kind,
+            shape,
+            &mut AgentRng::seed_from_u64(7),
+            &Device::default(),
+        )
+        .unwrap()
+    }
+
+    /// An invariant critic's ΔQ vanishes at 90°, 180° and 270° (exact on the
+    /// pixel grid) but not at 45°-odd angles in general; a CNN critic's does
+    /// not vanish at 90°. Batched scores equal one-row forwards.
+    #[test]
+    fn an_invariant_critic_is_flat_at_quarter_turns_and_a_cnn_is_not() {
+        let data = dataset();
+        let settings = AnalysisSettings {
+            angles: 16,
+            max_transitions: None,
+            rows_per_forward: 37,
+        };
+        let mut calls = 0;
+        let equi = critic(NetKind::Equivariant, 8);
+        let a = critic_rotation_analysis(&equi, &data, &settings, |_, _| calls += 1).unwrap();
+        let n = data.total_steps();
+        assert_eq!(a.transitions, n);
+        assert_eq!(calls, (n * 16).div_ceil(37));
+        assert_eq!(a.angles.len(), 16);
+        assert!((a.angles[4] - std::f64::consts::FRAC_PI_2).abs() < 1e-12);
+        assert_eq!((a.mean[0], a.std[0]), (0.0, 0.0));
+        let scale = a.q_std.max(1e-6);
+        for j in [4, 8, 12] {
+            assert!(
+                a.mean[j].abs() < 1e-4 * scale.max(1.0) && a.std[j] < 1e-4 * scale.max(1.0),
+                "invariant critic at {}°: {} ± {}",
+                j * 360 / 16,
+                a.mean[j],
+                a.std[j]
+            );
+        }
+
+        let cnn = critic(NetKind::Cnn, 8);
+        let b = critic_rotation_analysis(&cnn, &data, &settings, |_, _| {}).unwrap();
+        let quarter = b.std[4].max(b.std[8]).max(b.std[12]);
+        assert!(
+            quarter > 1e-3 * b.q_std.max(1e-3) && quarter > 100.0 * a.std[4].max(1e-9),
+            "CNN critic looks invariant: std at 90° {} (Q std {})",
+            b.std[4],
+            b.q_std
+        );
+
+        // The batched rows are the one-at-a-time forwards.
+        let buffer = ReplayBuffer::from_dataset(&data, true);
+        let device = Device::default();
+        let valid = cnn.valid();
+        for (t, j) in [(0, 4), (n - 1, 7), (n / 2, 13)] {
+            let q = score(&valid, &buffer, &[(t, j)], &b.angles, &device).unwrap()[0];
+            let q0 = score(&valid, &buffer, &[(t, 0)], &b.angles, &device).unwrap()[0];
+            let all = score(
+                &valid,
+                &buffer,
+                &(0..n).flat_map(|i| [(i, 0), (i, j)]).collect::<Vec<_>>(),
+                &b.angles,
+                &device,
+            )
+            .unwrap();
+            assert!((all[2 * t + 1] - q).abs() < 1e-5 && (all[2 * t] - q0).abs() < 1e-5);
+        }
+        // Means over transitions agree with a direct computation at one angle.
+        let j = 5;
+        let direct: Vec<f64> = (0..n)
+            .map(|t| {
+                let rows = [(t, j), (t, 0)];
+                let q = score(&valid, &buffer, &rows, &b.angles, &device).unwrap();
+                q[0] - q[1]
+            })
+            .collect();
+        let (m, s) = mean_std(&direct);
+        assert!((m - b.mean[j]).abs() < 1e-5 && (s - b.std[j]).abs() < 1e-5);
+
+        // Subsampling keeps evenly spaced transitions.
+        assert_eq!(chosen(10, Some(4)), [0, 2, 5, 7]);
+        assert_eq!(chosen(3, Some(4)), [0, 1, 2]);
+        let e = critic_rotation_analysis(
+            &cnn,
+            &data,
+            &AnalysisSettings {
+                angles: 0,
+                ..settings
+            },
+            |_, _| {},
+        )
+        .unwrap_err();
+        assert!(e.to_string().contains("at least one angle"), "{e}");
+    }
+
+    #[test]
+    fn population_statistics() {
+        assert_eq!(mean_std(&[1.0, 3.0]), (2.0, 1.0));
+        let (m, s) = mean_std(&[0.5]);
+        assert_eq!((m, s), (0.5, 0.0));
+    }
+}

@@ -6,6 +6,7 @@ use std::ffi::OsString;
 use clap::{Parser, Subcommand};
 
 pub mod cmd;
+pub mod report;
 
 /// Process exit codes, one meaning each.
 pub mod exit_code {
@@ -48,6 +49,15 @@ pub enum Command {
     Train(cmd::train::TrainArgs),
     /// Evaluate a checkpoint greedily; optionally write an episode as a GIF.
     Eval(cmd::eval::EvalArgs),
+    /// Run a grid of trainings (tasks × datasets × variants × seeds) from a sweep spec.
+    Sweep(cmd::sweep::SweepArgs),
+    /// Tables (Markdown, LaTeX, CSV) and learning curves of a sweep or a folder of runs.
+    Report(cmd::report::ReportArgs),
+    /// Analyses of trained agents (the invariant-critic analysis).
+    #[command(subcommand)]
+    Analyze(cmd::analyze::AnalyzeCommand),
+    /// Collect demos, train Equi-IQL and IQL, evaluate and compare: the system in minutes.
+    Quickstart(cmd::quickstart::QuickstartArgs),
 }
 
 /// Parses `args` and runs the command; errors come back with their context chain.
@@ -66,6 +76,10 @@ where
         Command::Nets(a) => cmd::nets::nets(&a),
         Command::Train(a) => cmd::train::run(&a),
         Command::Eval(a) => cmd::eval::run(&a),
+        Command::Sweep(a) => cmd::sweep::run(&a),
+        Command::Report(a) => cmd::report::run(&a),
+        Command::Analyze(c) => cmd::analyze::run(c),
+        Command::Quickstart(a) => cmd::quickstart::run(&a),
     }
 }
 

@@ -48,7 +48,7 @@ pub struct EvalArgs {
 
 /// The checkpoint folder `path` designates: itself, or the one its `latest`
 /// (or its `checkpoints/latest`) names.
-fn checkpoint_dir(path: &Path) -> Result<PathBuf> {
+pub(crate) fn checkpoint_dir(path: &Path) -> Result<PathBuf> {
     if path.join("state.json").is_file() {
         return Ok(path.to_path_buf());
     }

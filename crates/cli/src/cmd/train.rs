@@ -215,7 +215,7 @@ fn print_summary(s: &RunSummary, plan: &TrainPlan) {
 /// so a second Ctrl-C kills at once. Elsewhere Ctrl-C kills the process; a
 /// killed run loses at most `train.checkpoint_every` updates and `--resume`
 /// continues it.
-mod interrupt {
+pub(crate) mod interrupt {
     use std::sync::atomic::{AtomicBool, Ordering};
     use std::sync::{Arc, OnceLock};
 

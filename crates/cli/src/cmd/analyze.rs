@@ -1,0 +1,219 @@
+//! `equirl analyze critic`: the invariant-critic analysis (SPEC §6, the
+//! paper's appendix) for one or more checkpoints — ΔQ = Q(g·s, g·a) − Q(s, a)
+//! per rotation angle, mean ± std over the dataset's transitions — as a CSV
+//! and a PNG/SVG plot with one band per checkpoint. The computation is
+//! `equirl_agents::analysis`.
+
+use std::fmt::Write as _;
+use std::path::{Path, PathBuf};
+
+use anyhow::{Context, Result, bail};
+use burn::tensor::Device;
+use clap::{Args, Subcommand};
+use equirl_agents::analysis::{AnalysisSettings, CriticAnalysis, critic_rotation_analysis};
+use equirl_agents::io::write_atomic;
+use equirl_agents::load_checkpoint;
+use equirl_agents::run::{RUN_FILE, RunOrigin};
+use equirl_agents::sweep::infer_variant;
+use equirl_data::minari::{Expect, read_dataset};
+
+use super::eval::checkpoint_dir;
+use crate::report::csv_field;
+use crate::report::plot::{Band, Figure, write_figure};
+
+/// Analyses of trained agents.
+#[derive(Debug, Subcommand)]
+pub enum AnalyzeCommand {
+    /// ΔQ of rotated dataset (s, a) per angle, for each critic given.
+    Critic(CriticArgs),
+}
+
+/// Arguments of `analyze critic`.
+#[derive(Debug, Args)]
+pub struct CriticArgs {
+    /// A run directory, its `best` folder or a checkpoint folder (repeatable:
+    /// e.g. an invariant and a CNN critic). CQL and IQL agents have critics.
+    #[arg(long, required = true)]
+    pub checkpoint: Vec<PathBuf>,
+    /// Legend labels, one per --checkpoint (default: the paper's column name of each run).
+    #[arg(long)]
+    pub label: Vec<String>,
+    /// Dataset whose (s, a) are rotated (default: the first run's training dataset).
+    #[arg(long)]
+    pub dataset: Option<PathBuf>,
+    /// Angles over [0, 2π) (paper: 128).
+    #[arg(long, default_value_t = 128)]
+    pub angles: usize,
+    /// Use at most this many transitions, evenly spaced (default: all, as the paper).
+    #[arg(long)]
+    pub max_transitions: Option<usize>,
+    /// (state, action) rows per critic forward.
+    #[arg(long, default_value_t = 256)]
+    pub batch: usize,
+    /// Worker threads (0: one per core).
+    #[arg(long, default_value_t = 0)]
+    pub threads: usize,
+    /// Output folder: critic_analysis.csv, critic_analysis.png and .svg.
+    #[arg(long)]
+    pub out: PathBuf,
+}
+
+/// Runs `equirl analyze …`.
+pub fn run(cmd: AnalyzeCommand) -> Result<()> {
+    match cmd {
+        AnalyzeCommand::Critic(a) => critic(&a),
+    }
+}
+
+/// The run directory a checkpoint folder belongs to (the nearest ancestor with run.json).
+fn run_dir_of(checkpoint: &Path) -> Option<PathBuf> {
+    checkpoint
+        .ancestors()
+        .find(|d| d.join(RUN_FILE).is_file())
+        .map(Path::to_path_buf)
+}
+
+fn critic(args: &CriticArgs) -> Result<()> {
+    if !args.label.is_empty() && args.label.len() != args.checkpoint.len() {
+        bail!(
+            "{} --label for {} --checkpoint: give one label per checkpoint or none",
+            args.label.len(),
+            args.checkpoint.len()
+        );
+    }
+    let dirs: Vec<PathBuf> = args
+        .checkpoint
+        .iter()
+        .map(|p| checkpoint_dir(p))
+        .collect::<Result<_>>()?;
+    let dataset_path = match &args.dataset {
+        Some(p) => p.clone(),
+        None => {
+            let run = run_dir_of(&dirs[0]).with_context(|| {
+                format!(
+                    "{} is not inside a run directory; pass --dataset",
+                    dirs[0].display()
+                )
+            })?;
+            RunOrigin::read(&run)?.dataset
+        }
+    };
+    let dataset = read_dataset(&dataset_path, &Expect::default())
+        .with_context(|| format!("reading the dataset {}", dataset_path.display()))?;
+    let threads = match args.threads {
+        0 => std::thread::available_parallelism().map_or(1, |n| n.get()),
+        n => n,
+    };
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(threads)
+        .build()
+        .context("starting the worker threads")?;
+    let settings = AnalysisSettings {
+        angles: args.angles,
+        max_transitions: args.max_transitions,
+        rows_per_forward: args.batch,
+    };
+    let device = Device::default();
+    let mut results: Vec<(String, String, CriticAnalysis)> = Vec::new();
+    for (i, dir) in dirs.iter().enumerate() {
+        let loaded = load_checkpoint(dir, &device)
+            .with_context(|| format!("loading the checkpoint {}", dir.display()))?;
+        let Some(critic) = loaded.agent.critic() else {
+            bail!(
+                "{} is a {} agent, which has no critic (the analysis needs CQL or IQL)",
+                dir.display(),
+                loaded.config.algo.name()
+            );
+        };
+        let (name, label) = infer_variant(&loaded.config);
+        let label = args.label.get(i).cloned().unwrap_or(label);
+        let bar = indicatif::ProgressBar::new(0);
+        if let Ok(style) = indicatif::ProgressStyle::with_template(
+            "{msg} {bar:30} {pos}/{len} rows [{elapsed_precise} < {eta_precise}]",
+        ) {
+            bar.set_style(style);
+        }
+        bar.set_message(label.clone());
+        let analysis = pool
+            .install(|| {
+                critic_rotation_analysis(critic, &dataset, &settings, |done, total| {
+                    bar.set_length(total as u64);
+                    bar.set_position(done as u64);
+                })
+            })
+            .with_context(|| format!("analysing the critic of {}", dir.display()))?;
+        bar.finish_and_clear();
+        let quarter = analysis.angles.len() / 4;
+        println!(
+            "{label} ({}): {} transitions, Q {:.4} ± {:.4}; ΔQ at 90°: {}, max |mean ΔQ| {:.4}, \
+             max std {:.4}",
+            dir.display(),
+            analysis.transitions,
+            analysis.q_mean,
+            analysis.q_std,
+            if analysis.angles.len() % 4 == 0 {
+                format!(
+                    "{:.2e} ± {:.2e}",
+                    analysis.mean[quarter], analysis.std[quarter]
+                )
+            } else {
+                "- (angles not a multiple of 4)".into()
+            },
+            analysis.mean.iter().fold(0.0f64, |m, v| m.max(v.abs())),
+            analysis.std.iter().fold(0.0f64, |m, v| m.max(*v)),
+        );
+        results.push((name, label, analysis));
+    }
+
+    std::fs::create_dir_all(&args.out)
+        .with_context(|| format!("creating {}", args.out.display()))?;
+    let csv_path = args.out.join("critic_analysis.csv");
+    write_atomic(&csv_path, analysis_csv(&results).as_bytes())?;
+    let fig = Figure {
+        title: format!(
+            "ΔQ = Q(g·s, g·a) − Q(s, a) over {} transitions",
+            results[0].2.transitions
+        ),
+        x_label: "rotation angle (degrees)".into(),
+        y_label: "ΔQ (mean ± std)".into(),
+        bands: results
+            .iter()
+            .map(|(_, label, a)| Band {
+                label: label.clone(),
+                x: a.angles.iter().map(|t| t.to_degrees()).collect(),
+                mean: a.mean.clone(),
+                std: a.std.clone(),
+            })
+            .collect(),
+    };
+    let (png, svg) = write_figure(&fig, &args.out.join("critic_analysis"))?;
+    println!(
+        "wrote {}, {} and {}",
+        csv_path.display(),
+        png.display(),
+        svg.display()
+    );
+    Ok(())
+}
+
+/// `angle_rad,angle_deg,<label> mean,<label> std,…`, one line per angle.
+fn analysis_csv(results: &[(String, String, CriticAnalysis)]) -> String {
+    let mut s = String::from("angle_rad,angle_deg");
+    for (_, label, _) in results {
+        let _ = write!(
+            s,
+            ",{},{}",
+            csv_field(&format!("{label} mean")),
+            csv_field(&format!("{label} std"))
+        );
+    }
+    s.push('\n');
+    for (k, theta) in results[0].2.angles.iter().enumerate() {
+        let _ = write!(s, "{theta},{}", theta.to_degrees());
+        for (_, _, a) in results {
+            let _ = write!(s, ",{},{}", a.mean[k], a.std[k]);
+        }
+        s.push('\n');
+    }
+    s
+}

@@ -290,3 +290,142 @@ fn print_next(grid: &Grid) {
     println!("  equirl report runs/cpu/optimal");
     println!("  # every experiment of the paper: experiments/README.md");
 }
+
+#[cfg(test)]
+mod tests {
+    use equirl_agents::RunStatus;
+    use equirl_agents::run::RunSummary;
+
+    /// The quickstart end to end on the tiny preset (collect, train both
+    /// variants, evaluate, report), then the critic analysis of its two runs
+    /// through `equirl analyze critic`: the invariant critic's ΔQ vanishes at
+    /// 90°, the CNN critic's does not.
+    #[test]
+    fn quickstart_then_critic_analysis_through_the_cli() {
+        let dir = std::env::temp_dir().join(format!("equirl-cli-quick-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        let out = dir.join("quick");
+        let out_s = out.to_str().unwrap();
+        let args = |extra: &[&'static str]| -> Vec<String> {
+            let mut a: Vec<&str> = vec![
+                "equirl",
+                "quickstart",
+                "--preset",
+                "tiny",
+                "--episodes",
+                "2",
+                "--updates",
+                "4",
+                "--eval-every",
+                "2",
+                "--eval-episodes",
+                "2",
+                "--out",
+                out_s,
+                "--in-process",
+                "--quiet",
+            ];
+            a.extend_from_slice(extra);
+            a.into_iter().map(String::from).collect()
+        };
+        crate::run(args(&[])).unwrap();
+        let runs =
+            ["equi_iql", "iql"].map(|v| out.join("block_in_bowl/expert-2").join(v).join("seed-0"));
+        for run in &runs {
+            let s = RunSummary::read(run).unwrap();
+            assert_eq!(
+                (s.status, s.step, s.evaluations),
+                (RunStatus::Complete, 4, 2)
+            );
+        }
+        let md = std::fs::read_to_string(out.join("report.md")).unwrap();
+        assert!(
+            md.contains("| Task | Num. Demos | Equi IQL | Non-Equi IQL |"),
+            "{md}"
+        );
+        assert!(out.join("curves/block_in_bowl__expert-2.png").is_file());
+        let config = equirl_agents::train::read_run_config(&runs[0]).unwrap();
+        assert_eq!(
+            config.nets.actor,
+            equirl_agents::config::NetKind::Equivariant
+        );
+
+        // A rerun reuses the finished runs; --force starts over; --force
+        // refuses a folder that is not a quickstart's.
+        let before = std::fs::read(runs[1].join("summary.json")).unwrap();
+        crate::run(args(&[])).unwrap();
+        assert_eq!(std::fs::read(runs[1].join("summary.json")).unwrap(), before);
+        std::fs::write(runs[1].join("marker"), "x").unwrap();
+        crate::run(args(&["--force"])).unwrap();
+        assert!(!runs[1].join("marker").exists());
+        let other = dir.join("other");
+        std::fs::create_dir_all(&other).unwrap();
+        let mut a = args(&["--force"]);
+        let i = a.iter().position(|x| x == out_s).unwrap();
+        a[i] = other.to_str().unwrap().to_string();
+        let e = format!("{:#}", crate::run(a).unwrap_err());
+        assert!(e.contains("refusing to delete"), "{e}");
+
+        let crit = dir.join("critic");
+        crate::run([
+            "equirl",
+            "analyze",
+            "critic",
+            "--checkpoint",
+            runs[0].to_str().unwrap(),
+            "--checkpoint",
+            runs[1].join("best").to_str().unwrap(),
+            "--angles",
+            "8",
+            "--threads",
+            "1",
+            "--out",
+            crit.to_str().unwrap(),
+        ])
+        .unwrap();
+        let csv = std::fs::read_to_string(crit.join("critic_analysis.csv")).unwrap();
+        let lines: Vec<&str> = csv.lines().collect();
+        assert_eq!(
+            lines[0],
+            "angle_rad,angle_deg,Equi IQL mean,Equi IQL std,Non-Equi IQL mean,Non-Equi IQL std"
+        );
+        assert_eq!(lines.len(), 1 + 8);
+        let row = |k: usize| -> Vec<f64> {
+            lines[1 + k]
+                .split(',')
+                .map(|f| f.parse().unwrap())
+                .collect()
+        };
+        assert_eq!(row(0)[2..], [0.0, 0.0, 0.0, 0.0]);
+        let quarter = row(2);
+        assert!((quarter[1] - 90.0).abs() < 1e-9);
+        assert!(quarter[2].abs() < 1e-5 && quarter[3] < 1e-5, "{quarter:?}");
+        assert!(
+            quarter[5] > 1e-4,
+            "the CNN critic looks invariant: {quarter:?}"
+        );
+        crate::report::tests::check_figures(
+            &crit.join("critic_analysis.png"),
+            &crit.join("critic_analysis.svg"),
+        );
+        let e = format!(
+            "{:#}",
+            crate::run([
+                "equirl",
+                "analyze",
+                "critic",
+                "--checkpoint",
+                runs[0].to_str().unwrap(),
+                "--label",
+                "a",
+                "--label",
+                "b",
+                "--out",
+                crit.to_str().unwrap(),
+            ])
+            .unwrap_err()
+        );
+        assert!(e.contains("one label per checkpoint"), "{e}");
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+}

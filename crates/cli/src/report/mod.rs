@@ -818,4 +818,4 @@ pub fn write_report(report: &Report, out: &Path) -> Result<ReportFiles> {
 }
 
 #[cfg(test)]
-mod tests;
+pub(crate) mod tests;

@@ -60,6 +60,15 @@ pub struct SweepArgs {
     /// Run only the cell with this grid index (what a Slurm array task runs).
     #[arg(long)]
     pub only_index: Option<usize>,
+    /// Gradient updates of every run, replacing the spec's (per-variant ones included).
+    #[arg(long)]
+    pub updates: Option<u64>,
+    /// Override a config key of every run, after the spec's own `set` (repeatable).
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    pub set: Vec<String>,
+    /// Output root, replacing the spec's `root`.
+    #[arg(long)]
+    pub root: Option<PathBuf>,
     /// Parallel runs (default: the spec's, else cores / threads).
     #[arg(long)]
     pub workers: Option<usize>,
@@ -109,7 +118,7 @@ pub struct SweepOutcome {
 
 /// Runs `equirl sweep`.
 pub fn run(args: &SweepArgs) -> Result<()> {
-    let grid = Grid::from_file(&args.spec)?;
+    let grid = grid_of(args)?;
     let exec = Execution {
         workers: args.workers,
         threads: args.threads,
@@ -127,6 +136,22 @@ pub fn run(args: &SweepArgs) -> Result<()> {
     }
     let outcome = execute(&grid, &exec)?;
     finish(&grid, &outcome)
+}
+
+/// The spec with the command line's `--updates`, `--set` and `--root` applied, expanded.
+fn grid_of(args: &SweepArgs) -> Result<Grid> {
+    let mut spec = SweepSpec::from_file(&args.spec)?;
+    if let Some(n) = args.updates {
+        spec.updates = Some(n);
+        for v in &mut spec.variants {
+            v.updates = None;
+        }
+    }
+    spec.set.extend(args.set.iter().cloned());
+    if let Some(root) = &args.root {
+        spec.root = root.clone();
+    }
+    Ok(Grid::new(spec, &args.spec.display().to_string())?)
 }
 
 /// Prints the outcome and fails when a cell failed.

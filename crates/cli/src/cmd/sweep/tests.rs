@@ -1,3 +1,4 @@
+use clap::Parser;
 use std::path::{Path, PathBuf};
 
 use equirl_agents::sweep::{CellStatus, Grid, cell_status};
@@ -191,5 +192,85 @@ fn sweep_lists_scripts_resumes_and_reports() {
     assert_eq!(files.curves.len(), 1);
     crate::report::tests::check_figures(&files.curves[0].png, &files.curves[0].svg);
     crate::run(["equirl", "report", root.to_str().unwrap(), "--quiet"]).unwrap();
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// Every spec under experiments/ expands (names, datasets, every cell's
+/// configuration against its preset) into the grid its README describes.
+#[test]
+fn the_experiment_specs_expand() {
+    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../experiments");
+    let expected = [
+        ("optimal", 108),
+        ("suboptimal_5", 72),
+        ("suboptimal_10", 72),
+        ("transitions_1000", 48),
+        ("ablations", 192),
+        ("augmented_8x", 48),
+    ];
+    for preset in ["paper", "cpu"] {
+        for (name, runs) in expected {
+            let path = dir.join(preset).join(format!("{name}.toml"));
+            let grid = Grid::from_file(&path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+            assert_eq!(grid.cells.len(), runs, "{}", path.display());
+            assert_eq!(grid.spec.preset, preset);
+            assert_eq!(grid.root, Path::new("runs").join(preset).join(name));
+            let labels: Vec<&str> = grid.variants.iter().map(|v| v.label.as_str()).collect();
+            assert!(
+                labels.contains(&"Equi CQL") && labels.contains(&"Equi IQL"),
+                "{labels:?}"
+            );
+            let cnn_cql = grid
+                .cells
+                .iter()
+                .find(|c| c.variant.starts_with("cql"))
+                .unwrap();
+            let equi = grid.cells.iter().find(|c| c.variant == "equi_cql").unwrap();
+            if preset == "paper" {
+                let longer = if name == "optimal" { 200_000 } else { 300_000 };
+                assert_eq!((cnn_cql.updates, equi.updates), (longer, 100_000), "{name}");
+            } else {
+                assert_eq!(cnn_cql.updates, equi.updates, "{name}");
+            }
+            if name == "augmented_8x" {
+                assert!(
+                    cnn_cql
+                        .overrides
+                        .contains(&"augment.expand_cn=true".to_string())
+                );
+            }
+        }
+    }
+}
+
+/// `--updates`, `--set` and `--root` change the grid the spec describes.
+#[test]
+fn command_line_overrides_reach_every_cell() {
+    let dir = temp_dir("overrides");
+    let spec = write_spec(&dir);
+    let other = dir.join("elsewhere");
+    let cli = crate::Cli::try_parse_from([
+        "equirl",
+        "sweep",
+        spec.to_str().unwrap(),
+        "--updates",
+        "8",
+        "--set",
+        "train.lr=0.001",
+        "--root",
+        other.to_str().unwrap(),
+    ])
+    .unwrap();
+    let crate::Command::Sweep(args) = cli.command else {
+        panic!("not a sweep");
+    };
+    let grid = super::grid_of(&args).unwrap();
+    assert!(grid.cells.iter().all(|c| c.updates == 8));
+    assert!(grid.cells.iter().all(|c| c.run_dir.starts_with(&other)));
+    assert!(
+        grid.cells[0]
+            .overrides
+            .contains(&"train.lr=0.001".to_string())
+    );
     let _ = std::fs::remove_dir_all(&dir);
 }

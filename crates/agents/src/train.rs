@@ -1414,7 +1414,7 @@ mod tests {
 
         // A preset's values give way to the dataset's, with a note.
         let mut s = spec(&dir, AlgoKind::Bc, &[], StartMode::Fresh);
-        s.source = "cpu".into();
+        s.source = "paper".into();
         let p = plan(s);
         assert_eq!(p.config.env.obs_size, 32);
         assert!(

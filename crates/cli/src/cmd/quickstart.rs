@@ -62,21 +62,12 @@ pub struct QuickstartArgs {
     /// Override a config key of both runs (repeatable).
     #[arg(long = "set", value_name = "KEY=VALUE")]
     pub set: Vec<String>,
-    /// Parallel runs (default: one per core, at most 2).
-    #[arg(long)]
-    pub workers: Option<usize>,
-    /// Threads per run (default: cores / workers).
-    #[arg(long)]
-    pub threads: Option<usize>,
-    /// Train on threads of this process instead of child processes.
-    #[arg(long)]
-    pub in_process: bool,
+    /// How the two runs are scheduled.
+    #[command(flatten)]
+    pub exec: Execution,
     /// Delete an earlier quickstart in --out and start over.
     #[arg(long)]
     pub force: bool,
-    /// Print no progress bars.
-    #[arg(long)]
-    pub quiet: bool,
 }
 
 fn variant(name: &str, label: &str, kind: NetKind) -> VariantSpec {
@@ -178,13 +169,7 @@ pub fn run(args: &QuickstartArgs) -> Result<()> {
         args.eval_episodes,
         args.out.display()
     );
-    let exec = Execution {
-        workers: args.workers,
-        threads: args.threads,
-        in_process: args.in_process,
-        quiet: args.quiet,
-    };
-    let outcome = execute(&grid, &exec)?;
+    let outcome = execute(&grid, &args.exec)?;
     if outcome.interrupted > 0 {
         bail!(
             "interrupted; run the same command again to resume from the last checkpoints in {}",

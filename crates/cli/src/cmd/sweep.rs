@@ -69,33 +69,28 @@ pub struct SweepArgs {
     /// Output root, replacing the spec's `root`.
     #[arg(long)]
     pub root: Option<PathBuf>,
-    /// Parallel runs (default: the spec's, else cores / threads).
-    #[arg(long)]
-    pub workers: Option<usize>,
-    /// Threads per run (default: the spec's, else 1 when several runs go in parallel).
-    #[arg(long)]
-    pub threads: Option<usize>,
-    /// Train cells on threads of this process instead of child processes.
-    #[arg(long)]
-    pub in_process: bool,
+    /// How the runs are scheduled.
+    #[command(flatten)]
+    pub exec: Execution,
     /// Internal: the child side of a sweep (progress as JSON lines on stdout).
     #[arg(long, hide = true, requires = "only_index")]
     pub worker: bool,
-    /// Print no progress bars (one line per finished run instead).
-    #[arg(long)]
-    pub quiet: bool,
 }
 
-/// How [`execute`] runs a grid's cells.
-#[derive(Debug, Clone, Default)]
+/// How [`execute`] runs a grid's cells (flags of `sweep` and `quickstart`).
+#[derive(Debug, Clone, Default, Args)]
 pub struct Execution {
-    /// Parallel runs (default: the spec's, else cores / threads).
+    /// Parallel runs (default: the spec's, else cores / threads, at most one per run).
+    #[arg(long)]
     pub workers: Option<usize>,
-    /// Threads per run (default: the spec's, else 1 with several workers).
+    /// Threads per run (default: the spec's, else cores / workers; 1 when several runs go in parallel).
+    #[arg(long)]
     pub threads: Option<usize>,
-    /// Threads of this process instead of child processes.
+    /// Train runs on threads of this process instead of child processes.
+    #[arg(long)]
     pub in_process: bool,
-    /// No progress bars.
+    /// Print no progress bars (one line per finished run instead).
+    #[arg(long)]
     pub quiet: bool,
 }
 
@@ -119,12 +114,7 @@ pub struct SweepOutcome {
 /// Runs `equirl sweep`.
 pub fn run(args: &SweepArgs) -> Result<()> {
     let grid = grid_of(args)?;
-    let exec = Execution {
-        workers: args.workers,
-        threads: args.threads,
-        in_process: args.in_process,
-        quiet: args.quiet,
-    };
+    let exec = args.exec.clone();
     if let Some(index) = args.only_index {
         return run_one(&grid, index, &exec, args.worker);
     }
@@ -357,10 +347,9 @@ fn run_one(grid: &Grid, index: usize, exec: &Execution, worker: bool) -> Result<
         .needed_datasets()
         .into_iter()
         .find(|d| d.path == cell.dataset_path)
+        && grid.ensure_dataset(&needed, threads, |_, _| {})?
     {
-        if grid.ensure_dataset(&needed, threads, |_, _| {})? {
-            eprintln!("collected {}", needed.path.display());
-        }
+        eprintln!("collected {}", needed.path.display());
     }
     let stop = super::train::interrupt::stop_flag();
     let device = Device::default();

@@ -212,6 +212,9 @@ pub struct OnlineConfig {
     /// Expert episode i resets with seed `expert_seed_base + i` (default: 2 000 000, away
     /// from evaluation and recording seeds).
     pub expert_seed_base: u64,
+    /// Training episode k of a run resets with seed `train_seed_base + k` (default:
+    /// 3 000 000, away from evaluation, expert and recording seeds).
+    pub train_seed_base: u64,
     /// Replay-buffer capacity in transitions, the oldest (expert ones included) evicted
     /// first (default: 100 000).
     pub buffer_capacity: usize,

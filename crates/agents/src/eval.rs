@@ -177,7 +177,7 @@ pub fn record_episode(
 
 /// The batched callback [`run_episodes`] calls: one actor forward for all
 /// playing environments.
-fn batched(
+pub(crate) fn batched(
     policy: &GreedyPolicy,
     obs_size: usize,
 ) -> impl FnMut(&PolicyInput<'_>) -> Result<Vec<Action>, SimError> + '_ {

@@ -11,6 +11,10 @@
 //! - [`policy`]: batched greedy inference for evaluation.
 //! - [`checkpoint`]: atomic, exactly-resumable checkpoints.
 //! - [`metrics`]: namespaced scalars to JSONL and CSV.
+//! - [`online`]: the online loop of SAC / SACfD (parallel environments,
+//!   expert-seeded replay buffer, return threshold, exact resume).
+//! - [`suboptimal`]: the sub-optimal dataset protocol (train to a return
+//!   threshold, record with the greedy policy).
 //! - [`train`]: the offline training loop (sample, augment, update, evaluate,
 //!   checkpoint, exact resume) behind `equirl train`.
 //! - [`eval`]: greedy evaluation on fixed seeds in parallel environments.
@@ -39,10 +43,12 @@ pub mod gif;
 pub mod io;
 pub mod metrics;
 pub mod nets;
+pub mod online;
 pub(crate) mod paths;
 pub mod policy;
 pub mod rng;
 pub mod run;
+pub mod suboptimal;
 pub mod sweep;
 pub mod target;
 #[cfg(test)]

@@ -44,6 +44,11 @@ pub const SUMMARY_FILE: &str = "summary.json";
 pub const BEST_DIR: &str = "best";
 /// The folder of the regular checkpoints.
 pub const CHECKPOINTS_DIR: &str = "checkpoints";
+/// An online run's replay-buffer log (`crate::online`).
+pub const BUFFER_FILE: &str = "buffer.bin";
+/// The folder of an online run's checkpoint that reached its return
+/// threshold (`crate::online`).
+pub const REACHED_DIR: &str = "reached";
 /// Every name a run directory may hold; `--force` removes only these, so it
 /// cannot delete files a run did not write.
 pub const RUN_DIR_ENTRIES: &[&str] = &[
@@ -54,6 +59,8 @@ pub const RUN_DIR_ENTRIES: &[&str] = &[
     "metrics.csv",
     CHECKPOINTS_DIR,
     BEST_DIR,
+    BUFFER_FILE,
+    REACHED_DIR,
 ];
 
 /// Errors of training and evaluation runs.
@@ -68,6 +75,15 @@ pub enum RunError {
         /// The dataset directory given.
         path: PathBuf,
         /// The data crate's error (names the file inside the dataset).
+        #[source]
+        source: DataError,
+    },
+    /// Recording or writing a dataset failed.
+    #[error("recording the dataset {path}")]
+    Record {
+        /// The dataset directory to write.
+        path: PathBuf,
+        /// The data crate's error.
         #[source]
         source: DataError,
     },
@@ -156,6 +172,22 @@ pub enum RunError {
         threads: usize,
         /// rayon's message.
         message: String,
+    },
+    /// An online run used up its environment steps below its return threshold.
+    #[error(
+        "{run_dir}: no evaluation exceeded the return threshold {threshold} within {env_steps} \
+         environment steps (best: {best}); raise online.max_env_steps (--max-env-steps) and \
+         continue with --resume, or lower the threshold"
+    )]
+    ThresholdNotReached {
+        /// The run directory.
+        run_dir: PathBuf,
+        /// The mean discounted return asked for.
+        threshold: f64,
+        /// Environment steps played.
+        env_steps: u64,
+        /// The best evaluation, as text.
+        best: String,
     },
     /// A request that cannot be carried out as given.
     #[error("{0}")]

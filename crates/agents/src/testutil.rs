@@ -170,3 +170,39 @@ pub(crate) fn weight_tensors(dir: &Path) -> BTreeMap<String, (String, Vec<u64>, 
     }
     out
 }
+
+/// A text file's contents; panics naming the file.
+pub(crate) fn read(path: &Path) -> String {
+    std::fs::read_to_string(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()))
+}
+
+/// A run's metrics.csv without the wall-clock columns (the only ones a
+/// resumed run may differ in).
+pub(crate) fn csv_without_time(dir: &Path) -> Vec<Vec<String>> {
+    let text = read(&dir.join("metrics.csv"));
+    let mut rows = text
+        .lines()
+        .map(|l| l.split(',').map(String::from).collect::<Vec<_>>());
+    let header = rows.next().unwrap();
+    let keep: Vec<usize> = (0..header.len())
+        .filter(|&i| !header[i].starts_with("time/"))
+        .collect();
+    std::iter::once(header)
+        .chain(rows)
+        .map(|r| keep.iter().map(|&i| r[i].clone()).collect())
+        .collect()
+}
+
+/// A run's metrics.jsonl without the wall-clock values.
+pub(crate) fn jsonl_without_time(dir: &Path) -> Vec<serde_json::Value> {
+    read(&dir.join("metrics.jsonl"))
+        .lines()
+        .map(|l| {
+            let mut v: serde_json::Value = serde_json::from_str(l).unwrap();
+            v.as_object_mut()
+                .unwrap()
+                .retain(|k, _| !k.starts_with("time/"));
+            v
+        })
+        .collect()
+}

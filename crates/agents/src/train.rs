@@ -330,7 +330,7 @@ pub fn resolve_config(
 }
 
 /// The serde (snake_case) name of a unit enum value.
-fn name_of<T: Serialize>(value: &T) -> String {
+pub(crate) fn name_of<T: Serialize>(value: &T) -> String {
     serde_json::to_value(value)
         .ok()
         .and_then(|v| v.as_str().map(str::to_string))
@@ -403,7 +403,7 @@ fn check_resumable(
 }
 
 /// Leaf-by-leaf differences of two JSON values, as `key: saved A, now B`.
-fn diff_json(
+pub(crate) fn diff_json(
     prefix: &str,
     saved: &serde_json::Value,
     now: &serde_json::Value,
@@ -443,7 +443,7 @@ fn mix(mut z: u64) -> u64 {
 }
 
 /// The seed of stream `stream` of update `update` of a run of seed `seed`.
-fn update_seed(seed: u64, update: u64, stream: u64) -> u64 {
+pub(crate) fn update_seed(seed: u64, update: u64, stream: u64) -> u64 {
     mix(mix(mix(seed) ^ update) ^ stream)
 }
 
@@ -454,8 +454,19 @@ pub fn training_batch(
     config: &RunConfig,
     update: u64,
 ) -> Result<Batch, equirl_data::DataError> {
+    sample_batch(buffer, config, config.train.batch_size, update)
+}
+
+/// [`training_batch`] with `batch_size` transitions (the online loop draws
+/// `online.batch_size`).
+pub(crate) fn sample_batch(
+    buffer: &ReplayBuffer,
+    config: &RunConfig,
+    batch_size: usize,
+    update: u64,
+) -> Result<Batch, equirl_data::DataError> {
     let mut sampler = Sampler::new(update_seed(config.seed, update, 0));
-    let mut batch = sampler.sample(buffer, config.train.batch_size)?;
+    let mut batch = sampler.sample(buffer, batch_size)?;
     let augment = &config.augment;
     if augment.enabled {
         let mut rng = ChaCha8Rng::seed_from_u64(update_seed(config.seed, update, 1));
@@ -477,7 +488,7 @@ pub fn training_batch(
 }
 
 /// Uploads a data-crate batch.
-fn to_tensors(batch: &Batch, device: &Device) -> Result<TensorBatch, AgentError> {
+pub(crate) fn to_tensors(batch: &Batch, device: &Device) -> Result<TensorBatch, AgentError> {
     let terminated: Vec<f32> = batch
         .terminated
         .iter()
@@ -501,7 +512,7 @@ fn to_tensors(batch: &Batch, device: &Device) -> Result<TensorBatch, AgentError>
 /// default float parser may land one ulp off, and a resumed run must continue
 /// from exactly the numbers the interrupted one had.
 #[derive(Debug, Clone, Copy, PartialEq)]
-struct Exact(f64);
+pub(crate) struct Exact(pub(crate) f64);
 
 impl Serialize for Exact {
     fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
@@ -521,7 +532,7 @@ impl<'de> Deserialize<'de> for Exact {
 /// An [`EvalRecord`] with exact floats.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
-struct StoredEval {
+pub(crate) struct StoredEval {
     step: u64,
     mean_return: Exact,
     success_rate: Exact,
@@ -631,7 +642,7 @@ impl LoopState {
 }
 
 /// The step of a `…/step-NNNNNNNNN` checkpoint folder.
-fn checkpoint_step(dir: &Path) -> Option<u64> {
+pub(crate) fn checkpoint_step(dir: &Path) -> Option<u64> {
     dir.file_name()?
         .to_str()?
         .strip_prefix("step-")?
@@ -945,7 +956,7 @@ impl<'a> Trainer<'a> {
 }
 
 /// The metrics columns of a run of `agent`.
-fn columns(agent: &Agent) -> Vec<&'static str> {
+pub(crate) fn columns(agent: &Agent) -> Vec<&'static str> {
     agent
         .metric_names()
         .iter()
@@ -978,7 +989,9 @@ mod tests {
     use crate::checkpoint::load_checkpoint;
     use crate::config::AlgoKind;
     use crate::run::SUMMARY_FILE;
-    use crate::testutil::{cnn_overrides, fixed_batch, weight_tensors};
+    use crate::testutil::{
+        cnn_overrides, csv_without_time, fixed_batch, jsonl_without_time, read, weight_tensors,
+    };
 
     /// Three expert episodes of block in bowl at 32 px, collected with the
     /// data crate once per test binary.
@@ -1028,39 +1041,6 @@ mod tests {
     }
 
     fn quiet(_: &TrainProgress) {}
-
-    fn read(path: &Path) -> String {
-        std::fs::read_to_string(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()))
-    }
-
-    /// metrics.csv without the wall-clock columns (the only ones that may differ).
-    fn csv_without_time(dir: &Path) -> Vec<Vec<String>> {
-        let text = read(&dir.join("metrics.csv"));
-        let mut rows = text
-            .lines()
-            .map(|l| l.split(',').map(String::from).collect::<Vec<_>>());
-        let header = rows.next().unwrap();
-        let keep: Vec<usize> = (0..header.len())
-            .filter(|&i| !header[i].starts_with("time/"))
-            .collect();
-        std::iter::once(header)
-            .chain(rows)
-            .map(|r| keep.iter().map(|&i| r[i].clone()).collect())
-            .collect()
-    }
-
-    fn jsonl_without_time(dir: &Path) -> Vec<serde_json::Value> {
-        read(&dir.join("metrics.jsonl"))
-            .lines()
-            .map(|l| {
-                let mut v: serde_json::Value = serde_json::from_str(l).unwrap();
-                v.as_object_mut()
-                    .unwrap()
-                    .retain(|k, _| !k.starts_with("time/"));
-                v
-            })
-            .collect()
-    }
 
     fn without_times(mut summary: RunSummary) -> RunSummary {
         (summary.wall_s, summary.train_s, summary.updates_per_s) = (0.0, 0.0, 0.0);

@@ -39,6 +39,7 @@ pub fn run(args: &ReportArgs) -> Result<()> {
             );
         }
     }
+    println!("{}", report.runs_line());
     println!(
         "wrote {}, {}, {} and {} learning-curve plot{} (PNG + SVG) under {}",
         files.markdown.display(),

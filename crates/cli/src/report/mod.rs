@@ -537,9 +537,47 @@ impl Report {
         s
     }
 
+    /// What the runs amount to: how many are complete, their updates and
+    /// their summed and longest wall time (the cost of the table).
+    pub fn runs_line(&self) -> String {
+        let summaries: Vec<&RunSummary> = self
+            .runs
+            .iter()
+            .filter_map(|r| r.summary.as_ref())
+            .collect();
+        let complete = summaries
+            .iter()
+            .filter(|s| s.status == RunStatus::Complete)
+            .count();
+        let mut updates: Vec<u64> = summaries.iter().map(|s| s.updates).collect();
+        updates.sort_unstable();
+        updates.dedup();
+        let updates: Vec<String> = updates.iter().map(u64::to_string).collect();
+        let wall: f64 = summaries.iter().map(|s| s.wall_s).sum();
+        let longest = summaries.iter().map(|s| s.wall_s).fold(0.0, f64::max);
+        format!(
+            "{complete} of {} runs complete ({} started); updates per run: {}; run wall time \
+             {:.2} h summed, {:.0} s the longest",
+            self.runs.len(),
+            summaries.len(),
+            if updates.is_empty() {
+                "-".to_string()
+            } else {
+                updates.join(", ")
+            },
+            wall / 3600.0,
+            longest
+        )
+    }
+
     /// The Markdown report: both tables and the list of curve files.
     pub fn markdown(&self, curves: &[CurveFiles]) -> String {
-        let mut s = format!("# {}\n\n{}.\n", self.layout.title, self.note());
+        let mut s = format!(
+            "# {}\n\n{}.\n\n{}.\n",
+            self.layout.title,
+            self.note(),
+            self.runs_line()
+        );
         for metric in [Metric::Best, Metric::Final] {
             let _ = write!(
                 s,

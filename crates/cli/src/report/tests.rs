@@ -285,6 +285,11 @@ fn a_folder_of_runs_gives_the_paper_tables() {
     assert!((abl_band.mean[0] - 0.30).abs() < 1e-12);
     assert!(abl_band.label.contains("(3 seeds)"));
 
+    assert_eq!(
+        report.runs_line(),
+        "18 of 19 runs complete (19 started); updates per run: 2000; run wall time 0.01 h \
+         summed, 1 s the longest"
+    );
     let out = dir.join("report");
     let files = write_report(&report, &out).unwrap();
     assert_eq!(files.curves.len(), 3);

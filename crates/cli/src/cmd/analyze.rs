@@ -185,6 +185,7 @@ fn critic(args: &CriticArgs) -> Result<()> {
                 std: a.std.clone(),
             })
             .collect(),
+        y_include: vec![0.0],
     };
     let (png, svg) = write_figure(&fig, &args.out.join("critic_analysis"))?;
     println!(

@@ -780,6 +780,7 @@ impl Report {
                     x_label: "gradient updates".into(),
                     y_label: "evaluation discounted return".into(),
                     bands,
+                    y_include: vec![0.0, 1.0],
                 },
             ));
         }

@@ -43,6 +43,9 @@ pub struct Figure {
     pub y_label: String,
     /// Lines, drawn in order with distinct colours.
     pub bands: Vec<Band>,
+    /// Values the vertical axis spans whatever the data (e.g. `[0, 1]` for
+    /// returns, so figures compare and flat lines stay readable).
+    pub y_include: Vec<f64>,
 }
 
 fn register_fonts() {
@@ -68,6 +71,9 @@ fn ranges(fig: &Figure) -> (std::ops::Range<f64>, std::ops::Range<f64>) {
             x = (x.0.min(xi), x.1.max(xi));
             y = (y.0.min(m - s), y.1.max(m + s));
         }
+    }
+    for &v in &fig.y_include {
+        y = (y.0.min(v), y.1.max(v));
     }
     if !x.0.is_finite() {
         return (0.0..1.0, 0.0..1.0);
@@ -98,6 +104,7 @@ where
         .configure_mesh()
         .x_desc(&fig.x_label)
         .y_desc(&fig.y_label)
+        .x_label_formatter(&|x| format!("{x:.0}"))
         .label_style(("sans-serif", 14))
         .axis_desc_style(("sans-serif", 16))
         .light_line_style(WHITE.mix(0.0))

@@ -24,9 +24,12 @@ use equirl_sim::TaskKind;
 use super::sweep::{Execution, execute};
 use crate::report::{collect, write_report};
 
-/// Gradient updates per run by default: what keeps the quickstart (both
-/// runs, collection and evaluations included) within 10 minutes on 2 cores.
-pub const DEFAULT_UPDATES: u64 = 2000;
+/// Gradient updates per run by default: the cpu preset's 4000, where the
+/// equivariant agents begin to succeed on 10 block-in-bowl demos (fewer
+/// leave both agents at zero). An Equi-IQL update costs ~0.1 CPU-s at the
+/// cpu preset, so the Equi-IQL run (the longer of the two, one core each)
+/// takes ~7 minutes with its evaluations on an otherwise idle 2-core machine.
+pub const DEFAULT_UPDATES: u64 = 4000;
 /// Evaluate every this many updates by default.
 pub const DEFAULT_EVAL_EVERY: u64 = 500;
 /// Episodes per evaluation by default.

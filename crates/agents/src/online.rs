@@ -83,8 +83,8 @@ use crate::run::{
     clear_run_dir, read_json, write_json,
 };
 use crate::train::{
-    Exact, KEEP_CHECKPOINTS, StartMode, StoredEval, diff_json, name_of, sample_batch, to_tensors,
-    update_seed,
+    Exact, KEEP_CHECKPOINTS, StartMode, StoredEval, best_eval, last_eval, name_of,
+    resume_differences, sample_batch, to_tensors, update_seed,
 };
 
 /// Updates applied so far (metrics column).
@@ -236,20 +236,7 @@ fn check_resumable(
     notes: &mut Vec<String>,
 ) -> Result<(), RunError> {
     let dir = &spec.run_dir;
-    if Checkpoints::new(dir, KEEP_CHECKPOINTS).latest()?.is_none() {
-        return Err(RunError::NothingToResume { path: dir.clone() });
-    }
-    let saved_path = dir.join(CONFIG_FILE);
-    let saved: serde_json::Value = read_json(&saved_path)?;
-    let now: serde_json::Value =
-        serde_json::from_str(&config.to_json()?).map_err(|e| AgentError::Json {
-            action: "re-read the resolved config for",
-            path: saved_path.clone(),
-            source: e,
-        })?;
-    let mut differences = Vec::new();
-    diff_json("", &saved, &now, &mut differences);
-    differences.retain(|d| !d.starts_with("online.max_env_steps:"));
+    let mut differences = resume_differences(dir, config, "online.max_env_steps")?;
     let origin: OnlineOrigin = read_json(&dir.join(RUN_FILE))?;
     let saved_threshold = origin.threshold.map(|t| t.0);
     if saved_threshold != spec.threshold {
@@ -513,20 +500,11 @@ impl OnlineState {
     }
 
     fn last(&self) -> Option<EvalRecord> {
-        self.evals.last().map(|&e| e.into())
+        last_eval(&self.evals)
     }
 
     fn best(&self) -> Option<EvalRecord> {
-        self.evals
-            .iter()
-            .map(|&e| EvalRecord::from(e))
-            .reduce(|best, e| {
-                if e.mean_return > best.mean_return {
-                    e
-                } else {
-                    best
-                }
-            })
+        best_eval(&self.evals)
     }
 }
 

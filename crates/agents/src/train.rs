@@ -355,29 +355,8 @@ fn check_resumable(
     threads: usize,
     notes: &mut Vec<String>,
 ) -> Result<(), RunError> {
-    if Checkpoints::new(run_dir, KEEP_CHECKPOINTS)
-        .latest()?
-        .is_none()
-    {
-        return Err(RunError::NothingToResume {
-            path: run_dir.to_path_buf(),
-        });
-    }
-    // Both sides as text through the same parser, so equal configs compare
-    // equal whatever the parser does with the last digit of a float.
-    read_run_config(run_dir)?;
-    let saved_path = run_dir.join(CONFIG_FILE);
-    let saved: serde_json::Value = read_json(&saved_path)?;
-    let now: serde_json::Value =
-        serde_json::from_str(&config.to_json()?).map_err(|e| AgentError::Json {
-            action: "re-read the resolved config for",
-            path: saved_path.clone(),
-            source: e,
-        })?;
-    let mut differences = Vec::new();
-    diff_json("", &saved, &now, &mut differences);
     // Extending (or shortening) a run is what resuming with --updates is for.
-    differences.retain(|d| !d.starts_with("train.updates:"));
+    let mut differences = resume_differences(run_dir, config, "train.updates")?;
     let origin = RunOrigin::read(run_dir)?;
     let now = fingerprint(dataset);
     if origin.fingerprint != now {
@@ -402,8 +381,42 @@ fn check_resumable(
     Ok(())
 }
 
+/// Checks that `run_dir` has a complete checkpoint and lists how `config`
+/// differs from the run's saved one (`key: saved A, now B`), leaving out
+/// `extendable`, the one key a resume may change.
+pub(crate) fn resume_differences(
+    run_dir: &Path,
+    config: &RunConfig,
+    extendable: &str,
+) -> Result<Vec<String>, RunError> {
+    if Checkpoints::new(run_dir, KEEP_CHECKPOINTS)
+        .latest()?
+        .is_none()
+    {
+        return Err(RunError::NothingToResume {
+            path: run_dir.to_path_buf(),
+        });
+    }
+    // Both sides as text through the same parser, so equal configs compare
+    // equal whatever the parser does with the last digit of a float.
+    read_run_config(run_dir)?;
+    let saved_path = run_dir.join(CONFIG_FILE);
+    let saved: serde_json::Value = read_json(&saved_path)?;
+    let now: serde_json::Value =
+        serde_json::from_str(&config.to_json()?).map_err(|e| AgentError::Json {
+            action: "re-read the resolved config for",
+            path: saved_path.clone(),
+            source: e,
+        })?;
+    let mut differences = Vec::new();
+    diff_json("", &saved, &now, &mut differences);
+    let extendable = format!("{extendable}:");
+    differences.retain(|d| !d.starts_with(&extendable));
+    Ok(differences)
+}
+
 /// Leaf-by-leaf differences of two JSON values, as `key: saved A, now B`.
-pub(crate) fn diff_json(
+fn diff_json(
     prefix: &str,
     saved: &serde_json::Value,
     now: &serde_json::Value,
@@ -561,6 +574,25 @@ impl From<StoredEval> for EvalRecord {
     }
 }
 
+/// The latest of stored evaluations.
+pub(crate) fn last_eval(evals: &[StoredEval]) -> Option<EvalRecord> {
+    evals.last().map(|&e| e.into())
+}
+
+/// The stored evaluation with the highest mean return (the earliest on ties).
+pub(crate) fn best_eval(evals: &[StoredEval]) -> Option<EvalRecord> {
+    evals
+        .iter()
+        .map(|&e| EvalRecord::from(e))
+        .reduce(|best, e| {
+            if e.mean_return > best.mean_return {
+                e
+            } else {
+                best
+            }
+        })
+}
+
 /// The loop's own state, saved in every checkpoint's `extra`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -624,20 +656,11 @@ impl LoopState {
     }
 
     fn last(&self) -> Option<EvalRecord> {
-        self.evals.last().map(|&e| e.into())
+        last_eval(&self.evals)
     }
 
     fn best(&self) -> Option<EvalRecord> {
-        self.evals
-            .iter()
-            .map(|&e| EvalRecord::from(e))
-            .reduce(|best, e| {
-                if e.mean_return > best.mean_return {
-                    e
-                } else {
-                    best
-                }
-            })
+        best_eval(&self.evals)
     }
 }
 

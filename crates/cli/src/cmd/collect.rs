@@ -1,19 +1,30 @@
 //! `equirl collect …`: record datasets from the simulator into Minari-compatible directories.
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result, bail};
+use burn::tensor::Device;
 use clap::{ArgGroup, Args, Subcommand};
+use equirl_agents::online::{
+    OnlinePhase, OnlinePlan, OnlineProgress, OnlineSpec, OnlineStatus, train_online,
+};
+use equirl_agents::run::RunError;
+use equirl_agents::suboptimal::{Level, RecordSpec, record_suboptimal};
+use equirl_agents::train::StartMode;
 use equirl_data::collect::{CollectConfig, Limit, collect_expert};
 use equirl_data::minari::write_dataset;
 
 use super::sim::EnvArgs;
+use super::train::interrupt;
 
 /// Dataset collection commands.
 #[derive(Debug, Subcommand)]
 pub enum CollectCommand {
     /// Record the task's scripted expert in parallel environments.
     Expert(ExpertArgs),
+    /// Train SACfD online until its greedy evaluation return exceeds a threshold,
+    /// then record episodes or transitions with that policy (SPEC §5).
+    Suboptimal(SuboptimalArgs),
 }
 
 /// Arguments of `collect expert`.
@@ -46,38 +57,335 @@ pub struct ExpertArgs {
     pub force: bool,
 }
 
+/// Arguments of `collect suboptimal`.
+///
+/// One trained policy can record several datasets: run again with the same
+/// `--run-dir` and `--resume` (and another `--out`, `--episodes` or
+/// `--transitions`, `--seed`); a run that already reached its threshold is
+/// not trained further, its `reached/` checkpoint records at once.
+#[derive(Debug, Args)]
+#[command(group(ArgGroup::new("limit").required(true).args(["episodes", "transitions"])))]
+#[command(group(ArgGroup::new("target").required(true).args(["threshold", "level"])))]
+pub struct SuboptimalArgs {
+    /// Task: drawer_opening, block_in_bowl or block_stacking (override of `env.task`).
+    #[arg(long)]
+    pub task: String,
+    /// Stop training once the mean discounted evaluation return exceeds this.
+    #[arg(long, allow_negative_numbers = true)]
+    pub threshold: Option<f64>,
+    /// A named threshold: near-random (0.2) or medium (0.4).
+    #[arg(long)]
+    pub level: Option<String>,
+    /// Episodes to record (episode i is reset with seed + i).
+    #[arg(long)]
+    pub episodes: Option<usize>,
+    /// Record exactly this many transitions instead; the last episode is cut
+    /// at the budget and marked truncated.
+    #[arg(long)]
+    pub transitions: Option<usize>,
+    /// Seed of the recording (episode i resets with seed + i) and, for a new
+    /// run, its master seed (override of `seed`).
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Dataset directory to create (Minari layout).
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Preset (paper, cpu, tiny) or path to a TOML config of a new run.
+    #[arg(long, default_value = "cpu")]
+    pub preset: String,
+    /// Online algorithm of a new run: sacfd or sac (override of `algo`).
+    #[arg(long, default_value = "sacfd")]
+    pub algo: String,
+    /// Override a config key of a new run, e.g. `--set online.eval_every=500` (repeatable).
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    pub set: Vec<String>,
+    /// The online run directory (default: the --out path with `-run` appended).
+    #[arg(long)]
+    pub run_dir: Option<PathBuf>,
+    /// Continue the run in --run-dir (or only record, if it reached the threshold).
+    #[arg(long, conflicts_with = "force_run")]
+    pub resume: bool,
+    /// Give up after this many environment steps (override of `online.max_env_steps`;
+    /// with --resume it extends the run).
+    #[arg(long)]
+    pub max_env_steps: Option<u64>,
+    /// Worker threads for training, evaluation and recording (0: one per core).
+    #[arg(long, default_value_t = 0)]
+    pub threads: usize,
+    /// Minari dataset id (default: equirl/<task>-sacfd-<level>-v0).
+    #[arg(long)]
+    pub dataset_id: Option<String>,
+    /// Replace an existing dataset at --out.
+    #[arg(long)]
+    pub force: bool,
+    /// Replace an earlier run in --run-dir.
+    #[arg(long)]
+    pub force_run: bool,
+    /// Print no progress bar.
+    #[arg(long)]
+    pub quiet: bool,
+}
+
+impl SuboptimalArgs {
+    fn threshold(&self) -> Result<f64> {
+        match (&self.level, self.threshold) {
+            (Some(name), None) => Ok(name.parse::<Level>()?.threshold()),
+            (None, Some(t)) if t.is_finite() => Ok(t),
+            (None, Some(t)) => bail!("--threshold {t}: expected a finite number"),
+            _ => bail!("give exactly one of --threshold and --level"),
+        }
+    }
+
+    fn run_dir(&self) -> PathBuf {
+        self.run_dir.clone().unwrap_or_else(|| {
+            let mut name = self.out.as_os_str().to_os_string();
+            name.push("-run");
+            PathBuf::from(name)
+        })
+    }
+
+    /// The online run request.
+    fn spec(&self, threshold: f64) -> Result<OnlineSpec> {
+        let run_dir = self.run_dir();
+        let mut spec = if self.resume {
+            let mut spec = OnlineSpec::of_run_dir(&run_dir).with_context(|| {
+                format!("reading how the run in {} was started", run_dir.display())
+            })?;
+            if self.threads != 0 {
+                spec.threads = self.threads;
+            }
+            spec
+        } else {
+            let mut overrides = vec![
+                format!("algo={}", self.algo),
+                format!("env.task={}", self.task),
+                format!("seed={}", self.seed),
+            ];
+            overrides.extend(self.set.iter().cloned());
+            OnlineSpec {
+                source: self.preset.clone(),
+                overrides,
+                run_dir,
+                start: if self.force_run {
+                    StartMode::Replace
+                } else {
+                    StartMode::Fresh
+                },
+                threads: self.threads,
+                threshold: Some(threshold),
+            }
+        };
+        if let Some(x) = self.max_env_steps {
+            spec.overrides.push(format!("online.max_env_steps={x}"));
+        }
+        // A resumed run must have been started for this threshold (checked with the plan).
+        spec.threshold = Some(threshold);
+        Ok(spec)
+    }
+}
+
 /// Runs a collect subcommand.
 pub fn run(cmd: CollectCommand) -> Result<()> {
     match cmd {
         CollectCommand::Expert(args) => expert(&args),
+        CollectCommand::Suboptimal(args) => suboptimal(&args),
     }
 }
 
-fn expert(args: &ExpertArgs) -> Result<()> {
-    let env = args.env.config()?;
-    let limit = match (args.episodes, args.transitions) {
+/// The recording budget of `--episodes` / `--transitions`.
+fn limit_of(episodes: Option<usize>, transitions: Option<usize>) -> Result<Limit> {
+    Ok(match (episodes, transitions) {
         (Some(0), _) => bail!("--episodes 0: expected at least 1 episode"),
         (_, Some(0)) => bail!("--transitions 0: expected at least 1 transition"),
         (Some(n), None) => Limit::Episodes(n),
         (None, Some(m)) => Limit::Transitions(m),
         _ => bail!("give exactly one of --episodes and --transitions"),
-    };
-    // Refuse early, before spending time collecting.
-    if args.out.exists() && !args.force {
+    })
+}
+
+/// Refuses early, before spending time collecting, to overwrite a dataset.
+fn check_out(out: &Path, force: bool) -> Result<()> {
+    if out.exists() && !force {
         bail!(
             "{} already exists; refusing to overwrite it (use --force to replace it)",
-            args.out.display()
+            out.display()
         );
     }
-    let threads = if args.threads == 0 {
+    Ok(())
+}
+
+fn resolve_threads(threads: usize) -> usize {
+    if threads == 0 {
         std::thread::available_parallelism().map_or(1, |n| n.get())
     } else {
-        args.threads
-    };
+        threads
+    }
+}
+
+/// A bar counting recorded episodes or transitions.
+fn record_bar(limit: Limit, quiet: bool) -> (indicatif::ProgressBar, usize, &'static str) {
     let (total, unit) = match limit {
         Limit::Episodes(n) => (n, "episodes"),
         Limit::Transitions(m) => (m, "transitions"),
     };
+    let bar = if quiet {
+        indicatif::ProgressBar::hidden()
+    } else {
+        indicatif::ProgressBar::new(total as u64)
+    };
+    if let Ok(style) = indicatif::ProgressStyle::with_template(&format!(
+        "{{bar:40}} {{pos}}/{{len}} {unit} [{{elapsed_precise}} < {{eta_precise}}]"
+    )) {
+        bar.set_style(style);
+    }
+    (bar, total, unit)
+}
+
+fn suboptimal(args: &SuboptimalArgs) -> Result<()> {
+    let threshold = args.threshold()?;
+    let limit = limit_of(args.episodes, args.transitions)?;
+    check_out(&args.out, args.force)?;
+    let device = Device::default();
+    let plan = OnlinePlan::new(args.spec(threshold)?, device.clone())
+        .context("preparing the online run")?
+        .with_stop(interrupt::stop_flag());
+    for note in &plan.notes {
+        eprintln!("note: {note}");
+    }
+    let cfg = &plan.config;
+    if cfg.env.task != task_of(&args.task)? {
+        bail!(
+            "--task {} but the run in {} is of {:?}",
+            args.task,
+            plan.spec.run_dir.display(),
+            cfg.env.task
+        );
+    }
+    eprintln!(
+        "online {} on {} ({} px, {} and {} nets) until the evaluation return exceeds \
+         {threshold}, at most {} env steps, seed {}, {} thread(s) → {}",
+        cfg.algo.name(),
+        args.task,
+        cfg.env.obs_size,
+        format!("{:?}", cfg.nets.actor).to_lowercase(),
+        format!("{:?}", cfg.nets.critic).to_lowercase(),
+        cfg.online.max_env_steps,
+        cfg.seed,
+        plan.threads,
+        plan.spec.run_dir.display()
+    );
+    let bar = if args.quiet {
+        indicatif::ProgressBar::hidden()
+    } else {
+        indicatif::ProgressBar::new(cfg.online.max_env_steps)
+    };
+    if let Ok(style) = indicatif::ProgressStyle::with_template(
+        "{bar:30} {pos}/{len} env steps [{elapsed_precise}] {msg}",
+    ) {
+        bar.set_style(style);
+    }
+    let mut on_progress = |p: &OnlineProgress| {
+        bar.set_position(p.env_steps);
+        let eval = p.last_eval.map_or(String::new(), |e| {
+            format!(
+                " | eval@{}: return {:.3} (threshold {threshold}), success {:.0}%",
+                e.step,
+                e.mean_return,
+                100.0 * e.success_rate
+            )
+        });
+        let doing = match p.phase {
+            OnlinePhase::Seeding { done, total } => format!("expert episodes {done}/{total}"),
+            OnlinePhase::Restoring => "replaying the environments".into(),
+            OnlinePhase::Training => format!(
+                "{:.1} env steps/s, {:.2} updates/s",
+                p.env_steps_per_s, p.updates_per_s
+            ),
+            OnlinePhase::Evaluating { done, total } => format!("evaluating {done}/{total}"),
+        };
+        bar.set_message(format!("{doing}{eval}"));
+    };
+    let result = train_online(&plan, &mut on_progress);
+    bar.finish_and_clear();
+    let summary = result.context("online training")?;
+    let dir = plan.spec.run_dir.display();
+    let show = |e: Option<equirl_agents::EvalRecord>| {
+        e.map_or("-".to_string(), |e| {
+            format!(
+                "return {:.4}, success {:.1}% at {} env steps",
+                e.mean_return,
+                100.0 * e.success_rate,
+                e.step
+            )
+        })
+    };
+    match summary.status {
+        OnlineStatus::Reached => {}
+        OnlineStatus::Interrupted => {
+            println!(
+                "interrupted after a checkpoint at {} env steps; continue with the same command \
+                 and --resume --run-dir {dir}",
+                summary.env_steps
+            );
+            return Ok(());
+        }
+        status => {
+            return Err(RunError::ThresholdNotReached {
+                run_dir: plan.spec.run_dir.clone(),
+                threshold,
+                env_steps: summary.env_steps,
+                best: format!("{} ({status:?})", show(summary.best_eval)),
+            }
+            .into());
+        }
+    }
+    println!(
+        "reached: {} ({} updates, {:.0} s wall: {:.0} s updates, {:.0} s acting, {:.0} s evaluating)",
+        show(summary.reached),
+        summary.updates,
+        summary.wall_s,
+        summary.train_s,
+        summary.env_s,
+        summary.eval_s
+    );
+
+    let (bar, _, unit) = record_bar(limit, args.quiet);
+    let start = std::time::Instant::now();
+    let spec = RecordSpec {
+        limit,
+        seed: args.seed,
+        out: args.out.clone(),
+        overwrite: args.force,
+        dataset_id: args.dataset_id.clone(),
+        threads: plan.threads,
+    };
+    let dataset = record_suboptimal(&plan.spec.run_dir, &spec, &device, |done, _| {
+        bar.set_position(done as u64)
+    })
+    .with_context(|| format!("recording {unit} with the policy of {dir}"))?;
+    bar.finish_and_clear();
+    println!("{}", dataset.summary());
+    println!(
+        "wrote {} in {:.1} s",
+        args.out.display(),
+        start.elapsed().as_secs_f64()
+    );
+    Ok(())
+}
+
+/// The config task of a `--task` name.
+fn task_of(name: &str) -> Result<equirl_agents::config::TaskName> {
+    serde_json::from_value(serde_json::Value::String(name.to_string())).map_err(|_| {
+        anyhow::anyhow!("--task {name}: expected drawer_opening, block_in_bowl or block_stacking")
+    })
+}
+
+fn expert(args: &ExpertArgs) -> Result<()> {
+    let env = args.env.config()?;
+    let limit = limit_of(args.episodes, args.transitions)?;
+    check_out(&args.out, args.force)?;
+    let threads = resolve_threads(args.threads);
+    let (bar, total, unit) = record_bar(limit, false);
     let description = format!(
         "{} expert {unit} of {} at {} px, seed {}, recorded by equirl",
         total, env.task, env.obs_size, args.seed
@@ -90,12 +398,6 @@ fn expert(args: &ExpertArgs) -> Result<()> {
         dataset_id: args.dataset_id.clone(),
         description,
     };
-    let bar = indicatif::ProgressBar::new(total as u64);
-    if let Ok(style) = indicatif::ProgressStyle::with_template(&format!(
-        "{{bar:40}} {{pos}}/{{len}} {unit} [{{elapsed_precise}} < {{eta_precise}}]"
-    )) {
-        bar.set_style(style);
-    }
     let start = std::time::Instant::now();
     let dataset = collect_expert(&config, |done, _| bar.set_position(done as u64))
         .context("collecting expert episodes")?;
@@ -110,4 +412,101 @@ fn expert(args: &ExpertArgs) -> Result<()> {
         dataset.total_steps() as f64 / seconds
     );
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use equirl_data::minari::{Expect, read_dataset};
+
+    /// `collect suboptimal` end to end on the tiny preset: train to a
+    /// threshold every return exceeds, record episodes, record transitions
+    /// from the same run with --resume (no further training), and fail
+    /// clearly below an unreachable threshold.
+    #[test]
+    fn suboptimal_trains_records_and_records_again_from_the_same_run() {
+        let dir = std::env::temp_dir().join(format!("equirl-cli-subopt-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        let (run, eps, steps) = (dir.join("run"), dir.join("eps"), dir.join("steps"));
+        let args = |out: &std::path::Path, extra: &[&str]| {
+            let mut a: Vec<String> = [
+                "equirl",
+                "collect",
+                "suboptimal",
+                "--task",
+                "block_in_bowl",
+                "--threshold",
+                "-1",
+                "--seed",
+                "3",
+                "--preset",
+                "tiny",
+                "--threads",
+                "1",
+                "--quiet",
+                "--set",
+                "nets.actor=cnn",
+                "--set",
+                "nets.critic=cnn",
+                "--set",
+                "nets.value=cnn",
+                "--set",
+                "online.eval_every=10",
+                "--set",
+                "eval.episodes=2",
+                "--run-dir",
+            ]
+            .map(String::from)
+            .to_vec();
+            a.push(run.display().to_string());
+            a.push("--out".into());
+            a.push(out.display().to_string());
+            a.extend(extra.iter().map(|s| s.to_string()));
+            a
+        };
+        crate::run(args(&eps, &["--episodes", "2"])).unwrap();
+        let first = equirl_agents::online::OnlineSummary::read(&run).unwrap();
+        assert_eq!(first.env_steps, 10);
+        crate::run(args(&steps, &["--transitions", "5", "--resume"])).unwrap();
+        let again = equirl_agents::online::OnlineSummary::read(&run).unwrap();
+        assert_eq!((again.env_steps, again.updates), (10, first.updates));
+        let (e, s) = (
+            read_dataset(&eps, &Expect::default()).unwrap(),
+            read_dataset(&steps, &Expect::default()).unwrap(),
+        );
+        assert_eq!((e.episodes().len(), s.total_steps()), (2, 5));
+        for ds in [&e, &s] {
+            assert_eq!(ds.meta().seed, 3);
+            assert_eq!(ds.meta().provenance["threshold"], -1.0);
+            assert_eq!(ds.meta().provenance["env_steps"], 10);
+        }
+        let err = format!(
+            "{:#}",
+            crate::run(args(&dir.join("x"), &["--episodes", "1"])).unwrap_err()
+        );
+        assert!(
+            err.contains("not empty") && err.contains("--resume"),
+            "{err}"
+        );
+        let unreachable = |extra: &[&str]| {
+            let mut a = args(&dir.join("none"), extra);
+            let i = a.iter().position(|x| x == "-1").unwrap();
+            a[i] = "5".into();
+            let j = a
+                .iter()
+                .position(|x| *x == run.display().to_string())
+                .unwrap();
+            a[j] = dir.join("run5").display().to_string();
+            a
+        };
+        let err = format!(
+            "{:#}",
+            crate::run(unreachable(&["--episodes", "1", "--max-env-steps", "4"])).unwrap_err()
+        );
+        assert!(
+            err.contains("no evaluation exceeded the return threshold 5"),
+            "{err}"
+        );
+        assert!(!dir.join("none").exists());
+        let _ = std::fs::remove_dir_all(&dir);
+    }
 }

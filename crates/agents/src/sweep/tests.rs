@@ -304,7 +304,7 @@ fn an_interrupted_sweep_resumes_and_skips_finished_runs() {
         })
         .map_err(|e| e.to_string())
     };
-    let results = run_pool(&[0, 1, 2, 3], 1, &stop, &execute, |_| {});
+    let results = run_pool(&[0, 1, 2, 3], 1, &stop, execute, |_| {});
     assert_eq!(results.len(), 2);
     assert_eq!(results[0].1.as_ref().unwrap().status, RunStatus::Complete);
     assert_eq!(
@@ -324,7 +324,7 @@ fn an_interrupted_sweep_resumes_and_skips_finished_runs() {
     started.lock().unwrap().clear();
     let runnable: Vec<usize> = (0..4).filter(|&i| status(i).runnable()).collect();
     assert_eq!(runnable, [1, 2, 3]);
-    let results = run_pool(&runnable, 2, &stop, &execute, |_| {});
+    let results = run_pool(&runnable, 2, &stop, execute, |_| {});
     assert_eq!(results.len(), 3);
     let mut again = started.lock().unwrap().clone();
     again.sort();

@@ -116,8 +116,9 @@ impl TensorBatch {
         Ok(self)
     }
 
-    /// Uploads a data-crate batch (a replay buffer's sample), its expert flags included.
-    pub fn from_data_batch(batch: &Batch, device: &Device) -> Result<Self, AgentError> {
+    /// Uploads a data-crate batch without its expert flags (offline
+    /// algorithms ignore them).
+    pub fn from_data(batch: &Batch, device: &Device) -> Result<Self, AgentError> {
         let terminated: Vec<f32> = batch
             .terminated
             .iter()
@@ -134,8 +135,12 @@ impl TensorBatch {
             batch.len(),
             batch.obs_size,
             device,
-        )?
-        .with_expert(&batch.expert)
+        )
+    }
+
+    /// Uploads a data-crate batch (a replay buffer's sample), its expert flags included.
+    pub fn from_data_batch(batch: &Batch, device: &Device) -> Result<Self, AgentError> {
+        Self::from_data(batch, device)?.with_expert(&batch.expert)
     }
 
     /// Number of transitions B.

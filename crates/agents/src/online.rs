@@ -68,6 +68,7 @@ use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
 use crate::algos::Agent;
+use crate::batch::TensorBatch;
 use crate::checkpoint::Checkpoints;
 use crate::config::{AlgoKind, RunConfig, load_config};
 use crate::dist::TanhGaussian;
@@ -84,7 +85,7 @@ use crate::run::{
 };
 use crate::train::{
     Exact, KEEP_CHECKPOINTS, StartMode, StoredEval, best_eval, last_eval, name_of,
-    resume_differences, sample_batch, to_tensors, update_seed,
+    resume_differences, sample_batch, update_seed,
 };
 
 /// Updates applied so far (metrics column).
@@ -1087,7 +1088,7 @@ impl<'a> OnlineTrainer<'a> {
         let update = self.agent.step() + 1;
         let batch = sample_batch(&self.buffer, config, config.online.batch_size, update)
             .map_err(RunError::Batch)?;
-        let tensors = to_tensors(&batch, &self.plan.device)?.with_expert(&batch.expert)?;
+        let tensors = TensorBatch::from_data_batch(&batch, &self.plan.device)?;
         let scalars = match self.agent.update(&tensors) {
             Ok(s) => s,
             Err(e @ AgentError::NonFiniteLoss { .. }) => return Err(self.diverged(e)),

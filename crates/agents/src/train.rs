@@ -59,7 +59,7 @@ use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
 use crate::algos::Agent;
-use crate::batch::{BatchSlices, TensorBatch};
+use crate::batch::TensorBatch;
 use crate::checkpoint::Checkpoints;
 use crate::config::{RotationKind, RunConfig, load_config};
 use crate::error::AgentError;
@@ -500,27 +500,6 @@ pub(crate) fn sample_batch(
     Ok(batch)
 }
 
-/// Uploads a data-crate batch.
-pub(crate) fn to_tensors(batch: &Batch, device: &Device) -> Result<TensorBatch, AgentError> {
-    let terminated: Vec<f32> = batch
-        .terminated
-        .iter()
-        .map(|&t| f32::from(u8::from(t)))
-        .collect();
-    TensorBatch::from_slices(
-        BatchSlices {
-            obs: &batch.obs,
-            actions: &batch.actions,
-            rewards: &batch.rewards,
-            next_obs: &batch.next_obs,
-            terminated: &terminated,
-        },
-        batch.len(),
-        batch.obs_size,
-        device,
-    )
-}
-
 /// An f64 stored in JSON as its shortest round-trip decimal string: serde_json's
 /// default float parser may land one ulp off, and a resumed run must continue
 /// from exactly the numbers the interrupted one had.
@@ -796,7 +775,7 @@ impl<'a> Trainer<'a> {
             let timer = Instant::now();
             let update = self.agent.step() + 1;
             let batch = training_batch(&self.buffer, config, update).map_err(RunError::Batch)?;
-            let batch = to_tensors(&batch, &self.plan.device)?;
+            let batch = TensorBatch::from_data(&batch, &self.plan.device)?;
             let scalars = match self.agent.update(&batch) {
                 Ok(scalars) => scalars,
                 Err(e @ AgentError::NonFiniteLoss { previous, .. }) => {

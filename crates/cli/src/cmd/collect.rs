@@ -228,16 +228,11 @@ fn record_bar(limit: Limit, quiet: bool) -> (indicatif::ProgressBar, usize, &'st
         Limit::Episodes(n) => (n, "episodes"),
         Limit::Transitions(m) => (m, "transitions"),
     };
-    let bar = if quiet {
-        indicatif::ProgressBar::hidden()
-    } else {
-        indicatif::ProgressBar::new(total as u64)
-    };
-    if let Ok(style) = indicatif::ProgressStyle::with_template(&format!(
-        "{{bar:40}} {{pos}}/{{len}} {unit} [{{elapsed_precise}} < {{eta_precise}}]"
-    )) {
-        bar.set_style(style);
-    }
+    let bar = super::progress_bar(
+        total as u64,
+        quiet,
+        &format!("{{bar:40}} {{pos}}/{{len}} {unit} [{{elapsed_precise}} < {{eta_precise}}]"),
+    );
     (bar, total, unit)
 }
 
@@ -274,16 +269,11 @@ fn suboptimal(args: &SuboptimalArgs) -> Result<()> {
         plan.threads,
         plan.spec.run_dir.display()
     );
-    let bar = if args.quiet {
-        indicatif::ProgressBar::hidden()
-    } else {
-        indicatif::ProgressBar::new(cfg.online.max_env_steps)
-    };
-    if let Ok(style) = indicatif::ProgressStyle::with_template(
+    let bar = super::progress_bar(
+        cfg.online.max_env_steps,
+        args.quiet,
         "{bar:30} {pos}/{len} env steps [{elapsed_precise}] {msg}",
-    ) {
-        bar.set_style(style);
-    }
+    );
     let mut on_progress = |p: &OnlineProgress| {
         bar.set_position(p.env_steps);
         let eval = p.last_eval.map_or(String::new(), |e| {

@@ -148,16 +148,11 @@ pub fn run(args: &TrainArgs) -> Result<()> {
         plan.spec.run_dir.display()
     );
 
-    let bar = if args.quiet {
-        indicatif::ProgressBar::hidden()
-    } else {
-        indicatif::ProgressBar::new(cfg.train.updates)
-    };
-    if let Ok(style) = indicatif::ProgressStyle::with_template(
+    let bar = super::progress_bar(
+        cfg.train.updates,
+        args.quiet,
         "{bar:30} {pos}/{len} updates [{elapsed_precise} < {eta_precise}] {msg}",
-    ) {
-        bar.set_style(style);
-    }
+    );
     let mut on_progress = |p: &TrainProgress| {
         bar.set_position(p.step);
         let eval = p.last_eval.map_or(String::new(), |e| {

@@ -25,7 +25,10 @@
 //! an evaluation's mean discounted return exceeds the threshold (status
 //! `reached`; its checkpoint is kept in `reached/`), or after
 //! `online.max_env_steps` (status `exhausted` with a threshold, else
-//! `complete`).
+//! `complete`). Resuming with a higher threshold goes on past the stop as a
+//! run started for it would have (every earlier evaluation was below both),
+//! the lower level's checkpoint moved to `reached-<threshold>/`;
+//! [`branch_run`] does this in a copy, keeping the original.
 //!
 //! Metrics rows are keyed by environment steps (`step`), with the update
 //! count in `updates`.
@@ -227,9 +230,16 @@ impl OnlinePlan {
     }
 }
 
+/// Where a run whose threshold is raised keeps the checkpoint that reached
+/// the lower one.
+fn raised_reached_dir(dir: &Path, threshold: f64) -> PathBuf {
+    dir.join(format!("{REACHED_DIR}-{threshold}"))
+}
+
 /// Checks that the run directory holds an online run this setup continues:
 /// the same configuration (but `online.max_env_steps`, which resuming may
-/// extend) and the same threshold.
+/// extend) and the same threshold or a higher one (the run then goes on past
+/// the evaluation that stopped it, so one run yields every level in turn).
 fn check_resumable(
     spec: &OnlineSpec,
     config: &RunConfig,
@@ -240,11 +250,20 @@ fn check_resumable(
     let mut differences = resume_differences(dir, config, "online.max_env_steps")?;
     let origin: OnlineOrigin = read_json(&dir.join(RUN_FILE))?;
     let saved_threshold = origin.threshold.map(|t| t.0);
-    if saved_threshold != spec.threshold {
-        differences.push(format!(
-            "threshold: saved {saved_threshold:?}, now {:?}",
-            spec.threshold
-        ));
+    match (saved_threshold, spec.threshold) {
+        (saved, now) if saved == now => {}
+        // Every evaluation before the stop was at most the lower threshold,
+        // so a run started for the higher one would have passed them all and
+        // gone on from the same checkpoint.
+        (Some(saved), Some(now)) if now > saved => notes.push(format!(
+            "the threshold rises from {saved} to {now}: the run goes on from its last \
+             checkpoint as a run started for {now} would have; a policy that reached {saved} \
+             is kept in {}",
+            raised_reached_dir(dir, saved).display()
+        )),
+        (saved, now) => differences.push(format!(
+            "threshold: saved {saved:?}, now {now:?} (a threshold can only be raised)"
+        )),
     }
     if !differences.is_empty() {
         return Err(RunError::ResumeMismatch {
@@ -395,6 +414,79 @@ pub fn train_online(
             message: e.to_string(),
         })?;
     pool.install(|| OnlineTrainer::start(plan, progress)?.run(progress))
+}
+
+/// Copies the online run in `from` to the new directory `to` (through a
+/// temporary sibling renamed at the end, so `to` is whole or absent), to
+/// continue it there — with a raised threshold, say — and keep `from` as it
+/// is, able to record at its own level.
+pub fn branch_run(from: &Path, to: &Path) -> Result<(), RunError> {
+    if !from.join(RUN_FILE).is_file() {
+        return Err(RunError::NothingToResume {
+            path: from.to_path_buf(),
+        });
+    }
+    check_fresh_dir(to, false)?;
+    let mut name = to.as_os_str().to_os_string();
+    name.push(".partial");
+    let partial = PathBuf::from(name);
+    if partial.exists() {
+        std::fs::remove_dir_all(&partial).map_err(|e| AgentError::io("remove", &partial, e))?;
+    }
+    copy_tree(from, &partial)?;
+    std::fs::rename(&partial, to).map_err(|e| AgentError::io("rename", &partial, e))?;
+    Ok(())
+}
+
+fn copy_tree(from: &Path, to: &Path) -> Result<(), AgentError> {
+    std::fs::create_dir_all(to).map_err(|e| AgentError::io("create", to, e))?;
+    let entries = std::fs::read_dir(from).map_err(|e| AgentError::io("read", from, e))?;
+    for entry in entries {
+        let entry = entry.map_err(|e| AgentError::io("read", from, e))?;
+        let (src, dst) = (entry.path(), to.join(entry.file_name()));
+        if src.is_dir() {
+            copy_tree(&src, &dst)?;
+        } else {
+            std::fs::copy(&src, &dst).map_err(|e| AgentError::io("copy", &src, e))?;
+        }
+    }
+    Ok(())
+}
+
+/// Goes on past a reached evaluation that a raised threshold no longer
+/// counts, moving its checkpoint aside (to [`raised_reached_dir`]) rather
+/// than losing it. Idempotent, so a crash before `run.json` records the new
+/// threshold is resumed the same way.
+fn raise_threshold(
+    dir: &Path,
+    threshold: Option<f64>,
+    state: &mut OnlineState,
+) -> Result<(), RunError> {
+    let Some(now) = threshold else {
+        return Ok(());
+    };
+    let origin: OnlineOrigin = read_json(&dir.join(RUN_FILE))?;
+    let Some(saved) = origin.threshold.map(|t| t.0) else {
+        return Ok(());
+    };
+    if now <= saved || state.reached.is_some_and(|r| r.mean_return.0 > now) {
+        return Ok(());
+    }
+    state.reached = None;
+    let reached = dir.join(REACHED_DIR);
+    if reached.exists() {
+        let aside = raised_reached_dir(dir, saved);
+        if aside.exists() {
+            return Err(AgentError::io(
+                "move aside (the destination exists)",
+                &aside,
+                std::io::Error::from(std::io::ErrorKind::AlreadyExists),
+            )
+            .into());
+        }
+        std::fs::rename(&reached, &aside).map_err(|e| AgentError::io("rename", &reached, e))?;
+    }
+    Ok(())
 }
 
 /// The reset seed of training episode `k`.
@@ -783,7 +875,8 @@ impl<'a> OnlineTrainer<'a> {
                 .load_latest(&plan.device)?
                 .ok_or_else(|| RunError::NothingToResume { path: dir.clone() })?;
             let n = loaded.agent.metric_names().len();
-            let state = OnlineState::from_extra(&loaded.extra, n, online.envs, &loaded.dir)?;
+            let mut state = OnlineState::from_extra(&loaded.extra, n, online.envs, &loaded.dir)?;
+            raise_threshold(dir, plan.spec.threshold, &mut state)?;
             let metrics = MetricsWriter::resume(dir, &columns(&loaded.agent), state.env_steps)?;
             let log = BufferLog::resume(&dir.join(BUFFER_FILE), state.buffer_records, &mut buffer)?;
             (loaded.agent, state, metrics, log)
@@ -1441,6 +1534,59 @@ pub(crate) mod tests {
         };
         assert_eq!(continued(&la), continued(&lb), "losses of further updates");
         for d in [whole, split] {
+            std::fs::remove_dir_all(d).unwrap();
+        }
+    }
+
+    /// A run stopped at a low threshold and resumed with a higher one ends
+    /// bitwise as a run started for the higher one (so one run yields the
+    /// near-random and then the medium policy); the checkpoint that reached
+    /// the low one is kept aside, and lowering a threshold is refused.
+    #[test]
+    fn raising_the_threshold_continues_as_a_run_started_for_it() {
+        let (low, high) = (-1.0, 1e9);
+        let direct = run_dir("high");
+        let a = train_online(
+            &plan(spec(&direct, LOOP, StartMode::Fresh, Some(high))),
+            &mut quiet,
+        )
+        .unwrap();
+        assert_eq!((a.status, a.env_steps), (OnlineStatus::Exhausted, 40));
+
+        let raised = run_dir("raised");
+        let first = train_online(
+            &plan(spec(&raised, LOOP, StartMode::Fresh, Some(low))),
+            &mut quiet,
+        )
+        .unwrap();
+        assert_eq!((first.status, first.env_steps), (OnlineStatus::Reached, 20));
+        let mut lower = OnlineSpec::of_run_dir(&raised).unwrap();
+        lower.threshold = Some(low - 1.0);
+        let err = OnlinePlan::new(lower, Device::default()).unwrap_err();
+        assert!(err.to_string().contains("can only be raised"), "{err}");
+
+        let mut higher = OnlineSpec::of_run_dir(&raised).unwrap();
+        higher.threshold = Some(high);
+        let resumed = OnlinePlan::new(higher, Device::default()).unwrap();
+        assert!(
+            resumed.notes.iter().any(|n| n.contains("rises")),
+            "{:?}",
+            resumed.notes
+        );
+        let b = train_online(&resumed, &mut quiet).unwrap();
+        assert_eq!(without_times(a), without_times(b));
+        assert_eq!(csv_without_time(&direct), csv_without_time(&raised));
+        let log = |d: &Path| std::fs::read(d.join(BUFFER_FILE)).unwrap();
+        assert!(log(&direct) == log(&raised), "buffer logs differ");
+        let latest = |d: &Path| Checkpoints::new(d, 1).latest().unwrap().unwrap();
+        assert_eq!(
+            weight_tensors(&latest(&direct)),
+            weight_tensors(&latest(&raised))
+        );
+        assert!(!raised.join(REACHED_DIR).exists());
+        let aside = raised_reached_dir(&raised, low);
+        assert!(Checkpoints::new(&aside, 1).latest().unwrap().is_some());
+        for d in [direct, raised] {
             std::fs::remove_dir_all(d).unwrap();
         }
     }

@@ -329,10 +329,7 @@ pub(crate) fn check_fresh_dir(dir: &Path, force: bool) -> Result<(), RunError> {
             found: shortlist(&entries),
         });
     }
-    let foreign: Vec<String> = entries
-        .into_iter()
-        .filter(|e| !RUN_DIR_ENTRIES.contains(&e.as_str()) && !is_temporary(e))
-        .collect();
+    let foreign: Vec<String> = entries.into_iter().filter(|e| !is_run_entry(e)).collect();
     if foreign.is_empty() {
         Ok(())
     } else {
@@ -347,7 +344,7 @@ pub(crate) fn check_fresh_dir(dir: &Path, force: bool) -> Result<(), RunError> {
 /// Removes what an earlier run wrote into `dir` (after [`check_fresh_dir`]).
 pub(crate) fn clear_run_dir(dir: &Path) -> Result<(), AgentError> {
     for name in list_entries(dir)? {
-        if !(RUN_DIR_ENTRIES.contains(&name.as_str()) || is_temporary(&name)) {
+        if !is_run_entry(&name) {
             continue;
         }
         let path = dir.join(&name);
@@ -362,6 +359,16 @@ pub(crate) fn clear_run_dir(dir: &Path) -> Result<(), AgentError> {
 }
 
 /// Leftovers of an atomic write that was cut short (`NAME.tmp`).
+/// Whether a run wrote `name`: its files, their temporaries, and the
+/// `reached-<threshold>` checkpoints of a run whose threshold was raised.
+fn is_run_entry(name: &str) -> bool {
+    RUN_DIR_ENTRIES.contains(&name)
+        || is_temporary(name)
+        || name
+            .strip_prefix(REACHED_DIR)
+            .is_some_and(|rest| rest.starts_with('-'))
+}
+
 fn is_temporary(name: &str) -> bool {
     name.strip_suffix(".tmp")
         .is_some_and(|base| RUN_DIR_ENTRIES.contains(&base))

@@ -526,7 +526,7 @@ impl<'de> Deserialize<'de> for Exact {
 #[serde(deny_unknown_fields)]
 pub(crate) struct StoredEval {
     step: u64,
-    mean_return: Exact,
+    pub(crate) mean_return: Exact,
     success_rate: Exact,
     mean_length: Exact,
 }

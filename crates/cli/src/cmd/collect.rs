@@ -6,7 +6,7 @@ use anyhow::{Context, Result, bail};
 use burn::tensor::Device;
 use clap::{ArgGroup, Args, Subcommand};
 use equirl_agents::online::{
-    OnlinePhase, OnlinePlan, OnlineProgress, OnlineSpec, OnlineStatus, train_online,
+    OnlinePhase, OnlinePlan, OnlineProgress, OnlineSpec, OnlineStatus, branch_run, train_online,
 };
 use equirl_agents::run::RunError;
 use equirl_agents::suboptimal::{Level, RecordSpec, record_suboptimal};
@@ -105,6 +105,11 @@ pub struct SuboptimalArgs {
     /// Continue the run in --run-dir (or only record, if it reached the threshold).
     #[arg(long, conflicts_with = "force_run")]
     pub resume: bool,
+    /// Continue the run in this directory, stopped at a lower threshold (say
+    /// near-random), in a copy at --run-dir up to this threshold, as a run
+    /// started for it would have gone on; the original stays as it was.
+    #[arg(long, value_name = "RUN_DIR", conflicts_with_all = ["resume", "force_run"])]
+    pub from_run: Option<PathBuf>,
     /// Give up after this many environment steps (override of `online.max_env_steps`;
     /// with --resume it extends the run).
     #[arg(long)]
@@ -146,8 +151,8 @@ impl SuboptimalArgs {
 
     /// The online run request.
     fn spec(&self, threshold: f64) -> Result<OnlineSpec> {
-        let run_dir = self.run_dir();
-        let mut spec = if self.resume {
+        let run_dir = self.from_run.clone().unwrap_or_else(|| self.run_dir());
+        let mut spec = if self.resume || self.from_run.is_some() {
             let mut spec = OnlineSpec::of_run_dir(&run_dir).with_context(|| {
                 format!("reading how the run in {} was started", run_dir.display())
             })?;
@@ -241,7 +246,16 @@ fn suboptimal(args: &SuboptimalArgs) -> Result<()> {
     let limit = limit_of(args.episodes, args.transitions)?;
     check_out(&args.out, args.force)?;
     let device = Device::default();
-    let plan = OnlinePlan::new(args.spec(threshold)?, device.clone())
+    let mut spec = args.spec(threshold)?;
+    if let Some(from) = &args.from_run {
+        OnlinePlan::new(spec.clone(), device.clone())
+            .with_context(|| format!("checking the run to continue in {}", from.display()))?;
+        let to = args.run_dir();
+        branch_run(from, &to)
+            .with_context(|| format!("copying the run {} to {}", from.display(), to.display()))?;
+        spec.run_dir = to;
+    }
+    let plan = OnlinePlan::new(spec, device.clone())
         .context("preparing the online run")?
         .with_stop(interrupt::stop_flag());
     for note in &plan.notes {
@@ -497,6 +511,20 @@ mod tests {
             "{err}"
         );
         assert!(!dir.join("none").exists());
+
+        // Going on from the reached run, in a copy, towards a higher threshold.
+        let mut a = unreachable(&["--episodes", "1", "--max-env-steps", "20"]);
+        let i = a.iter().position(|x| x == "--run-dir").unwrap();
+        a[i + 1] = dir.join("branch").display().to_string();
+        a.extend(["--from-run".to_string(), run.display().to_string()]);
+        let err = format!("{:#}", crate::run(a).unwrap_err());
+        assert!(err.contains("threshold 5"), "{err}");
+        let branch = equirl_agents::online::OnlineSummary::read(&dir.join("branch")).unwrap();
+        assert_eq!(branch.env_steps, 20);
+        assert!(dir.join("branch/reached--1").is_dir());
+        let original = equirl_agents::online::OnlineSummary::read(&run).unwrap();
+        assert_eq!((original.env_steps, original.threshold), (10, Some(-1.0)));
+        assert!(run.join("reached").is_dir());
         let _ = std::fs::remove_dir_all(&dir);
     }
 }

@@ -4,7 +4,7 @@
 //! agent, runs one warm-up update (excluded: it pays one-off allocations),
 //! then times `updates` updates on a fixed synthetic batch of the preset's
 //! size: wall seconds and process CPU seconds (all threads, see
-//! [`process_cpu_secs`]) of each. It also counts each update's FLOPs
+//! [`CpuClock`]) of each. It also counts each update's FLOPs
 //! analytically from the layer shapes ([`update_flops`], see
 //! [`crate::nets::flops`] for what is counted) so the achieved GFLOP/s shows
 //! how far an update runs from the machine's peak.
@@ -112,36 +112,79 @@ impl UpdateTiming {
     }
 }
 
-/// Process CPU time so far (user + system, all threads), in seconds.
+/// CPU time (user + system) of this process's threads since a start.
 ///
-/// The sum of every live thread's `/proc/self/task/<tid>/schedstat` (ns
-/// resolution; the worker pools' threads live as long as the process),
-/// falling back to utime + stime of `/proc/self/stat` (10 ms resolution)
-/// where the kernel has no schedstat.
-pub fn process_cpu_secs() -> Result<f64, AgentError> {
-    if let Some(secs) = threads_cpu_secs() {
-        return Ok(secs);
+/// Counted per thread from `/proc/self/task/<tid>/schedstat` (ns
+/// resolution): for each thread alive at the reading, its time now less its
+/// time at the start (0 for a thread started since). A thread that exits in
+/// between loses its share — the worker pools' threads live as long as the
+/// process, and threads exiting elsewhere (other tests) can never make the
+/// reading negative, as a difference of two process-wide sums could. Where
+/// the kernel has no schedstat, utime + stime of `/proc/self/stat` (10 ms
+/// ticks, the whole process).
+#[derive(Debug, Clone)]
+pub struct CpuClock {
+    start: CpuSnapshot,
+}
+
+#[derive(Debug, Clone)]
+enum CpuSnapshot {
+    Threads(std::collections::HashMap<String, u64>),
+    Process(f64),
+}
+
+impl CpuClock {
+    /// Starts counting now.
+    pub fn start() -> Result<Self, AgentError> {
+        Ok(Self {
+            start: cpu_snapshot()?,
+        })
+    }
+
+    /// CPU seconds counted since [`CpuClock::start`].
+    pub fn elapsed_secs(&self) -> Result<f64, AgentError> {
+        Ok(match (&self.start, cpu_snapshot()?) {
+            (CpuSnapshot::Threads(then), CpuSnapshot::Threads(now)) => {
+                let ns: u64 = now
+                    .iter()
+                    .map(|(tid, &t)| t.saturating_sub(then.get(tid).copied().unwrap_or(0)))
+                    .sum();
+                ns as f64 * 1e-9
+            }
+            (CpuSnapshot::Process(then), CpuSnapshot::Process(now)) => (now - then).max(0.0),
+            // schedstat vanished or appeared mid-measurement: nothing sound to say.
+            _ => 0.0,
+        })
+    }
+}
+
+fn cpu_snapshot() -> Result<CpuSnapshot, AgentError> {
+    if let Some(threads) = threads_cpu_ns() {
+        return Ok(CpuSnapshot::Threads(threads));
     }
     let path = "/proc/self/stat";
     let text = std::fs::read_to_string(path).map_err(|e| AgentError::io("read", path, e))?;
-    parse_cpu_secs(&text).ok_or_else(|| AgentError::Corrupt {
-        path: path.into(),
-        message: format!("expected utime and stime as fields 14 and 15, got `{text}`"),
-    })
+    parse_cpu_secs(&text)
+        .map(CpuSnapshot::Process)
+        .ok_or_else(|| AgentError::Corrupt {
+            path: path.into(),
+            message: format!("expected utime and stime as fields 14 and 15, got `{text}`"),
+        })
 }
 
-/// Σ over live threads of the first `schedstat` field (ns on a CPU).
-fn threads_cpu_secs() -> Option<f64> {
-    let mut ns = 0u64;
+/// Each live thread's first `schedstat` field (ns on a CPU), by thread id.
+fn threads_cpu_ns() -> Option<std::collections::HashMap<String, u64>> {
+    let mut threads = std::collections::HashMap::new();
     for entry in std::fs::read_dir("/proc/self/task").ok()? {
-        let file = entry.ok()?.path().join("schedstat");
+        let entry = entry.ok()?;
         // A thread that exited since the listing has nothing left to count.
-        let Ok(text) = std::fs::read_to_string(file) else {
+        let Ok(text) = std::fs::read_to_string(entry.path().join("schedstat")) else {
             continue;
         };
-        ns += text.split_whitespace().next()?.parse::<u64>().ok()?;
+        let ns = text.split_whitespace().next()?.parse::<u64>().ok()?;
+        threads.insert(entry.file_name().to_string_lossy().into_owned(), ns);
     }
-    Some(ns as f64 * 1e-9)
+    Some(threads)
 }
 
 /// utime + stime (fields 14 and 15) of a `/proc/<pid>/stat` line, in seconds.
@@ -172,14 +215,14 @@ pub fn matmul_gflops(n: usize, reps: usize, device: &Device) -> Result<(f64, f64
     };
     let (mut wall, mut cpu) = (f64::INFINITY, f64::INFINITY);
     for i in 0..=reps.max(1) {
-        let cpu0 = process_cpu_secs()?;
+        let clock = CpuClock::start()?;
         let t = Instant::now();
         let c = a.clone().matmul(b.clone());
         sync()?;
         drop(c);
         if i > 0 {
             wall = wall.min(t.elapsed().as_secs_f64());
-            cpu = cpu.min(process_cpu_secs()? - cpu0);
+            cpu = cpu.min(clock.elapsed_secs()?);
         }
     }
     let gflop = 2.0 * (n as f64).powi(3) / 1e9;
@@ -312,11 +355,11 @@ pub fn bench_update(bench: &UpdateBench, device: &Device) -> Result<UpdateTiming
     let n = bench.updates.max(1);
     let (mut wall_secs, mut cpu_secs) = (Vec::with_capacity(n), Vec::with_capacity(n));
     for _ in 0..n {
-        let cpu0 = process_cpu_secs()?;
+        let clock = CpuClock::start()?;
         let t = Instant::now();
         agent.update(&batch)?;
         wall_secs.push(t.elapsed().as_secs_f64());
-        cpu_secs.push(process_cpu_secs()? - cpu0);
+        cpu_secs.push(clock.elapsed_secs()?);
     }
     Ok(UpdateTiming {
         bench: bench.clone(),
@@ -341,21 +384,22 @@ mod tests {
         assert_eq!(parse_cpu_secs(line), Some(3.25));
         assert_eq!(parse_cpu_secs("12 (x) R 1 2"), None);
         let stat = || parse_cpu_secs(&std::fs::read_to_string("/proc/self/stat").unwrap());
-        let (t0, s0) = (process_cpu_secs().unwrap(), stat().unwrap());
+        let (clock, s0) = (CpuClock::start().unwrap(), stat().unwrap());
         // Spin until 0.2 CPU-s are counted (however loaded the machine is).
         let mut x = 0u64;
         let start = Instant::now();
-        while process_cpu_secs().unwrap() - t0 < 0.2 && start.elapsed().as_secs() < 20 {
+        while clock.elapsed_secs().unwrap() < 0.2 && start.elapsed().as_secs() < 20 {
             for _ in 0..10_000 {
                 x = x.wrapping_mul(6364136223846793005).wrapping_add(1);
             }
         }
         std::hint::black_box(x);
-        let (used, used_stat) = (process_cpu_secs().unwrap() - t0, stat().unwrap() - s0);
+        let (used, used_stat) = (clock.elapsed_secs().unwrap(), stat().unwrap() - s0);
         assert!(used >= 0.2, "spun 20 s but {used} CPU-s counted");
-        // Both counters see the whole process: they agree up to stat's ticks.
+        // stat counts the whole process, exited threads (other tests) included:
+        // at least what the clock saw, up to its 10 ms ticks.
         assert!(
-            (used_stat - used).abs() <= 0.05 + 0.1 * used,
+            used_stat + 0.05 >= used,
             "schedstat {used} vs stat {used_stat}"
         );
         assert_eq!(median(&[3.0, 1.0, 2.0]), 2.0);

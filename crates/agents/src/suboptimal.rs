@@ -324,8 +324,10 @@ mod tests {
             (again.status, again.env_steps, again.updates),
             (s.status, 10, s.updates)
         );
+        // A lower threshold is refused (a higher one continues the run: see
+        // online's raising_the_threshold test).
         let e = OnlinePlan::new(
-            spec(&dir, &extra, StartMode::Resume, Some(0.5)),
+            spec(&dir, &extra, StartMode::Resume, Some(-2.0)),
             Device::default(),
         )
         .unwrap_err()

@@ -8,7 +8,7 @@
 //! default `np.std`): the paper does not say which it used, and with 3 seeds
 //! the sample std would be √(3/2) ≈ 1.22× larger. The best mean of a row is
 //! bold; ties at the printed precision (4 decimals) are all bold, as in the
-//! paper. An entry with fewer seeds than the grid expects says so (`k/N`).
+//! paper, but a row whose best mean is 0 has no bold entry. An entry with fewer seeds than the grid expects says so (`k/N`).
 //!
 //! A sweep root is laid out by its `sweep.json` (row and column order and
 //! labels); any other folder is searched for run directories, grouped by the
@@ -460,14 +460,16 @@ fn entry(group: &[&RunRecord]) -> Entry {
     }
 }
 
-/// Which entries of a row are its best (highest mean at 4 decimals).
+/// Which entries of a row are its best (highest mean at 4 decimals). A row
+/// whose best is 0 (nothing learnt anywhere) has none.
 pub fn best_in_row(row: &Row, metric: Metric) -> Vec<bool> {
     let key = |s: Stat| (s.mean * 1e4).round() as i64;
     let top = row
         .entries
         .iter()
         .filter_map(|e| metric.of(e).map(key))
-        .max();
+        .max()
+        .filter(|&k| k > 0);
     row.entries
         .iter()
         .map(|e| metric.of(e).map(key).is_some_and(|k| Some(k) == top))

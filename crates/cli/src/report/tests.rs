@@ -222,6 +222,14 @@ fn a_folder_of_runs_gives_the_paper_tables() {
     assert_eq!(best_in_row(bowl1, Metric::Best), [true, false, false]);
     // Final: Equi CQL 0.4 vs the ablation's 0.25 over 2 seeds.
     assert_eq!(best_in_row(bowl1, Metric::Final), [true, false, false]);
+    // Nothing learnt anywhere: no entry is marked; one success is.
+    let mut zeros = bowl1.clone();
+    for e in &mut zeros.entries {
+        e.best = Stat::of(&[0.0, 0.0, 0.0]);
+    }
+    assert_eq!(best_in_row(&zeros, Metric::Best), [false, false, false]);
+    zeros.entries[1].best = Stat::of(&[0.0, 0.0, 0.03]);
+    assert_eq!(best_in_row(&zeros, Metric::Best), [false, true, false]);
 
     let md = report.markdown_table(Metric::Best);
     let lines: Vec<&str> = md.lines().collect();

@@ -29,17 +29,11 @@ pub enum CollectCommand {
 
 /// Arguments of `collect expert`.
 #[derive(Debug, Args)]
-#[command(group(ArgGroup::new("limit").required(true).args(["episodes", "transitions"])))]
 pub struct ExpertArgs {
     #[command(flatten)]
     pub env: EnvArgs,
-    /// Number of episodes to record (episode i is reset with seed + i).
-    #[arg(long)]
-    pub episodes: Option<usize>,
-    /// Record exactly this many transitions instead; the last episode is cut
-    /// at the budget and marked truncated.
-    #[arg(long)]
-    pub transitions: Option<usize>,
+    #[command(flatten)]
+    pub limit: LimitArgs,
     /// Base seed.
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
@@ -64,7 +58,6 @@ pub struct ExpertArgs {
 /// `--transitions`, `--seed`); a run that already reached its threshold is
 /// not trained further, its `reached/` checkpoint records at once.
 #[derive(Debug, Args)]
-#[command(group(ArgGroup::new("limit").required(true).args(["episodes", "transitions"])))]
 #[command(group(ArgGroup::new("target").required(true).args(["threshold", "level"])))]
 pub struct SuboptimalArgs {
     /// Task: drawer_opening, block_in_bowl or block_stacking (override of `env.task`).
@@ -76,13 +69,8 @@ pub struct SuboptimalArgs {
     /// A named threshold: near-random (0.2) or medium (0.4).
     #[arg(long)]
     pub level: Option<String>,
-    /// Episodes to record (episode i is reset with seed + i).
-    #[arg(long)]
-    pub episodes: Option<usize>,
-    /// Record exactly this many transitions instead; the last episode is cut
-    /// at the budget and marked truncated.
-    #[arg(long)]
-    pub transitions: Option<usize>,
+    #[command(flatten)]
+    pub limit: LimitArgs,
     /// Seed of the recording (episode i resets with seed + i) and, for a new
     /// run, its master seed (override of `seed`).
     #[arg(long, default_value_t = 0)]
@@ -197,15 +185,29 @@ pub fn run(cmd: CollectCommand) -> Result<()> {
     }
 }
 
-/// The recording budget of `--episodes` / `--transitions`.
-fn limit_of(episodes: Option<usize>, transitions: Option<usize>) -> Result<Limit> {
-    Ok(match (episodes, transitions) {
-        (Some(0), _) => bail!("--episodes 0: expected at least 1 episode"),
-        (_, Some(0)) => bail!("--transitions 0: expected at least 1 transition"),
-        (Some(n), None) => Limit::Episodes(n),
-        (None, Some(m)) => Limit::Transitions(m),
-        _ => bail!("give exactly one of --episodes and --transitions"),
-    })
+/// The recording budget of both collectors: `--episodes` or `--transitions`.
+#[derive(Debug, Args)]
+#[group(required = true, multiple = false)]
+pub struct LimitArgs {
+    /// Episodes to record (episode i is reset with seed + i).
+    #[arg(long)]
+    pub episodes: Option<usize>,
+    /// Record exactly this many transitions instead; the last episode is cut
+    /// at the budget and marked truncated.
+    #[arg(long)]
+    pub transitions: Option<usize>,
+}
+
+impl LimitArgs {
+    fn limit(&self) -> Result<Limit> {
+        Ok(match (self.episodes, self.transitions) {
+            (Some(0), _) => bail!("--episodes 0: expected at least 1 episode"),
+            (_, Some(0)) => bail!("--transitions 0: expected at least 1 transition"),
+            (Some(n), None) => Limit::Episodes(n),
+            (None, Some(m)) => Limit::Transitions(m),
+            _ => bail!("give exactly one of --episodes and --transitions"),
+        })
+    }
 }
 
 /// Refuses early, before spending time collecting, to overwrite a dataset.
@@ -243,7 +245,7 @@ fn record_bar(limit: Limit, quiet: bool) -> (indicatif::ProgressBar, usize, &'st
 
 fn suboptimal(args: &SuboptimalArgs) -> Result<()> {
     let threshold = args.threshold()?;
-    let limit = limit_of(args.episodes, args.transitions)?;
+    let limit = args.limit.limit()?;
     check_out(&args.out, args.force)?;
     let device = Device::default();
     let mut spec = args.spec(threshold)?;
@@ -290,14 +292,7 @@ fn suboptimal(args: &SuboptimalArgs) -> Result<()> {
     );
     let mut on_progress = |p: &OnlineProgress| {
         bar.set_position(p.env_steps);
-        let eval = p.last_eval.map_or(String::new(), |e| {
-            format!(
-                " | eval@{}: return {:.3} (threshold {threshold}), success {:.0}%",
-                e.step,
-                e.mean_return,
-                100.0 * e.success_rate
-            )
-        });
+        let eval = super::eval_suffix(p.last_eval, Some(threshold));
         let doing = match p.phase {
             OnlinePhase::Seeding { done, total } => format!("expert episodes {done}/{total}"),
             OnlinePhase::Restoring => "replaying the environments".into(),
@@ -386,7 +381,7 @@ fn task_of(name: &str) -> Result<equirl_agents::config::TaskName> {
 
 fn expert(args: &ExpertArgs) -> Result<()> {
     let env = args.env.config()?;
-    let limit = limit_of(args.episodes, args.transitions)?;
+    let limit = args.limit.limit()?;
     check_out(&args.out, args.force)?;
     let threads = resolve_threads(args.threads);
     let (bar, total, unit) = record_bar(limit, false);

@@ -25,3 +25,17 @@ pub(crate) fn progress_bar(len: u64, quiet: bool, template: &str) -> indicatif::
     }
     bar
 }
+
+/// The progress-bar suffix of the latest evaluation (empty before the
+/// first), with the return threshold a run stops at, if any.
+pub(crate) fn eval_suffix(e: Option<equirl_agents::EvalRecord>, threshold: Option<f64>) -> String {
+    e.map_or(String::new(), |e| {
+        let target = threshold.map_or(String::new(), |t| format!(" (threshold {t})"));
+        format!(
+            " | eval@{}: return {:.3}{target}, success {:.0}%",
+            e.step,
+            e.mean_return,
+            100.0 * e.success_rate
+        )
+    })
+}

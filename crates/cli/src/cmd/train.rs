@@ -155,14 +155,7 @@ pub fn run(args: &TrainArgs) -> Result<()> {
     );
     let mut on_progress = |p: &TrainProgress| {
         bar.set_position(p.step);
-        let eval = p.last_eval.map_or(String::new(), |e| {
-            format!(
-                " | eval@{}: return {:.3}, success {:.0}%",
-                e.step,
-                e.mean_return,
-                100.0 * e.success_rate
-            )
-        });
+        let eval = super::eval_suffix(p.last_eval, None);
         let doing = match p.phase {
             Phase::Updating => format!("{:.1} updates/s", p.updates_per_s),
             Phase::Evaluating { done, total } => format!("evaluating {done}/{total}"),

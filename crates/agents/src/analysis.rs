@@ -164,29 +164,15 @@ pub fn critic_rotation_analysis(
 
 #[cfg(test)]
 mod tests {
-    use equirl_data::collect::{CollectConfig, Limit, collect_expert};
-    use equirl_sim::{EnvConfig, TaskKind};
-
     use super::*;
     use crate::config::AlgoKind;
     use crate::config::NetKind;
     use crate::nets::{NetShape, build_critic};
     use crate::rng::AgentRng;
-    use crate::testutil::tiny_config;
+    use crate::testutil::{bowl_expert_dataset, tiny_config};
 
     fn dataset() -> Dataset {
-        let config = CollectConfig {
-            env: EnvConfig {
-                obs_size: 32,
-                ..EnvConfig::for_task(TaskKind::BlockInBowl)
-            },
-            limit: Limit::Episodes(1),
-            seed: 3,
-            threads: 1,
-            dataset_id: None,
-            description: "critic analysis tests".into(),
-        };
-        collect_expert(&config, |_, _| {}).unwrap()
+        bowl_expert_dataset(1, 3, "critic analysis tests")
     }
 
     fn critic(kind: NetKind, group_order: usize) -> Critic {

@@ -1,13 +1,22 @@
 //! The tanh-squashed diagonal Gaussian policy distribution.
 //!
 //! The actor predicts a Gaussian over pre-tanh actions u; the action is
-//! a = tanh(u) ∈ (−1, 1)^5. Log-densities include the change of variables,
-//! log π(a) = log N(u; μ, σ) − Σ log(1 − tanh² u), with the correction written
-//! in the overflow-free form log(1 − tanh² u) = 2 (log 2 − u + log σ(2u)) (σ the
-//! logistic function), which stays finite where 1 − tanh² u rounds to 0.
+//! a = tanh(u) ∈ (−1, 1)^5. Two log-densities serve two uses:
+//!
+//! - Of the policy's own samples (SAC, CQL): the change of variables
+//!   log π(a) = log N(u; μ, σ) − Σ log(1 − tanh² u + ε), ε = 1e-6, as the
+//!   authors' SAC (and most SAC code) writes it. The ε caps each dimension's
+//!   log-det near −log ε ≈ 13.8 and its gradient vanishes once a component
+//!   saturates; the exact log-det grows without bound with |u|, so a policy
+//!   imitating the expert's saturated gripper (p = ±1) could raise log π, and
+//!   with it the auto-tuned α, forever.
+//! - Of dataset actions (IQL, BC's `nll`): the Gaussian likelihood around the
+//!   squashed mean, Σ log N(a_i; tanh μ_i, σ_i) (Kostrikov's IQL, CORL).
+//!   The expert's actions are often exactly ±1; atanh of them (clamped to
+//!   ±(1 − 1e-6)) gives pre-tanh targets of ±7.25, hundreds of nats each at
+//!   σ = e⁻¹, which stalled IQL's actor for thousands of updates (SPEC §4).
 
 use burn::tensor::Tensor;
-use burn::tensor::activation::log_sigmoid;
 
 use crate::nets::ActorOutput;
 
@@ -15,11 +24,10 @@ use crate::nets::ActorOutput;
 pub const LOG_STD_MIN: f32 = -20.0;
 /// Upper clamp of the log-std (SPEC §3).
 pub const LOG_STD_MAX: f32 = 2.0;
-/// Dataset actions are clamped to ±this before atanh, so |a| = 1 has a finite log-prob.
-pub const ACTION_CLAMP: f32 = 1.0 - 1e-6;
+/// ε in log(1 − tanh² u + ε), the capped tanh log-det of sampled actions.
+pub const TANH_LOG_DET_EPS: f32 = 1e-6;
 
 const HALF_LOG_2PI: f32 = 0.918_938_5;
-const LN_2: f32 = std::f32::consts::LN_2;
 
 /// A batch of tanh-Gaussians, one per state.
 #[derive(Debug, Clone)]
@@ -92,24 +100,50 @@ impl TanhGaussian {
         (u.tanh(), log_prob)
     }
 
-    /// Log-density of given actions in [−1, 1] (e.g. dataset actions), through
-    /// u = atanh of the action clamped to ±[`ACTION_CLAMP`].
+    /// Log-likelihood of given actions in [−1, 1] (dataset actions) under the
+    /// Gaussian around the squashed mean, Σ_i log N(a_i; tanh μ_i, σ_i): finite
+    /// and bounded above by −Σ log σ_i − 5/2 log 2π for any action, ±1 included.
     ///
     /// # Shapes
     /// - actions: `[B, 5]`
     /// - output: `[B]`
-    pub fn log_prob(&self, actions: Tensor<2>) -> Tensor<1> {
-        let u = actions.clamp(-ACTION_CLAMP, ACTION_CLAMP).atanh();
-        let noise = (u.clone() - self.mean.clone()) / self.log_std.clone().exp();
-        self.log_prob_of(noise, u)
+    pub fn action_log_likelihood(&self, actions: Tensor<2>) -> Tensor<1> {
+        let z = (actions - self.mean.clone().tanh()) / self.log_std.clone().exp();
+        gaussian_log_density(z, self.log_std.clone())
+            .sum_dim(1)
+            .squeeze_dim::<1>(1)
     }
 
-    /// Σ_i [log N(ε_i) − log σ_i − log(1 − tanh² u_i)].
+    /// Σ_i [log N(ε_i) − log σ_i − log(1 − tanh² u_i + ε)].
     fn log_prob_of(&self, noise: Tensor<2>, u: Tensor<2>) -> Tensor<1> {
-        let gaussian = noise.powi_scalar(2).mul_scalar(-0.5) - self.log_std.clone() - HALF_LOG_2PI;
-        let correction = (u.clone().neg() + log_sigmoid(u.mul_scalar(2.0)) + LN_2).mul_scalar(2.0);
-        (gaussian - correction).sum_dim(1).squeeze_dim::<1>(1)
+        let gaussian = gaussian_log_density(noise, self.log_std.clone())
+            .sum_dim(1)
+            .squeeze_dim::<1>(1);
+        gaussian + tanh_log_det(u.tanh())
     }
+}
+
+/// The change-of-variables part of a sampled action's log-density,
+/// −Σ_i log(1 − a_i² + ε) for a = tanh u: how much of log π the squashing
+/// adds (at most −5 log ε ≈ 69 nats), reported to see where log π comes from.
+///
+/// # Shapes
+/// - actions: `[B, 5]`
+/// - output: `[B]`
+pub fn tanh_log_det(actions: Tensor<2>) -> Tensor<1> {
+    actions
+        .powi_scalar(2)
+        .neg()
+        .add_scalar(1.0 + TANH_LOG_DET_EPS)
+        .log()
+        .sum_dim(1)
+        .squeeze_dim::<1>(1)
+        .neg()
+}
+
+/// Per-component log N(x; m, σ) of the standardised z = (x − m)/σ.
+fn gaussian_log_density(z: Tensor<2>, log_std: Tensor<2>) -> Tensor<2> {
+    z.powi_scalar(2).mul_scalar(-0.5) - log_std - HALF_LOG_2PI
 }
 
 #[cfg(test)]
@@ -160,31 +194,63 @@ mod tests {
         }
     }
 
+    /// Values computed by hand (f64, outside this code): row 0 with the
+    /// MEANS/LOG_STDS row 0, row 1 a standard case with μ = 0, log σ = −1 and
+    /// four components at ±1 (z = e each): 4 (−e²/2 + 1 − ½ log 2π) + (1 − ½ log 2π).
     #[test]
-    fn log_prob_of_dataset_actions_matches_the_closed_form() {
+    fn dataset_action_likelihood_matches_hand_computed_values() {
         let device = Device::default();
-        let actions = [[0.2, -0.9, 0.5, 0.0, 0.99], [-0.3, 0.6, -0.1, 0.8, -0.5]];
-        let lp = vec1(dist(&device).log_prob(t2(&actions, &device)));
-        for b in 0..2 {
-            let u = actions[b].map(|x| (x as f64).atanh());
-            let expected = tanh_gaussian_log_prob(&widen(&MEANS[b]), &widen(&LOG_STDS[b]), &u);
-            assert_close(f64::from(lp[b]), expected, 1e-3, "log-prob");
+        let d = TanhGaussian::new(ActorOutput {
+            mean: t2(&[MEANS[0], [0.0; 5]], &device),
+            log_std: t2(&[LOG_STDS[0], [-1.0; 5]], &device),
+        });
+        let actions = [[1.0, -1.0, 0.5, 0.0, 1.0], [1.0, 1.0, -1.0, -1.0, 0.0]];
+        let ll = vec1(d.action_log_likelihood(t2(&actions, &device)));
+        assert_close(f64::from(ll[0]), -5.171_068_283_124_506, 1e-5, "row 0");
+        assert_close(f64::from(ll[1]), -14.372_804_863_884_662, 1e-5, "row 1");
+    }
+
+    /// Actions at exactly ±1 (what the expert's gripper always is) cost a
+    /// bounded number of nats: never above the Gaussian's peak density, and
+    /// no more than (2/σ)²/2 per component below it, however far tanh μ is.
+    #[test]
+    fn dataset_action_likelihood_is_finite_and_bounded_at_the_boundary() {
+        let device = Device::default();
+        let means = [[40.0, -40.0, 0.0, 3.0, -0.2], [-40.0, 40.0, 1.0, -3.0, 0.0]];
+        let d = TanhGaussian::new(ActorOutput {
+            mean: t2(&means, &device),
+            log_std: t2(&[[-1.0; 5]; 2], &device),
+        });
+        let actions = [[1.0, -1.0, 1.0, -1.0, 1.0]; 2];
+        let ll = vec1(d.action_log_likelihood(t2(&actions, &device)));
+        let peak = 5.0 * (1.0 - 0.5 * (2.0 * std::f64::consts::PI).ln());
+        let worst = peak - 5.0 * 0.5 * (2.0 * std::f64::consts::E).powi(2);
+        for (b, &x) in ll.iter().enumerate() {
+            let x = f64::from(x);
+            assert!(
+                x.is_finite() && x <= peak + 1e-5 && x >= worst - 1e-4,
+                "row {b}: {x}"
+            );
         }
+        // Row 0 fits every saturated component: only the middle ones cost anything.
+        assert!(f64::from(ll[0]) > f64::from(ll[1]), "{ll:?}");
     }
 
     #[test]
-    fn boundary_actions_and_large_pre_tanh_values_stay_finite() {
+    fn large_pre_tanh_samples_have_a_capped_log_det() {
         let device = Device::default();
-        let actions = [[1.0, -1.0, 1.0, -1.0, 1.0], [0.0; 5]];
-        let lp = vec1(dist(&device).log_prob(t2(&actions, &device)));
-        assert!(lp.iter().all(|x| x.is_finite()), "{lp:?}");
-        // u = 40 would make 1 − tanh² u underflow to 0 in a naive formula.
+        // u = 40: 1 − tanh² u is 0 in f32; the ε caps each component's log-det at −log ε.
         let d = TanhGaussian::new(ActorOutput {
             mean: t2(&[[40.0; 5]], &device),
             log_std: t2(&[[-1.0; 5]], &device),
         });
         let (a, lp) = d.rsample(t2(&[[0.0; 5]], &device));
-        assert!(vec1(lp)[0].is_finite());
+        let lp = f64::from(vec1(lp)[0]);
+        let gaussian = 5.0 * (1.0 - 0.5 * (2.0 * std::f64::consts::PI).ln());
+        // In f32, 1 − 1 + ε rounds to the ulp-grid value of 1 + ε minus 1.
+        let eps_f32 = f64::from((1.0 + TANH_LOG_DET_EPS) - 1.0);
+        let cap = -5.0 * eps_f32.ln();
+        assert_close(lp, gaussian + cap, 1e-4, "capped log-prob");
         assert!(
             a.into_data()
                 .try_to_vec::<f32>()

@@ -15,7 +15,7 @@ use std::path::{Path, PathBuf};
 use std::str::FromStr;
 
 use burn::tensor::Device;
-use equirl_data::collect::{CollectConfig, Limit, collect};
+use equirl_data::collect::{CollectConfig, Limit, Protocol, collect};
 use equirl_data::minari::write_dataset;
 use equirl_data::{Dataset, DatasetMeta};
 use serde::{Deserialize, Serialize};
@@ -199,6 +199,7 @@ pub fn record_suboptimal(
     let collect_config = CollectConfig {
         env: env.clone(),
         limit: spec.limit,
+        protocol: Protocol::WholeEpisodes,
         seed: spec.seed,
         threads: spec.threads.max(1),
         dataset_id: Some(dataset_id),

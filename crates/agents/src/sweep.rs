@@ -15,8 +15,9 @@
 //! ```text
 //! ROOT/
 //!   sweep.json                       the grid (Manifest): labels, order, cells
-//!   datasets/<task>/expert-<n>/      expert datasets the sweep collected
-//!   datasets/<task>/expert-<m>t/     (m transitions)
+//!   datasets/<task>/expert-<n>/      expert datasets the sweep collected: n whole episodes,
+//!   datasets/<task>/expert-authors-<n>/  n demos by the authors' protocol (SPEC §5),
+//!   datasets/<task>/expert-<m>t/     or m transitions
 //!   <task>/<dataset>/<variant>/seed-<s>/   one run directory per cell
 //!                                    (layout: `crate::run`)
 //!   logs/                            worker logs, one file per cell
@@ -52,7 +53,9 @@ use std::sync::mpsc;
 
 use burn::tensor::Device;
 use equirl_data::DataError;
-use equirl_data::collect::{CollectConfig, Limit, collect_expert};
+use equirl_data::collect::{
+    AUTHORS_ENVS, CollectConfig, Collection, Limit, Protocol, collect_expert,
+};
 use equirl_data::minari::{Expect, read_dataset, write_dataset};
 use serde::{Deserialize, Serialize};
 
@@ -185,6 +188,11 @@ pub struct DatasetSpec {
     /// expert: base collection seed; episode i resets with seed + i (default: 0).
     #[serde(default)]
     pub seed: u64,
+    /// expert: which steps an `episodes` dataset keeps: `whole_episodes`
+    /// (default; rows `expert-<n>`) or `authors`, the paper authors' 5
+    /// lock-step environments until n episodes finished (rows
+    /// `expert-authors-<n>`); not with `transitions`.
+    pub protocol: Option<Protocol>,
     /// path: the row's name, also its directory name in the run layout.
     pub name: Option<String>,
     /// path: the dataset directory; `{task}` is replaced by the task name.
@@ -338,10 +346,13 @@ pub fn task_label(task: TaskName) -> &'static str {
 pub enum DatasetSource {
     /// Expert episodes, collected when missing.
     ExpertEpisodes {
-        /// Whole episodes.
+        /// Episodes: whole ones, or the demos of the authors' protocol.
         episodes: usize,
         /// Base seed.
         seed: u64,
+        /// Whole episodes or the authors' lock-step collection.
+        #[serde(default)]
+        protocol: Protocol,
     },
     /// Exactly this many expert transitions, collected when missing.
     ExpertTransitions {
@@ -357,7 +368,7 @@ pub enum DatasetSource {
 /// A dataset row of the grid (independent of the task).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct DatasetRow {
-    /// Directory name in the run layout (`expert-5`, `medium-10`).
+    /// Directory name in the run layout (`expert-5`, `expert-authors-5`, `medium-10`).
     pub name: String,
     /// Row label in tables.
     pub label: String,
@@ -726,6 +737,17 @@ impl Grid {
             DatasetSource::ExpertEpisodes { episodes, .. } => Limit::Episodes(episodes),
             DatasetSource::ExpertTransitions { transitions, .. } => Limit::Transitions(transitions),
         };
+        let protocol = match needed.source {
+            DatasetSource::ExpertEpisodes { protocol, .. } => protocol,
+            _ => Protocol::WholeEpisodes,
+        };
+        let collection = match (protocol, limit) {
+            (Protocol::Authors, Limit::Episodes(n)) => Collection::Authors {
+                envs: AUTHORS_ENVS,
+                until_finished: n,
+            },
+            _ => Collection::WholeEpisodes,
+        };
         let seed = match needed.source {
             DatasetSource::ExpertEpisodes { seed, .. }
             | DatasetSource::ExpertTransitions { seed, .. } => seed,
@@ -740,11 +762,21 @@ impl Grid {
         let check = |dataset: &equirl_data::Dataset| -> Result<(), SweepError> {
             let meta = dataset.meta();
             let (n_eps, n_steps) = (dataset.episodes().len(), dataset.total_steps());
-            let count_ok = match limit {
-                Limit::Episodes(n) => n_eps == n,
-                Limit::Transitions(m) => n_steps == m,
+            // An authors' dataset of n demos holds more than n episodes,
+            // at least n of them finished; its metadata names n.
+            let finished = dataset
+                .episodes()
+                .iter()
+                .filter(|e| e.truncation() != Some(equirl_data::Truncation::Budget))
+                .count();
+            let count_ok = match (limit, collection) {
+                (Limit::Episodes(n), Collection::Authors { .. }) => finished >= n,
+                (Limit::Transitions(_), Collection::Authors { .. }) => false,
+                (Limit::Episodes(n), _) => n_eps == n,
+                (Limit::Transitions(m), _) => n_steps == m,
             };
             if count_ok
+                && meta.collection == collection
                 && meta.task == env.task
                 && meta.obs_size == env.obs_size
                 && meta.seed == seed
@@ -755,11 +787,12 @@ impl Grid {
                 Err(SweepError::DatasetMismatch {
                     path: path.clone(),
                     found: format!(
-                        "{n_eps} {} episodes ({n_steps} transitions) of {} at {} px, seed {}",
-                        meta.policy, meta.task, meta.obs_size, meta.seed
+                        "{n_eps} {} episodes ({n_steps} transitions) of {} at {} px, seed {}, \
+                         collected as {}",
+                        meta.policy, meta.task, meta.obs_size, meta.seed, meta.collection
                     ),
                     expected: format!(
-                        "{limit:?} of expert {} at {} px, seed {seed}",
+                        "{limit:?} of expert {} at {} px, seed {seed}, collected as {collection}",
                         env.task, env.obs_size
                     ),
                 })
@@ -775,18 +808,23 @@ impl Grid {
             check(&read()?)?;
             return Ok(false);
         }
-        let (total, unit) = match limit {
-            Limit::Episodes(n) => (n, "episodes"),
-            Limit::Transitions(m) => (m, "transitions"),
+        let what = match (limit, collection) {
+            (Limit::Episodes(n), Collection::WholeEpisodes) => format!("{n} expert episodes"),
+            (Limit::Episodes(n), _) => format!(
+                "{n} expert demos by the authors' protocol ({AUTHORS_ENVS} lock-step environments \
+                 until {n} episodes finished)"
+            ),
+            (Limit::Transitions(m), _) => format!("{m} expert transitions"),
         };
         let collect = CollectConfig {
             env: env.clone(),
             limit,
+            protocol,
             seed,
             threads: threads.max(1),
             dataset_id: None,
             description: format!(
-                "{total} expert {unit} of {} at {} px, seed {seed}, collected by `equirl sweep`",
+                "{what} of {} at {} px, seed {seed}, collected by `equirl sweep`",
                 env.task, env.obs_size
             ),
         };
@@ -829,10 +867,20 @@ fn dataset_rows(spec: &SweepSpec, origin: &str) -> Result<Vec<DatasetRow>, Sweep
         message,
     };
     let mut rows = Vec::new();
+    // Rows of the authors' protocol whose label is the default demo count.
+    let mut authors_defaults = Vec::new();
     for (i, d) in spec.datasets.iter().enumerate() {
         let key = format!("datasets[{i}]");
         match d.kind {
             DatasetKind::Expert => {
+                let protocol = d.protocol.unwrap_or_default();
+                if protocol == Protocol::Authors && !d.transitions.is_empty() {
+                    return Err(bad(format!(
+                        "{key}: protocol = \"authors\" stops after a number of finished \
+                         episodes; give `episodes = [...]`, and `transitions` in an entry of \
+                         its own"
+                    )));
+                }
                 if d.name.is_some() || d.path.is_some() {
                     return Err(bad(format!(
                         "{key}: `name` and `path` are for kind = \"path\"; an expert entry is \
@@ -854,12 +902,20 @@ fn dataset_rows(spec: &SweepSpec, origin: &str) -> Result<Vec<DatasetRow>, Sweep
                     if n == 0 {
                         return Err(bad(format!("{key}.episodes: 0 is not a dataset size")));
                     }
+                    let name = match protocol {
+                        Protocol::WholeEpisodes => format!("expert-{n}"),
+                        Protocol::Authors => format!("expert-authors-{n}"),
+                    };
+                    if protocol == Protocol::Authors && d.label.is_none() {
+                        authors_defaults.push(rows.len());
+                    }
                     rows.push(DatasetRow {
-                        name: format!("expert-{n}"),
+                        name,
                         label: d.label.clone().unwrap_or_else(|| n.to_string()),
                         source: DatasetSource::ExpertEpisodes {
                             episodes: n,
                             seed: d.seed,
+                            protocol,
                         },
                         path: None,
                     });
@@ -889,9 +945,9 @@ fn dataset_rows(spec: &SweepSpec, origin: &str) -> Result<Vec<DatasetRow>, Sweep
                          replaced by the task name)"
                     )));
                 };
-                if !d.episodes.is_empty() || !d.transitions.is_empty() {
+                if !d.episodes.is_empty() || !d.transitions.is_empty() || d.protocol.is_some() {
                     return Err(bad(format!(
-                        "{key}: `episodes`/`transitions` are for kind = \"expert\""
+                        "{key}: `episodes`/`transitions`/`protocol` are for kind = \"expert\""
                     )));
                 }
                 check_name(origin, &format!("{key}.name"), name)?;
@@ -902,6 +958,12 @@ fn dataset_rows(spec: &SweepSpec, origin: &str) -> Result<Vec<DatasetRow>, Sweep
                     path: Some(path.clone()),
                 });
             }
+        }
+    }
+    // Both protocols at the same count would share a label: mark the authors'.
+    for i in authors_defaults {
+        if rows.iter().filter(|r| r.label == rows[i].label).count() > 1 {
+            rows[i].label.push_str(" (authors')");
         }
     }
     Ok(rows)

@@ -5,6 +5,9 @@ use std::collections::BTreeMap;
 use std::path::Path;
 
 use burn::tensor::{Device, Tensor, TensorData};
+use equirl_data::Dataset;
+use equirl_data::collect::{CollectConfig, Limit, collect_expert};
+use equirl_sim::{EnvConfig, TaskKind};
 
 use crate::batch::{BatchSlices, TensorBatch};
 use crate::config::{AlgoKind, RunConfig, load_config};
@@ -20,6 +23,24 @@ pub(crate) fn cnn_overrides(algo: AlgoKind, extra: &[&str]) -> Vec<String> {
     ];
     overrides.extend(extra.iter().map(|s| s.to_string()));
     overrides
+}
+
+/// `episodes` scripted-expert episodes of block in bowl at 32 px (the tiny
+/// preset's size), episode i reset with seed `seed + i`.
+pub(crate) fn bowl_expert_dataset(episodes: usize, seed: u64, description: &str) -> Dataset {
+    let config = CollectConfig {
+        env: EnvConfig {
+            obs_size: 32,
+            ..EnvConfig::for_task(TaskKind::BlockInBowl)
+        },
+        limit: Limit::Episodes(episodes),
+        protocol: equirl_data::collect::Protocol::WholeEpisodes,
+        seed,
+        threads: 1,
+        dataset_id: None,
+        description: description.into(),
+    };
+    collect_expert(&config, |_, _| {}).unwrap()
 }
 
 /// The `tiny` preset for `algo` with CNN networks and extra overrides.
@@ -101,8 +122,8 @@ pub(crate) fn values<const D: usize>(t: Tensor<D>) -> Vec<f64> {
         .collect()
 }
 
-/// log N(u; μ, σ) − Σ log(1 − tanh² u) for one state, log σ clamped to [−20, 2],
-/// in the naive form (valid away from |u| → ∞).
+/// log N(u; μ, σ) − Σ log(1 − tanh² u + 1e-6) for one state (the capped
+/// log-det of sampled actions), log σ clamped to [−20, 2].
 pub(crate) fn tanh_gaussian_log_prob(mean: &[f64], log_std: &[f64], u: &[f64]) -> f64 {
     (0..mean.len())
         .map(|i| {
@@ -111,15 +132,21 @@ pub(crate) fn tanh_gaussian_log_prob(mean: &[f64], log_std: &[f64], u: &[f64]) -
             -0.5 * z * z
                 - ls
                 - 0.5 * (2.0 * std::f64::consts::PI).ln()
-                - (1.0 - u[i].tanh().powi(2)).ln()
+                - (1.0 - u[i].tanh().powi(2) + 1e-6).ln()
         })
         .sum()
 }
 
-/// atanh of an action component clamped to ±(1 − 1e-6), in f32 as the network sees it.
-pub(crate) fn atanh_clamped(a: f64) -> f64 {
-    let c = (a as f32).clamp(-(1.0 - 1e-6), 1.0 - 1e-6);
-    f64::from(c).atanh()
+/// Σ log N(a_i; tanh μ_i, σ_i) for one state, log σ clamped to [−20, 2]: the
+/// likelihood IQL and BC's `nll` give a dataset action.
+pub(crate) fn squashed_mean_log_likelihood(mean: &[f64], log_std: &[f64], action: &[f64]) -> f64 {
+    (0..mean.len())
+        .map(|i| {
+            let ls = log_std[i].clamp(-20.0, 2.0);
+            let z = (action[i] - mean[i].tanh()) / ls.exp();
+            -0.5 * z * z - ls - 0.5 * (2.0 * std::f64::consts::PI).ln()
+        })
+        .sum()
 }
 
 /// Asserts |got − expected| ≤ tol · max(1, |expected|).

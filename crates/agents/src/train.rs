@@ -983,16 +983,15 @@ pub fn read_run_config(run_dir: &Path) -> Result<RunConfig, RunError> {
 mod tests {
     use std::sync::OnceLock;
 
-    use equirl_data::collect::{CollectConfig, Limit, collect_expert};
     use equirl_data::minari::write_dataset;
-    use equirl_sim::{EnvConfig, TaskKind};
 
     use super::*;
     use crate::checkpoint::load_checkpoint;
     use crate::config::AlgoKind;
     use crate::run::SUMMARY_FILE;
     use crate::testutil::{
-        cnn_overrides, csv_without_time, fixed_batch, jsonl_without_time, read, weight_tensors,
+        bowl_expert_dataset, cnn_overrides, csv_without_time, fixed_batch, jsonl_without_time,
+        read, weight_tensors,
     };
 
     /// Three expert episodes of block in bowl at 32 px, collected with the
@@ -1002,18 +1001,7 @@ mod tests {
         DIR.get_or_init(|| {
             let dir =
                 std::env::temp_dir().join(format!("equirl-train-data-{}", std::process::id()));
-            let config = CollectConfig {
-                env: EnvConfig {
-                    obs_size: 32,
-                    ..EnvConfig::for_task(TaskKind::BlockInBowl)
-                },
-                limit: Limit::Episodes(3),
-                seed: 0,
-                threads: 1,
-                dataset_id: None,
-                description: "training-loop tests".into(),
-            };
-            let dataset = collect_expert(&config, |_, _| {}).unwrap();
+            let dataset = bowl_expert_dataset(3, 0, "training-loop tests");
             write_dataset(&dir, &dataset, true).unwrap();
             dir
         })

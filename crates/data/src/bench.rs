@@ -139,6 +139,7 @@ fn synthetic_dataset(obs_size: usize, episodes: usize, len: usize) -> Result<Dat
         env_config: serde_json::Value::Null,
         description: "benchmark data: random frames".into(),
         provenance: serde_json::Value::Null,
+        collection: crate::Collection::WholeEpisodes,
     };
     Dataset::new(meta, eps)
 }

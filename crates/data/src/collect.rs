@@ -5,8 +5,20 @@
 //! Episode `i` is reset with seed `seed + i` whatever env slot plays it
 //! (docs/conventions.md), so a dataset depends on the seed only, not on the
 //! thread count.
+//!
+//! Two protocols decide which steps of those episodes a dataset of N
+//! episodes keeps ([`Protocol`], SPEC §5): N whole episodes, or the paper
+//! authors' lock-step collection, in which [`AUTHORS_ENVS`] environments step
+//! together with auto-reset and every transition is kept until N episodes
+//! have finished. The second is computed on a virtual timeline
+//! ([`lock_step_plan`]) from whole episodes played as usual, so it too
+//! depends on the seed only.
+
+use std::fmt;
+use std::str::FromStr;
 
 use equirl_sim::{Action, EnvConfig, PolicyInput, SimError, VecEnv, expert_policy, run_episodes};
+use serde::{Deserialize, Serialize};
 
 use crate::dataset::{Dataset, DatasetMeta};
 use crate::episode::Episode;
@@ -23,6 +35,201 @@ pub enum Limit {
     Transitions(usize),
 }
 
+/// Environments the paper authors' collect script steps in lock step.
+pub const AUTHORS_ENVS: usize = 5;
+
+/// Which steps a dataset of N episodes ([`Limit::Episodes`]) keeps.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Protocol {
+    /// Exactly N whole episodes, seeds `seed..seed + N` (also what a
+    /// [`Limit::Transitions`] budget plays, cutting only its last episode).
+    #[default]
+    WholeEpisodes,
+    /// The paper authors' collect script: [`AUTHORS_ENVS`] environments step
+    /// in lock step with auto-reset, every transition of every environment
+    /// is kept, and collection stops at the first step at which N episodes
+    /// have finished in total. The episodes still running then are kept up
+    /// to that step, marked truncated (cause [`crate::Truncation::Budget`]):
+    /// "1 demo" is one finished episode plus the partial episodes of the
+    /// other four (whole too if they finished on the same step).
+    Authors,
+}
+
+impl Protocol {
+    /// Both protocols.
+    pub const ALL: [Self; 2] = [Self::WholeEpisodes, Self::Authors];
+
+    /// The command-line name: `whole-episodes` or `authors`.
+    pub fn cli_name(self) -> &'static str {
+        match self {
+            Self::WholeEpisodes => "whole-episodes",
+            Self::Authors => "authors",
+        }
+    }
+
+    /// The name in spec and metadata files: `whole_episodes` or `authors`.
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::WholeEpisodes => "whole_episodes",
+            Self::Authors => "authors",
+        }
+    }
+}
+
+impl fmt::Display for Protocol {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(self.cli_name())
+    }
+}
+
+impl FromStr for Protocol {
+    type Err = DataError;
+
+    /// Accepts the command-line (`whole-episodes`) and file (`whole_episodes`) spellings.
+    fn from_str(s: &str) -> Result<Self> {
+        Self::ALL
+            .into_iter()
+            .find(|p| s == p.cli_name() || s == p.name())
+            .ok_or_else(|| {
+                DataError::Usage(format!(
+                    "unknown collection protocol {s:?}: expected whole-episodes or authors"
+                ))
+            })
+    }
+}
+
+/// How a dataset's episodes were collected, as its metadata records it
+/// (`"collection"` under `equirl` in `metadata.json`; datasets written
+/// before it was recorded read as [`Collection::WholeEpisodes`]).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(tag = "protocol", rename_all = "snake_case", deny_unknown_fields)]
+pub enum Collection {
+    /// [`Protocol::WholeEpisodes`]: whole episodes in seed order (a
+    /// transition budget cuts the last one).
+    #[default]
+    WholeEpisodes,
+    /// [`Protocol::Authors`]: `envs` environments in lock step with
+    /// auto-reset, stopped at the first step at which `until_finished`
+    /// episodes had finished in total.
+    Authors {
+        /// Environments stepped together.
+        envs: usize,
+        /// N, the number of finished episodes that stopped the collection
+        /// (the dataset's nominal number of demos).
+        until_finished: usize,
+    },
+}
+
+impl Collection {
+    /// The protocol it records.
+    pub fn protocol(self) -> Protocol {
+        match self {
+            Self::WholeEpisodes => Protocol::WholeEpisodes,
+            Self::Authors { .. } => Protocol::Authors,
+        }
+    }
+}
+
+impl fmt::Display for Collection {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            Self::WholeEpisodes => f.write_str("whole episodes"),
+            Self::Authors {
+                envs,
+                until_finished,
+            } => write!(
+                f,
+                "authors' ({envs} lock-step environments with auto-reset, stopped when \
+                 {until_finished} episode{} had finished)",
+                if *until_finished == 1 { "" } else { "s" }
+            ),
+        }
+    }
+}
+
+/// The authors' lock-step collection on a virtual timeline (see
+/// [`lock_step_plan`]).
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct LockStepPlan {
+    /// T_stop: the 0-based step at which the N-th episode finished.
+    pub stop_step: usize,
+    /// Step at which episode `i` (seed `seed + i`) started, for each kept episode.
+    pub starts: Vec<usize>,
+    /// Steps kept of episode `i`: all of them if it finished by T_stop, else
+    /// its first `T_stop − start + 1`. The kept episodes are a prefix of the
+    /// seeds.
+    pub keep: Vec<usize>,
+}
+
+/// Lays out episodes of the given lengths (`lengths[i]` transitions for
+/// seed `seed + i`) on `envs` environments stepping in lock step with
+/// auto-reset, and stops at the first step at which `finished` episodes
+/// have ended in total.
+///
+/// Env slots `0..envs` start episodes `0..envs` at step 0; a slot whose
+/// episode's last step is `t` starts the next unused episode at step
+/// `t + 1` (slots freed on the same step take them in slot order). An
+/// episode ending after T_stop is kept up to T_stop; episodes starting
+/// after it are not kept. At most `finished + envs − 1` episodes ever
+/// start by T_stop, so that many lengths are needed.
+///
+/// # Errors
+/// [`DataError::Usage`] for zero `envs` or `finished`, an episode of length
+/// 0, or fewer than `finished + envs − 1` lengths.
+pub fn lock_step_plan(lengths: &[usize], envs: usize, finished: usize) -> Result<LockStepPlan> {
+    if envs == 0 || finished == 0 {
+        return Err(DataError::Usage(format!(
+            "a lock-step collection needs at least one environment and one episode to finish \
+             ({envs} environments, {finished} episodes)"
+        )));
+    }
+    let needed = finished + envs - 1;
+    if lengths.len() < needed {
+        return Err(DataError::Usage(format!(
+            "{} episode lengths for {envs} lock-step environments until {finished} finish; \
+             {needed} are needed",
+            lengths.len()
+        )));
+    }
+    if let Some(i) = lengths.iter().position(|&l| l == 0) {
+        return Err(DataError::Usage(format!(
+            "episode {i} has no steps; every episode has at least one"
+        )));
+    }
+    let lengths = &lengths[..needed];
+    // The step at which each slot is next free; the earliest free slot
+    // (lowest index among equals) takes the next episode.
+    let mut free = vec![0usize; envs];
+    let mut starts = Vec::with_capacity(needed);
+    for &len in lengths {
+        let (slot, &at) = free
+            .iter()
+            .enumerate()
+            .min_by_key(|&(k, &t)| (t, k))
+            .expect("envs > 0");
+        starts.push(at);
+        free[slot] = at + len;
+    }
+    let mut ends: Vec<usize> = starts.iter().zip(lengths).map(|(s, l)| s + l - 1).collect();
+    ends.sort_unstable();
+    // Episodes past the first `needed` start after `finished` others ended,
+    // so end after this step too.
+    let stop_step = ends[finished - 1];
+    let kept = starts.iter().take_while(|&&s| s <= stop_step).count();
+    let keep = starts[..kept]
+        .iter()
+        .zip(lengths)
+        .map(|(&s, &l)| l.min(stop_step - s + 1))
+        .collect();
+    starts.truncate(kept);
+    Ok(LockStepPlan {
+        stop_step,
+        starts,
+        keep,
+    })
+}
+
 /// What to collect and how.
 #[derive(Debug, Clone, PartialEq)]
 pub struct CollectConfig {
@@ -30,6 +237,9 @@ pub struct CollectConfig {
     pub env: EnvConfig,
     /// Episodes or transitions to record.
     pub limit: Limit,
+    /// Which steps of N episodes to keep ([`Protocol::Authors`] only with
+    /// [`Limit::Episodes`]).
+    pub protocol: Protocol,
     /// Base seed: episode `i` is reset with `seed + i`.
     pub seed: u64,
     /// Parallel environments, one per worker thread (at least 1).
@@ -43,10 +253,12 @@ pub struct CollectConfig {
 /// Records expert episodes (`policy` = "expert").
 ///
 /// `progress(done, total)` counts episodes (or transitions, for
-/// [`Limit::Transitions`]) as they are recorded.
+/// [`Limit::Transitions`]) as they are recorded; with [`Protocol::Authors`]
+/// the episodes played, of N + 4 (a few of the last may then be dropped).
 ///
 /// # Errors
-/// [`DataError::Usage`] for a zero limit or thread count, [`DataError::Sim`]
+/// [`DataError::Usage`] for a zero limit or thread count, or
+/// [`Protocol::Authors`] with a transition budget; [`DataError::Sim`]
 /// if the simulator fails, [`DataError::Episode`] if a recorded episode
 /// breaks an invariant.
 pub fn collect_expert(
@@ -81,34 +293,62 @@ where
             "collection needs at least one thread".into(),
         ));
     }
-    // No more environments than episodes to play.
-    let envs = match config.limit {
-        Limit::Episodes(n) => config.threads.min(n.max(1)),
-        Limit::Transitions(_) => config.threads,
+    if matches!(config.limit, Limit::Episodes(0) | Limit::Transitions(0)) {
+        return Err(DataError::Usage(
+            "nothing to collect: the limit is 0".into(),
+        ));
+    }
+    let collection = match (config.protocol, config.limit) {
+        (Protocol::WholeEpisodes, _) => Collection::WholeEpisodes,
+        (Protocol::Authors, Limit::Episodes(n)) => Collection::Authors {
+            envs: AUTHORS_ENVS,
+            until_finished: n,
+        },
+        (Protocol::Authors, Limit::Transitions(m)) => {
+            return Err(DataError::Usage(format!(
+                "the authors' protocol stops after a number of finished episodes, not at a \
+                 transition budget ({m} transitions); collect episodes, or whole episodes up \
+                 to the budget"
+            )));
+        }
     };
-    let mut vec_env = VecEnv::new(config.env.clone(), envs, config.threads)?;
+    // No more environments than episodes to play.
+    let slots = match (collection, config.limit) {
+        (Collection::Authors { envs, .. }, Limit::Episodes(n)) => config.threads.min(n + envs - 1),
+        (_, Limit::Episodes(n)) => config.threads.min(n),
+        (_, Limit::Transitions(_)) => config.threads,
+    };
+    let mut vec_env = VecEnv::new(config.env.clone(), slots, config.threads)?;
     let obs_size = config.env.obs_size;
     let mut episodes = Vec::new();
-    match config.limit {
-        Limit::Episodes(0) | Limit::Transitions(0) => {
-            return Err(DataError::Usage(
-                "nothing to collect: the limit is 0".into(),
-            ));
+    match (config.limit, collection) {
+        (Limit::Episodes(n), Collection::Authors { envs, .. }) => {
+            // Play every episode that can start before N have finished, then
+            // keep what the lock-step timeline keeps of each.
+            let seeds: Vec<u64> = (0..(n + envs - 1) as u64)
+                .map(|i| config.seed.wrapping_add(i))
+                .collect();
+            let played = run_episodes(&mut vec_env, &seeds, true, &mut policy, &mut progress)?;
+            let lengths: Vec<usize> = played.iter().map(equirl_sim::Episode::len).collect();
+            let plan = lock_step_plan(&lengths, envs, n)?;
+            for (ep, &keep) in played.iter().zip(&plan.keep) {
+                episodes.push(from_sim(ep, obs_size, Some(keep))?);
+            }
         }
-        Limit::Episodes(n) => {
+        (Limit::Episodes(n), Collection::WholeEpisodes) => {
             let seeds: Vec<u64> = (0..n as u64).map(|i| config.seed.wrapping_add(i)).collect();
             let played = run_episodes(&mut vec_env, &seeds, true, &mut policy, &mut progress)?;
             for ep in &played {
                 episodes.push(from_sim(ep, obs_size, None)?);
             }
         }
-        Limit::Transitions(budget) => {
+        (Limit::Transitions(budget), _) => {
             // Play one episode per slot at a time, in seed order, until the
             // budget is met; episodes past it are discarded unplayed or cut.
             let mut recorded = 0usize;
             let mut next_seed = config.seed;
             while recorded < budget {
-                let seeds: Vec<u64> = (0..envs as u64)
+                let seeds: Vec<u64> = (0..slots as u64)
                     .map(|i| next_seed.wrapping_add(i))
                     .collect();
                 next_seed = next_seed.wrapping_add(seeds.len() as u64);
@@ -138,6 +378,7 @@ where
             .map_err(|e| DataError::Usage(format!("cannot serialise the simulator config: {e}")))?,
         description: config.description.clone(),
         provenance: serde_json::Value::Null,
+        collection,
     };
     Dataset::new(meta, episodes)
 }

@@ -6,6 +6,7 @@ use std::fmt;
 use equirl_sim::TaskKind;
 use serde::{Deserialize, Serialize};
 
+use crate::collect::Collection;
 use crate::episode::{ACTION_DIM, Episode, GAMMA, OBS_CHANNELS, Truncation};
 use crate::error::{DataError, Result};
 
@@ -35,6 +36,9 @@ pub struct DatasetMeta {
     /// scripted expert. Free-form JSON, so the data crate stays ignorant of
     /// how agents are trained.
     pub provenance: serde_json::Value,
+    /// The collection protocol (SPEC §5): whole episodes, or the authors'
+    /// lock-step collection with its environment count and N.
+    pub collection: Collection,
 }
 
 impl DatasetMeta {
@@ -134,6 +138,7 @@ impl Dataset {
             task: self.meta.task,
             policy: self.meta.policy.clone(),
             seed: self.meta.seed,
+            collection: self.meta.collection,
             episodes: n,
             transitions: self.total_steps(),
             mean_length: self.total_steps() as f64 / n as f64,
@@ -189,6 +194,8 @@ pub struct Summary {
     pub policy: String,
     /// Base seed.
     pub seed: u64,
+    /// Collection protocol.
+    pub collection: Collection,
     /// Number of episodes.
     pub episodes: usize,
     /// Number of transitions.
@@ -218,6 +225,7 @@ impl fmt::Display for Summary {
         writeln!(f, "task            {}", self.task)?;
         writeln!(f, "policy          {}", self.policy)?;
         writeln!(f, "base seed       {}", self.seed)?;
+        writeln!(f, "protocol        {}", self.collection)?;
         writeln!(f, "episodes        {}", self.episodes)?;
         writeln!(f, "transitions     {}", self.transitions)?;
         writeln!(
@@ -282,6 +290,7 @@ mod tests {
             env_config: serde_json::json!({}),
             description: String::new(),
             provenance: serde_json::Value::Null,
+            collection: Collection::WholeEpisodes,
         }
     }
 

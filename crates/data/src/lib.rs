@@ -13,7 +13,9 @@
 //! # Example
 //! ```
 //! use equirl_data::minari::{Expect, read_dataset, write_dataset};
-//! use equirl_data::{AugmentConfig, Augmenter, Dataset, DatasetMeta, Episode, ReplayBuffer, Sampler};
+//! use equirl_data::{
+//!     AugmentConfig, Augmenter, Collection, Dataset, DatasetMeta, Episode, ReplayBuffer, Sampler,
+//! };
 //! use equirl_sim::TaskKind;
 //!
 //! // A one-step episode of 4×4 px observations that ends in success.
@@ -28,6 +30,7 @@
 //!     env_config: serde_json::json!({}),
 //!     description: "doc example".into(),
 //!     provenance: serde_json::Value::Null,
+//!     collection: Collection::WholeEpisodes,
 //! };
 //! let dataset = Dataset::new(meta, vec![rec.finish(Some(0))?])?;
 //!
@@ -60,7 +63,10 @@ mod testutil;
 
 pub use augment::{AugmentConfig, Augmenter, Rotation, expand_cn, rotate_batch};
 pub use buffer::{Batch, ReplayBuffer, Sampler};
-pub use collect::{CollectConfig, Limit, collect, collect_expert};
+pub use collect::{
+    AUTHORS_ENVS, CollectConfig, Collection, Limit, LockStepPlan, Protocol, collect,
+    collect_expert, lock_step_plan,
+};
 pub use dataset::{Dataset, DatasetMeta, Summary};
 pub use episode::{
     ACTION_DIM, DEPTH_MAX, Episode, EpisodeBuilder, EpisodeParts, Frame, GAMMA, OBS_CHANNELS,

@@ -49,6 +49,7 @@ use arrow_schema::{ArrowError, DataType, Field, Fields, Schema};
 use equirl_sim::TaskKind;
 use serde::{Deserialize, Serialize};
 
+use crate::collect::Collection;
 use crate::dataset::{Dataset, DatasetMeta};
 use crate::episode::{
     ACTION_DIM, DEPTH_MAX, Episode, EpisodeParts, GAMMA, OBS_CHANNELS, Truncation,
@@ -116,6 +117,11 @@ struct EquirlFile {
     /// never have it, so it is optional rather than a format change).
     #[serde(default, skip_serializing_if = "serde_json::Value::is_null")]
     provenance: serde_json::Value,
+    /// [`DatasetMeta::collection`], e.g. `{"protocol": "authors", "envs": 5,
+    /// "until_finished": 1}`; absent in files written before it was recorded,
+    /// which were all whole-episode collections.
+    #[serde(default)]
+    collection: Collection,
 }
 
 /// An episode's `metadata.json`.
@@ -274,6 +280,7 @@ fn write_tree(root: &Path, dataset: &Dataset) -> Result<()> {
             mean_return: dataset.mean_return(),
             success_rate: dataset.success_rate(),
             provenance: meta.provenance.clone(),
+            collection: meta.collection,
         },
     };
     write_json(&data.join(METADATA_FILE), &file)?;
@@ -534,6 +541,7 @@ pub fn read_dataset(path: &Path, expect: &Expect) -> Result<Dataset> {
         env_config: eq.env_config.clone(),
         description: file.description.clone(),
         provenance: eq.provenance.clone(),
+        collection: eq.collection,
     };
     let dataset =
         Dataset::new(meta, episodes).map_err(|e| DataError::invalid(&meta_path, e.to_string()))?;

@@ -82,6 +82,7 @@ pub fn random_dataset(seed: u64, task: TaskKind, h: usize, n: usize) -> Dataset 
         env_config: serde_json::json!({"obs_size": h, "drot": std::f64::consts::FRAC_PI_8}),
         description: "synthetic test data".into(),
         provenance: serde_json::Value::Null,
+        collection: crate::Collection::WholeEpisodes,
     };
     Dataset::new(meta, episodes).unwrap()
 }

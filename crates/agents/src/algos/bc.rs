@@ -4,7 +4,7 @@
 //! mean squared error between the greedy action tanh(μ(s)) and the dataset
 //! action — the same objective as the behaviour-cloning term of SACfD
 //! (SPEC §4), and the usual continuous-action BC. `nll` maximises the
-//! tanh-Gaussian log-likelihood of the dataset action instead (IQL's actor
+//! Gaussian log-likelihood of the dataset action around tanh μ(s) instead (IQL's actor
 //! loss with all weights 1). The actor is IQL's: means plus a learnable
 //! state-independent log-std (only trained by `nll`).
 
@@ -26,7 +26,7 @@ use crate::rng::AgentRng;
 pub enum BcLoss {
     /// E‖tanh(μ(s)) − a‖² averaged over components (default).
     Mse,
-    /// −E log π(a|s) through atanh of the clamped action.
+    /// −E log N(a; tanh μ(s), σ), the likelihood IQL's actor uses.
     Nll,
 }
 
@@ -68,7 +68,7 @@ pub fn actor_loss(
     loss: BcLoss,
 ) -> (Tensor<1>, LazyMetrics) {
     let mse = mse_loss(dist.greedy(), actions.clone());
-    let log_prob = dist.log_prob(actions);
+    let log_prob = dist.action_log_likelihood(actions);
     let metrics = vec![
         ("bc/mse", mse.clone().detach()),
         ("policy/log_prob_mean", mean_of(&log_prob)),
@@ -163,8 +163,8 @@ mod tests {
                 mse += (0..5)
                     .map(|j| (m[j].tanh() - f64::from(a[j])).powi(2))
                     .sum::<f64>();
-                let u: Vec<f64> = a.iter().map(|&x| atanh_clamped(x.into())).collect();
-                nll -= tanh_gaussian_log_prob(m, &log_std[i * 5..i * 5 + 5], &u) / b as f64;
+                let a: Vec<f64> = a.iter().map(|&x| x.into()).collect();
+                nll -= squashed_mean_log_likelihood(m, &log_std[i * 5..i * 5 + 5], &a) / b as f64;
             }
             mse /= (5 * b) as f64;
             let m = agent.update(&batch).unwrap();

@@ -126,6 +126,9 @@ pub const METRICS_LAGRANGE: &[&str] = &[
     "q/policy_mean",
     "alpha",
     "policy/log_prob_mean",
+    "policy/log_std_mean",
+    "policy/log_det_mean",
+    "policy/data_mse",
     "losses/lagrange",
     "lagrange/alpha_prime",
 ];
@@ -147,6 +150,26 @@ pub fn alpha_loss(
     let metrics = vec![("policy/log_prob_mean", mean_of(&log_pi))];
     let loss = (log_alpha * log_pi.add_scalar(target_entropy).mean()).neg();
     (loss, metrics)
+}
+
+/// Where the policy's log π comes from and how close it is to the data:
+/// the mean log σ, the mean tanh log-det of its samples (see
+/// [`crate::dist::tanh_log_det`]) and the MSE of its greedy action to the
+/// dataset action. A CQL actor that does not imitate expert data shows here.
+pub fn policy_diagnostics(
+    dist: &TanhGaussian,
+    sampled: &Tensor<2>,
+    data_actions: &Tensor<2>,
+) -> LazyMetrics {
+    let squared_error = (dist.greedy() - data_actions.clone()).powi_scalar(2);
+    vec![
+        ("policy/log_std_mean", mean_of(dist.log_std())),
+        (
+            "policy/log_det_mean",
+            mean_of(&crate::dist::tanh_log_det(sampled.clone())),
+        ),
+        ("policy/data_mse", mean_of(&squared_error)),
+    ]
 }
 
 /// L_π = E[α log π(ã|s) − min Q(s, ã)].
@@ -369,11 +392,13 @@ impl Cql {
         // π at s, tracked: the actor and α losses.
         let dist_s = TanhGaussian::new(self.actor.net.forward(obs.clone()));
         let (a_pi, log_pi) = dist_s.rsample(self.rng.normal([b, ACTION_DIM], &device));
+        let diagnostics = policy_diagnostics(&dist_s, &a_pi, &batch.actions);
         let (alpha_loss, mut metrics) = alpha_loss(
             self.log_alpha.net.log_value.val(),
             log_pi.clone().detach(),
             cfg.target_entropy,
         );
+        metrics.extend(diagnostics);
         let features = self.critic.online.net.encode(obs);
         let (qp1, qp2) = self
             .critic
@@ -869,7 +894,8 @@ mod tests {
 
     #[test]
     fn training_on_a_fixed_batch_makes_the_critic_conservative() {
-        let (mut agent, cfg, device) = agent(&["train.lr=1e-3"]);
+        // Target entropy −50: log π stays below −H̄ = 50 here (asserted), so α must fall.
+        let (mut agent, cfg, device) = agent(&["train.lr=1e-3", "cql.target_entropy=-50.0"]);
         let (batch, _) = fixed_batch(5, cfg.train.batch_size, cfg.env.obs_size, &device);
         let first = agent.update(&batch).unwrap();
         let mut last = first.clone();
@@ -886,7 +912,8 @@ mod tests {
             metric(&last, "q/mean") > metric(&last, "q/random_mean"),
             "{last:?}"
         );
-        // α adapts: the policy's entropy is above target at the start, so α falls.
+        // α adapts: the policy's entropy stays above the target, so α falls.
+        assert!(metric(&last, "policy/log_prob_mean") < 50.0, "{last:?}");
         assert!(metric(&last, "alpha") < cfg.cql.alpha_init, "{last:?}");
     }
 }

@@ -6,14 +6,21 @@
 //!   (the authors' SAC code sums the heads' MSEs). Truncated transitions
 //!   bootstrap.
 //! - π: advantage-weighted log-likelihood of the dataset action,
-//!   L_π = −E[w log π(a|s)], w = exp(β A), A = min Q̂(s, a) − V(s), computed
-//!   through atanh of the clamped action; optionally w ≤ 100.
+//!   L_π = −E[w log π(a|s)], w = exp(β A), A = min Q̂(s, a) − V(s); optionally
+//!   w ≤ 100. log π(a|s) = Σ log N(a_i; tanh μ_i(s), σ_i) with a
+//!   state-independent σ (Kostrikov's IQL, CORL; never atanh of the action,
+//!   see [`crate::dist`]).
 //!
 //! Where we follow the paper rather than the authors' code:
 //! - β is an inverse temperature, w = exp(β A) with β = 0.5; their code
 //!   computed exp(A / 0.5) — set `iql.beta = 2` to reproduce it.
 //! - y uses the current V; their code used a soft-updated copy of V, which
 //!   `iql.soft_update_value = true` enables (updated with τ like the critic).
+//! - Each sample's log-likelihood is weighted by its own w; their code
+//!   multiplied a `(B, 1)` log-prob by `(B,)` weights, which broadcasts to
+//!   `(B, B)`, so their loss was −mean(w) · mean(log π): behaviour cloning
+//!   scaled by the batch's mean weight. `iql.weighting = "batch_mean"`
+//!   reproduces it for side-by-side runs.
 //!
 //! All three losses are built from the pre-update networks (as CORL does):
 //! the advantage for the actor comes from the same V(s) the value loss uses.
@@ -35,6 +42,16 @@ use crate::nets::{Actor, ActorStd, NetShape, Value, build_actor, build_critic, b
 use crate::rng::AgentRng;
 use crate::target::soft_update;
 
+/// How the actor's loss weights the samples' log-likelihoods.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ActorWeighting {
+    /// −E[w log π], each sample by its own weight (the paper, IQL; default).
+    PerSample,
+    /// −E[w] · E[log π], the authors' broadcast (B, 1) × (B,) → (B, B).
+    BatchMean,
+}
+
 /// IQL hyper-parameters (`[iql]` in the presets).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -51,6 +68,8 @@ pub struct IqlConfig {
     pub log_std_init: f64,
     /// Bootstrap Q from a soft-updated copy of V, as the authors' code did (default: false).
     pub soft_update_value: bool,
+    /// Per-sample advantage weights (default) or the authors' batch-mean form.
+    pub weighting: ActorWeighting,
 }
 
 impl IqlConfig {
@@ -97,6 +116,7 @@ pub const METRICS: &[&str] = &[
     "adv/weight_mean",
     "policy/log_prob_mean",
     "policy/log_std_mean",
+    "policy/data_mse",
 ];
 
 /// Expectile regression loss E[|τ − 1(u < 0)| u²] of `diff` = u.
@@ -163,17 +183,26 @@ pub fn advantage_weights(advantage: Tensor<1>, beta: f64, clip: Option<f64>) -> 
     }
 }
 
-/// L_π = −E[w log π(a|s)]: advantage-weighted log-likelihood of the dataset actions.
+/// L_π = −E[w log π(a|s)]: advantage-weighted log-likelihood of the dataset
+/// actions (or −E[w] · E[log π] with [`ActorWeighting::BatchMean`]).
 ///
 /// # Shapes
 /// - log_prob: `[B]`, weights: `[B]` (no gradient)
 /// - output: loss `[1]`
-pub fn actor_loss(log_prob: Tensor<1>, weights: Tensor<1>) -> (Tensor<1>, LazyMetrics) {
+pub fn actor_loss(
+    log_prob: Tensor<1>,
+    weights: Tensor<1>,
+    weighting: ActorWeighting,
+) -> (Tensor<1>, LazyMetrics) {
     let metrics = vec![
         ("adv/weight_mean", mean_of(&weights)),
         ("policy/log_prob_mean", mean_of(&log_prob)),
     ];
-    ((weights * log_prob).mean().neg(), metrics)
+    let loss = match weighting {
+        ActorWeighting::PerSample => (weights * log_prob).mean(),
+        ActorWeighting::BatchMean => weights.mean() * log_prob.mean(),
+    };
+    (loss.neg(), metrics)
 }
 
 /// An IQL agent: actor, twin critic + target, value (+ optional target).
@@ -254,8 +283,8 @@ impl Iql {
             self.cfg.clip_weights.then_some(self.cfg.weight_clip),
         );
         let dist = TanhGaussian::new(self.actor.net.forward(obs.clone()));
-        let log_prob = dist.log_prob(actions.clone());
-        let (actor_loss, m) = actor_loss(log_prob, weights);
+        let log_prob = dist.action_log_likelihood(actions.clone());
+        let (actor_loss, m) = actor_loss(log_prob, weights, self.cfg.weighting);
         metrics.extend(m);
 
         // L_Q.
@@ -271,6 +300,8 @@ impl Iql {
         metrics.push(("v/next_mean", mean_of(&next_v)));
         metrics.push(("adv/mean", mean_of(&advantage)));
         metrics.push(("policy/log_std_mean", mean_of(dist.log_std())));
+        let squared_error = (dist.greedy() - batch.actions.clone()).powi_scalar(2);
+        metrics.push(("policy/data_mse", mean_of(&squared_error)));
 
         let losses = read_metrics(vec![
             ("losses/value", value_loss.clone()),
@@ -356,8 +387,19 @@ mod tests {
         assert_close(w[2], 100.0, 1e-6, "w2 clipped");
         let w = values(advantage_weights(t1(&[20.0], &d), 0.5, None));
         assert_close(w[0], 10f64.exp(), 1e-5, "unclipped");
-        let (l, _) = actor_loss(t1(&[-1.0, 2.0], &d), t1(&[3.0, 0.5], &d));
+        let (l, _) = actor_loss(
+            t1(&[-1.0, 2.0], &d),
+            t1(&[3.0, 0.5], &d),
+            ActorWeighting::PerSample,
+        );
         assert_close(values(l)[0], -(-3.0 + 0.5 * 2.0) / 2.0, 1e-6, "actor loss");
+        // The authors' broadcast: −mean(w) · mean(log π) = −1.75 · 0.5.
+        let (l, _) = actor_loss(
+            t1(&[-1.0, 2.0], &d),
+            t1(&[3.0, 0.5], &d),
+            ActorWeighting::BatchMean,
+        );
+        assert_close(values(l)[0], -1.75 * 0.5, 1e-6, "batch-mean actor loss");
         // y = r + γ (1 − d) V(s'): the terminated transition does not bootstrap.
         let y = values(q_target(
             t1(&[0.0, 1.0], &d),
@@ -384,6 +426,7 @@ mod tests {
         for extra in [
             &["iql.beta=3.0"][..],
             &["iql.soft_update_value=true", "iql.clip_weights=false"],
+            &["iql.beta=3.0", "iql.weighting=\"batch_mean\""],
         ] {
             let (mut agent, cfg, device) = agent(extra);
             let (b, h) = (cfg.train.batch_size, cfg.env.obs_size);
@@ -413,6 +456,7 @@ mod tests {
 
             let (tau, beta) = (cfg.iql.expectile, cfg.iql.beta);
             let (mut lv, mut la, mut lq) = (0.0, 0.0, 0.0);
+            let (mut w_sum, mut logp_sum) = (0.0, 0.0);
             for i in 0..b {
                 let target = tq1[i].min(tq2[i]);
                 let u = target - v[i];
@@ -421,19 +465,24 @@ mod tests {
                 if cfg.iql.clip_weights {
                     w = w.min(cfg.iql.weight_clip);
                 }
-                let pre: Vec<f64> = raw.actions[i * 5..i * 5 + 5]
+                let a: Vec<f64> = raw.actions[i * 5..i * 5 + 5]
                     .iter()
-                    .map(|&a| atanh_clamped(a.into()))
+                    .map(|&a| a.into())
                     .collect();
-                let logp = tanh_gaussian_log_prob(
+                let logp = squashed_mean_log_likelihood(
                     &mean[i * 5..i * 5 + 5],
                     &log_std[i * 5..i * 5 + 5],
-                    &pre,
+                    &a,
                 );
                 la -= w * logp / b as f64;
+                w_sum += w;
+                logp_sum += logp;
                 let y = f64::from(raw.rewards[i])
                     + cfg.train.gamma * (1.0 - f64::from(raw.terminated[i])) * v_next[i];
                 lq += ((q1[i] - y).powi(2) + (q2[i] - y).powi(2)) / b as f64;
+            }
+            if cfg.iql.weighting == ActorWeighting::BatchMean {
+                la = -(w_sum / b as f64) * (logp_sum / b as f64);
             }
             let m = agent.update(&batch).unwrap();
             assert_close(metric(&m, "losses/value"), lv, 1e-4, "value loss");
@@ -464,6 +513,34 @@ mod tests {
             "{first:?} → {last:?}"
         );
     }
+
+    /// IQL's (equivariant, tiny) actor fits real expert demonstrations (3
+    /// block-in-bowl episodes, whose gripper command p is always ±1) within
+    /// a few hundred updates. Measured over the last 50 of 600 updates: greedy
+    /// MSE 0.046 and log-likelihood +0.27 with N(a; tanh μ, σ); scored through
+    /// atanh of the clamped actions (the form this replaced) the same run ends
+    /// at MSE 0.26 (log-likelihood −22, from −261 at update 100).
+    #[test]
+    fn the_actor_fits_expert_demonstrations_within_a_few_hundred_updates() {
+        let dataset = bowl_expert_dataset(3, 0, "iql learning test");
+        let buffer = equirl_data::ReplayBuffer::from_dataset(&dataset, true);
+        let (mut agent, _, device) = agent(&["train.lr=1e-3", "nets.actor=\"equivariant\""]);
+        let mut sampler = equirl_data::Sampler::new(5);
+        let (mut log_prob, mut mse) = (Vec::new(), Vec::new());
+        for _ in 0..UPDATES {
+            let batch = TensorBatch::from_data(&sampler.sample(&buffer, 8).unwrap(), &device);
+            let m = agent.update(&batch.unwrap()).unwrap();
+            log_prob.push(metric(&m, "policy/log_prob_mean"));
+            mse.push(metric(&m, "policy/data_mse"));
+        }
+        let tail = |v: &[f64]| v[v.len() - 50..].iter().sum::<f64>() / 50.0;
+        let (log_prob, mse) = (tail(&log_prob), tail(&mse));
+        eprintln!("after {UPDATES} updates: log-likelihood {log_prob:.3}, greedy MSE {mse:.4}");
+        assert!(mse < 0.1, "greedy MSE {mse}");
+        assert!(log_prob > -1.0, "log-likelihood {log_prob}");
+    }
+
+    const UPDATES: usize = 600;
 
     #[test]
     fn a_non_finite_loss_leaves_the_agent_untouched() {

@@ -201,6 +201,139 @@ fn spec_errors_name_the_key_and_value() {
     assert!(e.contains("changes the environment"), "{e}");
 }
 
+/// `protocol` picks whole episodes or the authors' lock-step collection;
+/// the two get different rows (and dataset directories), both counted as demos.
+#[test]
+fn expert_entries_take_a_protocol() {
+    let root = PathBuf::from("out/authors");
+    let with =
+        |datasets: &str| tiny_spec(&root).replace("kind = \"expert\"\nepisodes = [2]", datasets);
+    let grid = grid_of(&with(
+        "kind = \"expert\"\nepisodes = [1, 5]\nprotocol = \"authors\"\n\n\
+         [[datasets]]\nkind = \"expert\"\nepisodes = [5, 10]\nprotocol = \"whole_episodes\"\n\n\
+         [[datasets]]\nkind = \"expert\"\nepisodes = [10]\nprotocol = \"authors\"\nlabel = \"ten\"",
+    ))
+    .unwrap();
+    let names: Vec<&str> = grid.datasets.iter().map(|d| d.name.as_str()).collect();
+    assert_eq!(
+        names,
+        [
+            "expert-authors-1",
+            "expert-authors-5",
+            "expert-5",
+            "expert-10",
+            "expert-authors-10"
+        ]
+    );
+    let labels: Vec<&str> = grid.datasets.iter().map(|d| d.label.as_str()).collect();
+    assert_eq!(labels, ["1", "5 (authors')", "5", "10", "ten"]);
+    assert_eq!(
+        grid.datasets[1].source,
+        DatasetSource::ExpertEpisodes {
+            episodes: 5,
+            seed: 0,
+            protocol: Protocol::Authors
+        }
+    );
+    assert_eq!(
+        grid.datasets[2].source,
+        DatasetSource::ExpertEpisodes {
+            episodes: 5,
+            seed: 0,
+            protocol: Protocol::WholeEpisodes
+        }
+    );
+    let dirs: BTreeSet<PathBuf> = grid.cells.iter().map(|c| c.dataset_path.clone()).collect();
+    assert_eq!(dirs.len(), 5, "one directory per row");
+    assert!(dirs.contains(&root.join("datasets/block_in_bowl/expert-authors-5")));
+    assert!(dirs.contains(&root.join("datasets/block_in_bowl/expert-5")));
+    assert_eq!(
+        grid.cells[0].run_dir,
+        root.join("block_in_bowl/expert-authors-1/bc/seed-0")
+    );
+    assert_eq!(grid.manifest().dataset_column, "Num. Demos");
+    // The default is whole episodes.
+    let plain = grid_of(&tiny_spec(&root)).unwrap();
+    assert_eq!(
+        plain.datasets[0].source,
+        DatasetSource::ExpertEpisodes {
+            episodes: 2,
+            seed: 0,
+            protocol: Protocol::WholeEpisodes
+        }
+    );
+
+    let err = |datasets: &str| grid_of(&with(datasets)).unwrap_err().to_string();
+    let e = err("kind = \"expert\"\nepisodes = [1]\nprotocol = \"lockstep\"");
+    assert!(
+        e.contains("protocol") && e.contains("lockstep") && e.contains("authors"),
+        "{e}"
+    );
+    let e = err("kind = \"expert\"\ntransitions = [1000]\nprotocol = \"authors\"");
+    assert!(
+        e.contains("datasets[0]")
+            && e.contains("protocol = \"authors\"")
+            && e.contains("transitions"),
+        "{e}"
+    );
+    let e = err("kind = \"path\"\nname = \"m\"\npath = \"x\"\nprotocol = \"authors\"");
+    assert!(e.contains("datasets[0]") && e.contains("`protocol`"), "{e}");
+}
+
+/// An authors' dataset is collected with its protocol, found again, and
+/// never confused with a whole-episode set of the same count (either way).
+#[test]
+fn cached_datasets_are_reused_only_for_the_same_protocol() {
+    let root = temp_root("protocol");
+    let spec = |protocol: &str| {
+        tiny_spec(&root).replace(
+            "episodes = [2]",
+            &format!("episodes = [1]\nprotocol = \"{protocol}\""),
+        )
+    };
+    let authors = grid_of(&spec("authors")).unwrap();
+    let whole = grid_of(&spec("whole_episodes")).unwrap();
+    let (a, w) = (
+        authors.needed_datasets().remove(0),
+        whole.needed_datasets().remove(0),
+    );
+    assert_ne!(a.path, w.path);
+    assert!(authors.ensure_dataset(&a, 2, |_, _| {}).unwrap());
+    assert!(!authors.ensure_dataset(&a, 1, |_, _| {}).unwrap());
+    let ds = read_dataset(&a.path, &Expect::default()).unwrap();
+    assert_eq!(
+        ds.meta().collection,
+        Collection::Authors {
+            envs: 5,
+            until_finished: 1
+        }
+    );
+    assert_eq!(ds.episodes().len(), 5, "one finished plus four partial");
+    assert!(ds.meta().description.contains("authors' protocol"));
+    assert!(whole.ensure_dataset(&w, 1, |_, _| {}).unwrap());
+    assert_eq!(
+        read_dataset(&w.path, &Expect::default())
+            .unwrap()
+            .episodes()
+            .len(),
+        1
+    );
+    // Each entry pointed at the other's directory is refused.
+    for (grid, needed, other) in [(&authors, &a, &w), (&whole, &w, &a)] {
+        let mut swapped = needed.clone();
+        swapped.path = other.path.clone();
+        let e = grid
+            .ensure_dataset(&swapped, 1, |_, _| {})
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("collected as whole episodes") && e.contains("collected as authors'"),
+            "{e}"
+        );
+    }
+    std::fs::remove_dir_all(&root).unwrap();
+}
+
 #[test]
 fn pool_sizes_split_the_cores() {
     assert_eq!(pool_size(2, 10, None, None), (2, 1));

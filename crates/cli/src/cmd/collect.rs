@@ -4,14 +4,14 @@ use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result, bail};
 use burn::tensor::Device;
-use clap::{ArgGroup, Args, Subcommand};
+use clap::{ArgGroup, Args, Subcommand, ValueEnum};
 use equirl_agents::online::{
     OnlinePhase, OnlinePlan, OnlineProgress, OnlineSpec, OnlineStatus, branch_run, train_online,
 };
 use equirl_agents::run::RunError;
 use equirl_agents::suboptimal::{Level, RecordSpec, record_suboptimal};
 use equirl_agents::train::StartMode;
-use equirl_data::collect::{CollectConfig, Limit, collect_expert};
+use equirl_data::collect::{AUTHORS_ENVS, CollectConfig, Limit, Protocol, collect_expert};
 use equirl_data::minari::write_dataset;
 
 use super::sim::EnvArgs;
@@ -34,6 +34,9 @@ pub struct ExpertArgs {
     pub env: EnvArgs,
     #[command(flatten)]
     pub limit: LimitArgs,
+    /// Which steps of the --episodes N to keep (recorded in the dataset's metadata).
+    #[arg(long, value_enum, default_value_t = ProtocolArg::WholeEpisodes)]
+    pub protocol: ProtocolArg,
     /// Base seed.
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
@@ -49,6 +52,28 @@ pub struct ExpertArgs {
     /// Replace an existing dataset at --out.
     #[arg(long)]
     pub force: bool,
+}
+
+/// `--protocol` of `collect expert` (SPEC §5).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum ProtocolArg {
+    /// Exactly N whole episodes, seeds seed..seed+N-1.
+    WholeEpisodes,
+    /// The paper authors' collect script: 5 environments step in lock step with
+    /// auto-reset, every transition is kept, and collection stops at the first
+    /// step at which N episodes have finished in total; the episodes still
+    /// running are kept up to that step, marked truncated (1 demo ≈ 5 episodes'
+    /// worth of transitions). Only with --episodes.
+    Authors,
+}
+
+impl From<ProtocolArg> for Protocol {
+    fn from(p: ProtocolArg) -> Self {
+        match p {
+            ProtocolArg::WholeEpisodes => Protocol::WholeEpisodes,
+            ProtocolArg::Authors => Protocol::Authors,
+        }
+    }
 }
 
 /// Arguments of `collect suboptimal`.
@@ -382,24 +407,43 @@ fn task_of(name: &str) -> Result<equirl_agents::config::TaskName> {
 fn expert(args: &ExpertArgs) -> Result<()> {
     let env = args.env.config()?;
     let limit = args.limit.limit()?;
+    let protocol = Protocol::from(args.protocol);
+    if protocol == Protocol::Authors && matches!(limit, Limit::Transitions(_)) {
+        bail!(
+            "--protocol authors stops after N finished episodes: give --episodes N, not \
+             --transitions"
+        );
+    }
     check_out(&args.out, args.force)?;
     let threads = resolve_threads(args.threads);
     let (bar, total, unit) = record_bar(limit, false);
+    let what = match protocol {
+        Protocol::WholeEpisodes => format!("{total} expert {unit}"),
+        Protocol::Authors => format!(
+            "{total} expert demos by the authors' protocol ({AUTHORS_ENVS} lock-step \
+             environments until {total} episodes finished)"
+        ),
+    };
     let description = format!(
-        "{} expert {unit} of {} at {} px, seed {}, recorded by equirl",
-        total, env.task, env.obs_size, args.seed
+        "{what} of {} at {} px, seed {}, recorded by equirl",
+        env.task, env.obs_size, args.seed
     );
     let config = CollectConfig {
         env,
         limit,
+        protocol,
         seed: args.seed,
         threads,
         dataset_id: args.dataset_id.clone(),
         description,
     };
     let start = std::time::Instant::now();
-    let dataset = collect_expert(&config, |done, _| bar.set_position(done as u64))
-        .context("collecting expert episodes")?;
+    let dataset = collect_expert(&config, |done, total| {
+        // The authors' protocol plays N + 4 episodes.
+        bar.set_length(total as u64);
+        bar.set_position(done as u64);
+    })
+    .context("collecting expert episodes")?;
     bar.finish_and_clear();
     let seconds = start.elapsed().as_secs_f64();
     write_dataset(&args.out, &dataset, args.force)

@@ -187,4 +187,77 @@ mod tests {
         .unwrap();
         let _ = std::fs::remove_dir_all(&dir);
     }
+
+    /// `collect expert --protocol authors`: one demo is the five lock-step
+    /// environments up to the first finished episode, named in the metadata;
+    /// a transition budget is refused before anything is collected.
+    #[test]
+    fn authors_protocol_through_the_cli() {
+        use equirl_data::{Collection, Truncation};
+        let dir = std::env::temp_dir().join(format!("equirl-cli-authors-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        let out = |name: &str| dir.join(name).display().to_string();
+        let collect = |out: &str, extra: &[&str]| {
+            let mut args = vec![
+                "equirl",
+                "collect",
+                "expert",
+                "--task",
+                "block_in_bowl",
+                "--obs-size",
+                "32",
+                "--threads",
+                "2",
+                "--out",
+                out,
+            ];
+            args.extend_from_slice(extra);
+            crate::run(args)
+        };
+        let (authors, whole) = (out("authors"), out("whole"));
+        collect(&authors, &["--episodes", "1", "--protocol", "authors"]).unwrap();
+        collect(&whole, &["--episodes", "5", "--protocol", "whole-episodes"]).unwrap();
+        let read = |p: &str| {
+            equirl_data::minari::read_dataset(std::path::Path::new(p), &Default::default()).unwrap()
+        };
+        let (a, w) = (read(&authors), read(&whole));
+        assert_eq!(
+            a.meta().collection,
+            Collection::Authors {
+                envs: 5,
+                until_finished: 1
+            }
+        );
+        assert_eq!(w.meta().collection, Collection::WholeEpisodes);
+        assert!(a.meta().description.contains("authors' protocol"));
+        assert_eq!(a.episodes().len(), 5);
+        let stop = a.episodes().iter().map(|e| e.len()).max().unwrap();
+        for (ep, full) in a.episodes().iter().zip(w.episodes()) {
+            assert_eq!(ep.seed(), full.seed());
+            assert_eq!(ep.len(), full.len().min(stop));
+            let cut = ep.len() < full.len();
+            assert_eq!(ep.truncation() == Some(Truncation::Budget), cut);
+        }
+        assert!(a.episodes().iter().any(|e| e.is_success()));
+        crate::run(["equirl", "data", "info", &authors]).unwrap();
+
+        let err = format!(
+            "{:#}",
+            collect(&out("x"), &["--transitions", "50", "--protocol", "authors"]).unwrap_err()
+        );
+        assert!(
+            err.contains("--protocol authors") && err.contains("--episodes"),
+            "{err}"
+        );
+        assert!(!dir.join("x").exists());
+        let err = format!(
+            "{:#}",
+            collect(&out("y"), &["--episodes", "1", "--protocol", "parallel"]).unwrap_err()
+        );
+        assert!(
+            err.contains("parallel") && err.contains("whole-episodes"),
+            "{err}"
+        );
+        let _ = std::fs::remove_dir_all(&dir);
+    }
 }

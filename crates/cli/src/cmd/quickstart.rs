@@ -112,6 +112,7 @@ pub fn quickstart_spec(args: &QuickstartArgs, task: TaskName) -> SweepSpec {
             episodes: vec![args.episodes],
             transitions: Vec::new(),
             seed: 0,
+            protocol: None,
             name: None,
             path: None,
             label: None,

@@ -214,6 +214,37 @@ fn pool_for(grid: &Grid, exec: &Execution, runnable: usize) -> (usize, usize) {
     )
 }
 
+/// What an expert dataset holds and how it is collected, for `--dry-run`.
+fn dataset_what(source: &equirl_agents::sweep::DatasetSource) -> String {
+    use equirl_agents::sweep::DatasetSource;
+    use equirl_data::collect::{AUTHORS_ENVS, Protocol};
+    let s = |n: usize| if n == 1 { "" } else { "s" };
+    match *source {
+        DatasetSource::ExpertEpisodes {
+            episodes: n,
+            seed,
+            protocol: Protocol::WholeEpisodes,
+        } => format!(
+            " ({n} whole expert episode{}, seed {seed}, protocol whole-episodes)",
+            s(n)
+        ),
+        DatasetSource::ExpertEpisodes {
+            episodes: n,
+            seed,
+            protocol: Protocol::Authors,
+        } => format!(
+            " ({n} expert demo{}, seed {seed}, protocol authors: {AUTHORS_ENVS} lock-step \
+             environments until {n} episode{} finished)",
+            s(n),
+            s(n)
+        ),
+        DatasetSource::ExpertTransitions { transitions, seed } => {
+            format!(" ({transitions} expert transitions, seed {seed})")
+        }
+        DatasetSource::Given => String::new(),
+    }
+}
+
 /// `--dry-run`: one line per cell with its status, then the datasets and the pool.
 fn dry_run(grid: &Grid, exec: &Execution) -> Result<()> {
     let statuses = statuses(grid)?;
@@ -235,7 +266,11 @@ fn dry_run(grid: &Grid, exec: &Execution) -> Result<()> {
         } else {
             "to collect"
         };
-        println!("dataset {}  {state}", needed.path.display());
+        println!(
+            "dataset {}  {state}{}",
+            needed.path.display(),
+            dataset_what(&needed.source)
+        );
     }
     let runnable = statuses.iter().filter(|s| s.runnable()).count();
     let (k, t) = pool_for(grid, exec, runnable);

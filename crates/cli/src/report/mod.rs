@@ -231,9 +231,37 @@ fn find_run_dirs(dir: &Path, out: &mut Vec<PathBuf>) -> Result<()> {
     Ok(())
 }
 
-/// A row label for a dataset folder name: `expert-5` → `5`, `expert-1000t`
-/// → `1000 transitions`, anything else as it is.
+/// The demo count of an expert episode dataset's folder name: `expert-5`
+/// (whole episodes) and `expert-authors-5` (the authors' protocol) → 5.
+fn demo_count(name: &str) -> Option<usize> {
+    let n = name.strip_prefix("expert-")?;
+    n.strip_prefix("authors-").unwrap_or(n).parse().ok()
+}
+
+/// Row labels for dataset folder names (see [`dataset_label`]); an authors'
+/// set whose count another row also shows is marked ` (authors')`.
+fn dataset_labels(names: &[String]) -> Vec<String> {
+    let labels: Vec<String> = names.iter().map(|n| dataset_label(n)).collect();
+    names
+        .iter()
+        .zip(&labels)
+        .map(|(name, label)| {
+            let shared = labels.iter().filter(|l| *l == label).count() > 1;
+            if shared && name.starts_with("expert-authors-") {
+                format!("{label} (authors')")
+            } else {
+                label.clone()
+            }
+        })
+        .collect()
+}
+
+/// A row label for a dataset folder name: `expert-5` and `expert-authors-5`
+/// → `5`, `expert-1000t` → `1000 transitions`, anything else as it is.
 fn dataset_label(name: &str) -> String {
+    if let Some(n) = demo_count(name) {
+        return n.to_string();
+    }
     match name.strip_prefix("expert-") {
         Some(n) if n.parse::<usize>().is_ok() => n.to_string(),
         Some(n)
@@ -376,10 +404,8 @@ fn discover(dir: &Path) -> Result<(Layout, Vec<RunRecord>)> {
             .entry((task_rank(r.task), r.dataset.as_str(), r.variant.as_str()))
             .or_default() += 1;
     }
-    let all_demos = datasets.iter().all(|d| {
-        d.strip_prefix("expert-")
-            .is_some_and(|n| n.parse::<usize>().is_ok())
-    });
+    let all_demos = datasets.iter().all(|d| demo_count(d).is_some());
+    let labels = dataset_labels(&datasets);
     let layout = Layout {
         title: format!("Runs under {}", dir.display()),
         preset: presets.join(", "),
@@ -387,9 +413,10 @@ fn discover(dir: &Path) -> Result<(Layout, Vec<RunRecord>)> {
         tasks,
         datasets: datasets
             .iter()
-            .map(|d| Label {
+            .zip(labels)
+            .map(|(d, label)| Label {
                 name: d.clone(),
-                label: dataset_label(d),
+                label,
             })
             .collect(),
         variants: variant_names

@@ -314,11 +314,44 @@ fn a_folder_of_runs_gives_the_paper_tables() {
     let _ = std::fs::remove_dir_all(&dir);
 }
 
+/// Runs on authors'-protocol datasets (`expert-authors-<n>`) are demo rows
+/// labelled by their count, marked only where a whole-episode set shares it.
+#[test]
+fn authors_protocol_datasets_are_demo_rows() {
+    let dir = temp_dir("authors");
+    for ds in ["expert-authors-5", "expert-1"] {
+        fake_run(
+            &dir.join(format!("block_in_bowl/{ds}/cql/s0")),
+            "block_in_bowl",
+            ds,
+            ("cnn", "cnn"),
+            "cql",
+            0,
+            [0.1, 0.2],
+            true,
+        );
+    }
+    let report = collect(&dir).unwrap();
+    let l = &report.layout;
+    assert_eq!(l.dataset_column, "Num. Demos");
+    let rows: Vec<(&str, &str)> = l
+        .datasets
+        .iter()
+        .map(|d| (d.name.as_str(), d.label.as_str()))
+        .collect();
+    assert_eq!(rows, [("expert-1", "1"), ("expert-authors-5", "5")]);
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
 #[test]
 fn labels_order_and_errors() {
     assert_eq!(dataset_label("expert-5"), "5");
     assert_eq!(dataset_label("expert-1000t"), "1000 transitions");
     assert_eq!(dataset_label("medium-5"), "medium-5");
+    assert_eq!(dataset_label("expert-authors-5"), "5");
+    assert_eq!(dataset_label("expert-authors-x"), "expert-authors-x");
+    let names = ["expert-5", "expert-authors-5", "expert-authors-1"].map(String::from);
+    assert_eq!(dataset_labels(&names), ["5", "5 (authors')", "1"]);
     let mut v = vec!["expert-10", "expert-5", "expert-1000t", "expert-1"];
     v.sort_by_key(|d| natural_key(d));
     assert_eq!(v, ["expert-1", "expert-5", "expert-10", "expert-1000t"]);

@@ -21,6 +21,7 @@ fn config(task: TaskKind, limit: Limit, seed: u64, threads: usize) -> CollectCon
             ..EnvConfig::for_task(task)
         },
         limit,
+        protocol: Protocol::WholeEpisodes,
         seed,
         threads,
         dataset_id: None,
@@ -107,6 +108,152 @@ fn transition_budget_cuts_the_last_episode() {
             |_, _| {}
         )
         .is_err()
+    );
+}
+
+#[test]
+fn lock_step_plan_stops_at_the_first_finished_episode() {
+    // Five envs from step 0; seeds 0, 2 and 3 end at step 8.
+    let plan = lock_step_plan(&[9, 12, 9, 9, 11], 5, 1).unwrap();
+    assert_eq!(plan.stop_step, 8);
+    assert_eq!(plan.starts, [0; 5]);
+    assert_eq!(plan.keep, [9; 5], "0, 2, 3 whole; 1 and 4 cut at 9 steps");
+    // Extra lengths past the N + 4 needed change nothing.
+    assert_eq!(
+        lock_step_plan(&[9, 12, 9, 9, 11, 1, 1], 5, 1).unwrap(),
+        plan
+    );
+    // One env: N whole episodes back to back.
+    let one = lock_step_plan(&[3, 4, 2], 1, 3).unwrap();
+    assert_eq!(
+        (one.stop_step, one.starts, one.keep),
+        (8, vec![0, 3, 7], vec![3, 4, 2])
+    );
+}
+
+#[test]
+fn lock_step_plan_resets_freed_slots_with_the_next_seeds() {
+    // Ends of the first five: 2, 4, 3, 5, 6. Seed 5 starts at step 3 in
+    // slot 0 (ends at 4), seed 6 at step 4 in slot 2 (would end at 5).
+    // Finished by step 3: 2 episodes; by step 4: 4 (seeds 0, 2, 1, 5).
+    let lengths = [3, 5, 4, 6, 7, 2, 2];
+    let plan = lock_step_plan(&lengths, 5, 3).unwrap();
+    assert_eq!(plan.stop_step, 4);
+    assert_eq!(plan.starts, [0, 0, 0, 0, 0, 3, 4]);
+    assert_eq!(plan.keep, [3, 5, 4, 5, 5, 2, 1]);
+    // N = 2 stops at step 3, before seed 6 starts (seed 5 starts at 3).
+    let plan = lock_step_plan(&lengths, 5, 2).unwrap();
+    assert_eq!(plan.stop_step, 3);
+    assert_eq!(plan.starts, [0, 0, 0, 0, 0, 3]);
+    assert_eq!(plan.keep, [3, 4, 4, 4, 4, 1]);
+    // Several slots freed on one step start consecutive seeds together.
+    let plan = lock_step_plan(&[1, 1, 5, 5, 5, 1, 3], 5, 3).unwrap();
+    assert_eq!(plan.starts, [0, 0, 0, 0, 0, 1, 1]);
+    assert_eq!((plan.stop_step, plan.keep), (1, vec![1, 1, 2, 2, 2, 1, 1]));
+
+    for (lengths, envs, n, what) in [
+        (&[3, 4][..], 5, 1, "5 are needed"),
+        (&[3, 0, 1, 1, 1][..], 5, 1, "episode 1 has no steps"),
+        (&[3][..], 0, 1, "at least one environment"),
+        (&[3][..], 1, 0, "at least one environment"),
+    ] {
+        let e = lock_step_plan(lengths, envs, n).unwrap_err().to_string();
+        assert!(e.contains(what), "{e}");
+    }
+}
+
+/// The check: an authors'-protocol 1-demo dataset holds all
+/// transitions of the 5 environments up to the step where the first episode
+/// finished, the unfinished ones marked truncated; and it depends on the
+/// seed only, not on the thread count.
+#[test]
+fn authors_one_demo_keeps_five_lock_step_environments_up_to_the_first_finish() {
+    let authors = |threads| CollectConfig {
+        protocol: Protocol::Authors,
+        ..config(TaskKind::BlockInBowl, Limit::Episodes(1), 0, threads)
+    };
+    let ds = collect_expert(&authors(1), |_, _| {}).unwrap();
+    // The same five seeds played independently as whole episodes.
+    let whole = collect_expert(
+        &config(TaskKind::BlockInBowl, Limit::Episodes(5), 0, 2),
+        |_, _| {},
+    )
+    .unwrap();
+    let lengths: Vec<usize> = whole.episodes().iter().map(Episode::len).collect();
+    assert!(
+        whole.episodes().iter().all(Episode::is_success),
+        "{lengths:?}"
+    );
+    let t_stop = lengths.iter().min().unwrap() - 1;
+    let expect: usize = lengths.iter().map(|&l| l.min(t_stop + 1)).sum();
+    assert_eq!(ds.total_steps(), expect, "lengths {lengths:?}");
+    assert_eq!(ds.episodes().len(), 5);
+    let mut terminated = 0;
+    for (i, (ep, full)) in ds.episodes().iter().zip(whole.episodes()).enumerate() {
+        assert_eq!(ep.seed(), Some(i as u64));
+        let last = ep.transition(ep.len() - 1);
+        if lengths[i] > t_stop + 1 {
+            assert_eq!(ep.len(), t_stop + 1, "seed {i}: cut at T_stop");
+            assert_eq!(ep.truncation(), Some(Truncation::Budget), "seed {i}");
+            assert!(last.truncated && !last.terminated, "seed {i}");
+            // The prefix of the whole episode.
+            let hh = H * H;
+            assert_eq!(ep.parts().actions[..], full.parts().actions[..ep.len()]);
+            assert_eq!(
+                ep.parts().depth[..],
+                full.parts().depth[..(ep.len() + 1) * hh]
+            );
+        } else {
+            assert_eq!(ep, full, "seed {i} finished by T_stop: whole");
+            assert!(last.terminated && !last.truncated, "seed {i}");
+            terminated += 1;
+        }
+    }
+    assert!(terminated >= 1, "lengths {lengths:?}");
+    assert_eq!(
+        ds.meta().collection,
+        Collection::Authors {
+            envs: 5,
+            until_finished: 1
+        }
+    );
+    assert_eq!(ds.summary().budget_truncations, 5 - terminated);
+    assert_eq!(collect_expert(&authors(3), |_, _| {}).unwrap(), ds);
+
+    // Written and read back with the protocol.
+    let dir = TempDir::new("authors");
+    write_dataset(dir.path(), &ds, true).unwrap();
+    let back = read_dataset(dir.path(), &Expect::default()).unwrap();
+    assert_eq!(back, ds);
+
+    // The authors' protocol counts finished episodes, not transitions.
+    let e = collect_expert(
+        &CollectConfig {
+            limit: Limit::Transitions(100),
+            ..authors(1)
+        },
+        |_, _| {},
+    )
+    .unwrap_err();
+    assert!(matches!(e, DataError::Usage(_)), "{e:?}");
+    assert!(e.to_string().contains("authors' protocol"), "{e}");
+}
+
+#[test]
+fn protocol_names_parse() {
+    for p in Protocol::ALL {
+        assert_eq!(p.cli_name().parse::<Protocol>().unwrap(), p);
+        assert_eq!(p.name().parse::<Protocol>().unwrap(), p);
+        assert_eq!(
+            serde_json::to_value(p).unwrap(),
+            serde_json::Value::String(p.name().into())
+        );
+        assert_eq!(Collection::default().protocol(), Protocol::WholeEpisodes);
+    }
+    let e = "lockstep".parse::<Protocol>().unwrap_err().to_string();
+    assert!(
+        e.contains("lockstep") && e.contains("whole-episodes or authors"),
+        "{e}"
     );
 }
 

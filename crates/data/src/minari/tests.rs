@@ -122,6 +122,85 @@ fn provenance_is_stored_under_equirl_and_read_back() {
     assert_eq!(back, ds);
 }
 
+/// The collection protocol is written under `equirl` and read back; a file
+/// written before it was recorded (no key) reads as whole episodes, and an
+/// unknown protocol is refused naming the file.
+#[test]
+fn collection_protocol_is_stored_under_equirl_and_read_back() {
+    let dir = TempDir::new("collection");
+    let (meta, episodes) = random_dataset(13, TaskKind::BlockInBowl, 4, 3).into_parts();
+    let authors = Collection::Authors {
+        envs: 5,
+        until_finished: 1,
+    };
+    let ds = Dataset::new(
+        DatasetMeta {
+            collection: authors,
+            ..meta.clone()
+        },
+        episodes.clone(),
+    )
+    .unwrap();
+    let path = dir.path().join("authors");
+    write_dataset(&path, &ds, false).unwrap();
+    let meta_path = path.join("data/metadata.json");
+    let mut file: serde_json::Value =
+        serde_json::from_slice(&fs::read(&meta_path).unwrap()).unwrap();
+    assert_eq!(
+        file["equirl"]["collection"],
+        serde_json::json!({"protocol": "authors", "envs": 5, "until_finished": 1})
+    );
+    let back = read_dataset(&path, &Expect::default()).unwrap();
+    assert_eq!(back.meta().collection, authors);
+    assert_eq!(back, ds);
+    let summary = back.summary();
+    assert_eq!(summary.collection, authors);
+    let text = summary.to_string();
+    assert!(
+        text.contains("protocol        authors' (5 lock-step environments")
+            && text.contains("when 1 episode had finished"),
+        "{text}"
+    );
+    let json = serde_json::to_value(&summary).unwrap();
+    assert_eq!(json["collection"]["protocol"], "authors");
+
+    // Whole episodes are named too.
+    let whole = Dataset::new(meta, episodes).unwrap();
+    let wpath = dir.path().join("whole");
+    write_dataset(&wpath, &whole, false).unwrap();
+    let wfile: serde_json::Value =
+        serde_json::from_slice(&fs::read(wpath.join("data/metadata.json")).unwrap()).unwrap();
+    assert_eq!(
+        wfile["equirl"]["collection"],
+        serde_json::json!({"protocol": "whole_episodes"})
+    );
+    assert_eq!(
+        read_dataset(&wpath, &Expect::default())
+            .unwrap()
+            .meta()
+            .collection,
+        Collection::WholeEpisodes
+    );
+
+    // An older file without the key: whole episodes.
+    file["equirl"].as_object_mut().unwrap().remove("collection");
+    fs::write(&meta_path, serde_json::to_vec_pretty(&file).unwrap()).unwrap();
+    let old = read_dataset(&path, &Expect::default()).unwrap();
+    assert_eq!(old.meta().collection, Collection::WholeEpisodes);
+    assert_eq!(old.episodes(), ds.episodes());
+    assert!(
+        old.summary()
+            .to_string()
+            .contains("protocol        whole episodes")
+    );
+
+    // An unknown protocol is an error naming the file.
+    file["equirl"]["collection"] = serde_json::json!({"protocol": "parallel", "envs": 5});
+    fs::write(&meta_path, serde_json::to_vec_pretty(&file).unwrap()).unwrap();
+    let e = format!("{:?}", read_dataset(&path, &Expect::default()).unwrap_err());
+    assert!(e.contains("metadata.json") && e.contains("parallel"), "{e}");
+}
+
 #[test]
 fn episode_file_has_padded_minari_columns() {
     let ds = random_dataset(3, TaskKind::BlockStacking, 2, 1);

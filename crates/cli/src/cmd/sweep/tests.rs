@@ -274,3 +274,43 @@ fn command_line_overrides_reach_every_cell() {
     );
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// `--dry-run` names how each expert dataset is collected.
+#[test]
+fn dry_run_names_the_collection_protocol() {
+    use equirl_agents::sweep::DatasetSource;
+    use equirl_data::collect::Protocol;
+    let what = |protocol| {
+        super::dataset_what(&DatasetSource::ExpertEpisodes {
+            episodes: 1,
+            seed: 0,
+            protocol,
+        })
+    };
+    let authors = what(Protocol::Authors);
+    assert!(
+        authors.contains("1 expert demo,")
+            && authors
+                .contains("protocol authors: 5 lock-step environments until 1 episode finished"),
+        "{authors}"
+    );
+    let whole = what(Protocol::WholeEpisodes);
+    assert!(
+        whole.contains("1 whole expert episode,") && whole.contains("protocol whole-episodes"),
+        "{whole}"
+    );
+    let dir = temp_dir("dry-authors");
+    let spec = write_spec(&dir);
+    let text = std::fs::read_to_string(&spec)
+        .unwrap()
+        .replace("episodes = [2]", "episodes = [1]\nprotocol = \"authors\"");
+    std::fs::write(&spec, text).unwrap();
+    sweep(&spec, &["--dry-run"]).unwrap();
+    let grid = Grid::from_file(&spec).unwrap();
+    assert!(
+        grid.cells
+            .iter()
+            .all(|c| c.dataset_path.ends_with("block_in_bowl/expert-authors-1"))
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+}

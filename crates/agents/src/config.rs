@@ -147,6 +147,13 @@ pub struct NetsConfig {
     pub critic: NetKind,
     /// IQL value-network kind (paper's Equi-IQL: `equivariant`, i.e. invariant V).
     pub value: NetKind,
+    /// Width of the critic's Q heads (regular fields; the CNN head has twice
+    /// as many neurons), n_hidden when absent (the paper). The Q head is the
+    /// only place the action enters the critic, so its width bounds how
+    /// sharply Q can peak at the data's actions, which is all a CQL actor
+    /// learns from; on a 1 × 1 map it costs little next to the encoder.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub critic_head_width: Option<usize>,
 }
 
 /// Hyper-parameters shared by every algorithm (SPEC §4 "Shared").
@@ -361,6 +368,14 @@ impl RunConfig {
                     expected: expected.to_string(),
                 })
             }
+        }
+        if let Some(w) = self.nets.critic_head_width {
+            check(
+                w >= 1,
+                "nets.critic_head_width",
+                w,
+                "at least 1 (or absent: n_hidden)",
+            )?;
         }
         let h = self.env.obs_size;
         check(

@@ -5,7 +5,11 @@
 //!   α₀ = 0.01, lr 1e-3, H̄ = −5).
 //! - π: L_π = E[α log π(ã|s) − min(Q₁, Q₂)(s, ã)], ã ~ π(·|s) reparameterised;
 //!   the critic's encoder features enter detached, so only the heads are
-//!   differentiated w.r.t. the action.
+//!   differentiated w.r.t. the action. For the first `bc_steps` updates
+//!   (default 0) the Q term is replaced by the log-likelihood of the dataset
+//!   action, N(a; tanh μ(s), σ(s)) — the behaviour-cloning warm start of the
+//!   CQL reference code (Kumar et al.'s `policy_eval_start`, CORL's
+//!   `bc_steps`); the critic trains as usual meanwhile.
 //! - Q: per head, MSE to y = r + γ (1 − terminated)(min Q̂(s', a') − α log π(a'|s'))
 //!   plus the conservative term `weight · (T · logsumexp(Q(s, a_i)/T) − Q(s, a))`
 //!   over 10 uniform, 10 π(·|s) and 10 π(·|s') actions, all scored at s,
@@ -67,6 +71,9 @@ pub struct CqlConfig {
     pub lagrange_init: f64,
     /// Adam learning rate of log α' (default: 1e-4).
     pub lagrange_lr: f64,
+    /// Updates at the start whose actor loss is α log π − log-likelihood of
+    /// the dataset action instead of α log π − Q (default: 0, none).
+    pub bc_steps: u64,
 }
 
 impl CqlConfig {
@@ -172,7 +179,8 @@ pub fn policy_diagnostics(
     ]
 }
 
-/// L_π = E[α log π(ã|s) − min Q(s, ã)].
+/// L_π = E[α log π(ã|s) − min Q(s, ã)]; in the warm start `q_pi` is the
+/// dataset actions' log-likelihood instead.
 ///
 /// # Shapes
 /// - log_pi, q_pi: `[B]`
@@ -400,12 +408,17 @@ impl Cql {
         );
         metrics.extend(diagnostics);
         let features = self.critic.online.net.encode(obs);
-        let (qp1, qp2) = self
-            .critic
-            .online
-            .net
-            .q_from_features(&features.detach(), a_pi);
-        let actor_loss = actor_loss(alpha, log_pi, min_q(qp1, qp2));
+        let actor_loss = if step <= cfg.bc_steps {
+            let bc = dist_s.action_log_likelihood(batch.actions.clone());
+            actor_loss(alpha, log_pi, bc)
+        } else {
+            let (qp1, qp2) = self
+                .critic
+                .online
+                .net
+                .q_from_features(&features.detach(), a_pi);
+            actor_loss(alpha, log_pi, min_q(qp1, qp2))
+        };
 
         // π at s', untracked: the TD target and the next-state actions.
         let dist_next = TanhGaussian::new(self.actor.net.valid().forward(next_obs.clone()));

@@ -171,7 +171,7 @@ impl CnnCritic {
     pub fn new(shape: NetShape, rng: &mut AgentRng, device: &Device) -> Result<Self, AgentError> {
         let encoder = CnnEncoder::new(shape, rng, device)?;
         let f = encoder.out_features();
-        let hidden = 2 * shape.n_hidden;
+        let hidden = 2 * shape.critic_head;
         let q1 = QHead::new(f, hidden, rng, device);
         let q2 = QHead::new(f, hidden, rng, device);
         Ok(Self { encoder, q1, q2 })
@@ -273,6 +273,7 @@ mod tests {
         let shape = NetShape {
             obs_size: 32,
             n_hidden: 8,
+            critic_head: 8,
             group_order: 8,
         };
         let critic = CnnCritic::new(shape, &mut rng, &device).unwrap();
@@ -313,6 +314,7 @@ mod tests {
         let shape = NetShape {
             obs_size: 16,
             n_hidden: 8,
+            critic_head: 8,
             group_order: 8,
         };
         let a = CnnValue::new(shape, &mut AgentRng::seed_from_u64(5), &device).unwrap();

@@ -371,8 +371,8 @@ impl EquiCritic {
             .out_type()
             .concat(&action_type(net_gspace(shape)?)?)
             .map_err(nn_error("the Q head input type"))?;
-        let q1 = EquiQHead::new(in_type.clone(), shape.n_hidden, rng, device)?;
-        let q2 = EquiQHead::new(in_type, shape.n_hidden, rng, device)?;
+        let q1 = EquiQHead::new(in_type.clone(), shape.critic_head, rng, device)?;
+        let q2 = EquiQHead::new(in_type, shape.critic_head, rng, device)?;
         Ok(Self { encoder, q1, q2 })
     }
 
@@ -493,6 +493,7 @@ mod tests {
         NetShape {
             obs_size: 32,
             n_hidden: 16,
+            critic_head: 16,
             group_order: 8,
         }
     }
@@ -643,6 +644,30 @@ mod tests {
         assert!(report.max_exact_rel() > 1e-2, "CNN\n{report}");
     }
 
+    /// `nets.critic_head_width` widens only the Q heads: each 1 × 1 head gains
+    /// h·(8n + 5) weights (8 per regular input field, 1 per trivial, 2 for ρ1)
+    /// plus h biases and h pooled weights per field, and stays invariant.
+    #[test]
+    fn a_wider_q_head_adds_its_parameters_and_stays_invariant() {
+        let device = Device::default();
+        let wide = NetShape {
+            critic_head: 32,
+            ..small()
+        };
+        let mut rng = AgentRng::seed_from_u64(2);
+        let base = build_critic(NetKind::Equivariant, small(), &mut rng, &device).unwrap();
+        let critic = build_critic(NetKind::Equivariant, wide, &mut rng, &device).unwrap();
+        let (n, extra) = (small().n_hidden, 32 - small().critic_head);
+        assert_eq!(
+            critic.num_params() - base.num_params(),
+            2 * extra * (8 * n + 7)
+        );
+        for k in [1, 4] {
+            let report = check_critic(&critic, 32, k, Spread, &options(), &device).unwrap();
+            assert!(report.max_exact_rel() < TOL, "K = {k}\n{report}");
+        }
+    }
+
     /// Other sizes and groups: H 64 and 128 (n 8) with C8, and C4 at H 32.
     #[test]
     fn every_input_size_is_equivariant() {
@@ -656,6 +681,7 @@ mod tests {
             let shape = NetShape {
                 obs_size,
                 n_hidden,
+                critic_head: n_hidden,
                 group_order,
             };
             let kind = NetKind::Equivariant;

@@ -179,11 +179,13 @@ impl Critic {
         let f = feature_width(kind, shape);
         let a = super::ACTION_DIM;
         let head = match kind {
-            // [features ‖ action] → n regular → group pooling → 1.
-            NetKind::Equivariant => dense(f + a, f) + dense(shape.n_hidden, 1),
-            // [features ‖ action] → 2n → 1.
+            // [features ‖ action] → h regular → group pooling → 1 (h = critic_head).
+            NetKind::Equivariant => {
+                dense(f + a, shape.critic_head * shape.group_order) + dense(shape.critic_head, 1)
+            }
+            // [features ‖ action] → 2h → 1.
             NetKind::Cnn => {
-                let hidden = 2 * shape.n_hidden;
+                let hidden = 2 * shape.critic_head;
                 dense(f + a, hidden) + dense(hidden, 1)
             }
         };
@@ -275,6 +277,7 @@ mod tests {
         let small = NetShape {
             obs_size: 32,
             n_hidden: 16,
+            critic_head: 16,
             group_order: 8,
         };
         let cnn = build_critic(NetKind::Cnn, small, &mut rng, &device).unwrap();

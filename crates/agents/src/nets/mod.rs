@@ -337,6 +337,10 @@ pub struct NetShape {
     pub obs_size: usize,
     /// Width n (`nets.n_hidden`).
     pub n_hidden: usize,
+    /// Width of the critic's Q heads in the same units as n: regular fields
+    /// (equivariant) or half the hidden neurons (CNN); `nets.critic_head_width`,
+    /// n when unset.
+    pub critic_head: usize,
     /// Group order N (`nets.group_order`), used by the equivariant nets.
     pub group_order: usize,
 }
@@ -348,6 +352,7 @@ impl NetShape {
         Self {
             obs_size: 128,
             n_hidden: 64,
+            critic_head: 64,
             group_order: 8,
         }
     }
@@ -357,6 +362,7 @@ impl NetShape {
         Self {
             obs_size,
             n_hidden: nets.n_hidden,
+            critic_head: nets.critic_head_width.unwrap_or(nets.n_hidden),
             group_order: nets.group_order,
         }
     }

@@ -24,12 +24,13 @@ use equirl_sim::TaskKind;
 use super::sweep::{Execution, execute};
 use crate::report::{collect, write_report};
 
-/// Gradient updates per run by default: the cpu preset's 4000, where the
-/// equivariant agents begin to succeed on 10 block-in-bowl demos (fewer
-/// leave both agents at zero). An Equi-IQL update costs ~0.1 CPU-s at the
-/// cpu preset, so the Equi-IQL run (the longer of the two, one core each)
-/// takes ~7 minutes with its evaluations on an otherwise idle 2-core machine.
-pub const DEFAULT_UPDATES: u64 = 4000;
+/// Gradient updates per run by default: the cpu preset's 3000 (Equi-IQL on
+/// 10 block-in-bowl demos reaches its best by 1000–3000 updates since its
+/// log-likelihood no longer goes through atanh). An Equi-IQL update costs
+/// ~0.1 CPU-s at the cpu preset, so the Equi-IQL run (the longer of the two,
+/// one core each) takes ~5–6 minutes with its evaluations on an otherwise
+/// idle 2-core machine.
+pub const DEFAULT_UPDATES: u64 = 3000;
 /// Evaluate every this many updates by default.
 pub const DEFAULT_EVAL_EVERY: u64 = 500;
 /// Episodes per evaluation by default.

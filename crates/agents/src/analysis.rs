@@ -14,6 +14,12 @@
 //!
 //! Rotated copies are scored in batches of `rows_per_forward` (state, action)
 //! rows, one critic forward each.
+//!
+//! [`actor_fit`] is the actor's counterpart for offline learning on expert
+//! data: how far the greedy action tanh μ(s) is from the dataset's action, per
+//! action component, and how often the gripper command p has the expert's
+//! sign. It tells which part of the demonstrations an agent has not learnt
+//! (a CQL actor only learns them through ∂Q/∂a).
 
 use burn::module::Module;
 use burn::tensor::{Device, Tensor, TensorData};
@@ -22,6 +28,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::error::AgentError;
 use crate::nets::{ACTION_DIM, Critic, OBS_CHANNELS};
+use crate::policy::GreedyPolicy;
 use crate::run::RunError;
 
 /// How the analysis is run.
@@ -162,6 +169,66 @@ pub fn critic_rotation_analysis(
     })
 }
 
+/// Names of the action components, in order.
+pub const ACTION_NAMES: [&str; ACTION_DIM] = ["p", "dx", "dy", "dz", "dθ"];
+
+/// How closely a greedy policy reproduces a dataset's actions.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ActorFit {
+    /// Transitions scored.
+    pub transitions: usize,
+    /// Mean squared error of tanh μ(s) to the dataset action, per component
+    /// ([`ACTION_NAMES`] order).
+    pub mse: [f64; ACTION_DIM],
+    /// Fraction of transitions whose greedy p has the dataset p's sign (the
+    /// gripper closes when the expert closes it), over those with p ≠ 0.
+    pub p_sign_agreement: f64,
+}
+
+impl ActorFit {
+    /// The mean over components (what training reports as `policy/data_mse`).
+    pub fn mean_mse(&self) -> f64 {
+        self.mse.iter().sum::<f64>() / ACTION_DIM as f64
+    }
+}
+
+/// Scores `policy`'s greedy actions on every transition of `dataset`
+/// (unrotated), `batch` observations per forward.
+pub fn actor_fit(
+    policy: &GreedyPolicy,
+    dataset: &Dataset,
+    batch: usize,
+) -> Result<ActorFit, RunError> {
+    let buffer = ReplayBuffer::from_dataset(dataset, true);
+    if buffer.is_empty() || batch == 0 {
+        return Err(RunError::Usage(format!(
+            "the actor fit needs transitions and a batch ≥ 1 ({} transitions, batch {batch})",
+            buffer.len()
+        )));
+    }
+    let (mut sq, mut agree, mut signed) = ([0f64; ACTION_DIM], 0usize, 0usize);
+    let indices: Vec<usize> = (0..buffer.len()).collect();
+    for chunk in indices.chunks(batch) {
+        let b = buffer.gather(chunk).map_err(RunError::Batch)?;
+        let greedy = policy.act_slices(&b.obs, b.len(), b.obs_size)?;
+        for (g, a) in greedy.chunks(ACTION_DIM).zip(b.actions.chunks(ACTION_DIM)) {
+            for d in 0..ACTION_DIM {
+                sq[d] += f64::from(g[d] - a[d]).powi(2);
+            }
+            if a[0] != 0.0 {
+                signed += 1;
+                agree += usize::from((g[0] > 0.0) == (a[0] > 0.0));
+            }
+        }
+    }
+    let n = buffer.len() as f64;
+    Ok(ActorFit {
+        transitions: buffer.len(),
+        mse: sq.map(|v| v / n),
+        p_sign_agreement: agree as f64 / signed.max(1) as f64,
+    })
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -278,5 +345,45 @@ mod tests {
         assert_eq!(mean_std(&[1.0, 3.0]), (2.0, 1.0));
         let (m, s) = mean_std(&[0.5]);
         assert_eq!((m, s), (0.5, 0.0));
+    }
+
+    /// The per-component fit averages to the BC loss of the same actor on a
+    /// batch of every transition (an independent tensor computation), and a
+    /// BC-trained actor fits better than its initial self.
+    #[test]
+    fn actor_fit_matches_the_bc_loss_and_improves_with_training() {
+        use crate::algos::Agent;
+        use crate::batch::TensorBatch;
+        let dataset = bowl_expert_dataset(2, 0, "actor fit test");
+        let cfg = tiny_config(
+            AlgoKind::Bc,
+            &["nets.actor=\"equivariant\"", "train.lr=1e-3"],
+        );
+        let mut agent = Agent::new(&cfg, &Device::default()).unwrap();
+        let fit = actor_fit(&agent.policy(), &dataset, 7).unwrap();
+        let buffer = ReplayBuffer::from_dataset(&dataset, true);
+        assert_eq!(fit.transitions, buffer.len());
+        assert!((0.0..=1.0).contains(&fit.p_sign_agreement));
+        let all: Vec<usize> = (0..buffer.len()).collect();
+        let device = Device::default().autodiff();
+        let batch = TensorBatch::from_data(&buffer.gather(&all).unwrap(), &device).unwrap();
+        let Agent::Bc(bc) = &mut agent else {
+            unreachable!("a BC config builds a BC agent")
+        };
+        let m = bc.update(&batch).unwrap();
+        let bc_mse = crate::testutil::metric(&m, "bc/mse");
+        assert!(
+            (fit.mean_mse() - bc_mse).abs() < 1e-5,
+            "{fit:?} vs {bc_mse}"
+        );
+        for _ in 0..150 {
+            bc.update(&batch).unwrap();
+        }
+        let trained = actor_fit(&agent.policy(), &dataset, 64).unwrap();
+        assert!(
+            trained.mean_mse() < 0.5 * fit.mean_mse(),
+            "{fit:?} → {trained:?}"
+        );
+        assert!(trained.p_sign_agreement > 0.9, "{trained:?}");
     }
 }

@@ -72,7 +72,9 @@ pub struct CqlConfig {
     /// Adam learning rate of log α' (default: 1e-4).
     pub lagrange_lr: f64,
     /// Updates at the start whose actor loss is α log π − log-likelihood of
-    /// the dataset action instead of α log π − Q (default: 0, none).
+    /// the dataset action instead of α log π − Q (default: 0, none; absent in
+    /// configs written before it existed).
+    #[serde(default)]
     pub bc_steps: u64,
 }
 

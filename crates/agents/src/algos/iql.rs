@@ -43,10 +43,11 @@ use crate::rng::AgentRng;
 use crate::target::soft_update;
 
 /// How the actor's loss weights the samples' log-likelihoods.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum ActorWeighting {
     /// −E[w log π], each sample by its own weight (the paper, IQL; default).
+    #[default]
     PerSample,
     /// −E[w] · E[log π], the authors' broadcast (B, 1) × (B,) → (B, B).
     BatchMean,
@@ -68,7 +69,9 @@ pub struct IqlConfig {
     pub log_std_init: f64,
     /// Bootstrap Q from a soft-updated copy of V, as the authors' code did (default: false).
     pub soft_update_value: bool,
-    /// Per-sample advantage weights (default) or the authors' batch-mean form.
+    /// Per-sample advantage weights (default; also for configs written
+    /// before the switch existed) or the authors' batch-mean form.
+    #[serde(default)]
     pub weighting: ActorWeighting,
 }
 

@@ -2,7 +2,8 @@
 //! paper's appendix) for one or more checkpoints — ΔQ = Q(g·s, g·a) − Q(s, a)
 //! per rotation angle, mean ± std over the dataset's transitions — as a CSV
 //! and a PNG/SVG plot with one band per checkpoint. The computation is
-//! `equirl_agents::analysis`.
+//! `equirl_agents::analysis`. `equirl analyze actor` prints how closely a
+//! greedy policy reproduces its dataset's actions, per action component.
 
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
@@ -10,7 +11,9 @@ use std::path::{Path, PathBuf};
 use anyhow::{Context, Result, bail};
 use burn::tensor::Device;
 use clap::{Args, Subcommand};
-use equirl_agents::analysis::{AnalysisSettings, CriticAnalysis, critic_rotation_analysis};
+use equirl_agents::analysis::{
+    ACTION_NAMES, AnalysisSettings, CriticAnalysis, actor_fit, critic_rotation_analysis,
+};
 use equirl_agents::io::write_atomic;
 use equirl_agents::load_checkpoint;
 use equirl_agents::run::{RUN_FILE, RunOrigin};
@@ -26,6 +29,22 @@ use crate::report::plot::{Band, Figure, write_figure};
 pub enum AnalyzeCommand {
     /// ΔQ of rotated dataset (s, a) per angle, for each critic given.
     Critic(CriticArgs),
+    /// Greedy action vs dataset action, per component, for each actor given.
+    Actor(ActorArgs),
+}
+
+/// Arguments of `analyze actor`.
+#[derive(Debug, Args)]
+pub struct ActorArgs {
+    /// A run directory, its `best` folder or a checkpoint folder (repeatable).
+    #[arg(long, required = true)]
+    pub checkpoint: Vec<PathBuf>,
+    /// Dataset whose actions are compared (default: each run's training dataset).
+    #[arg(long)]
+    pub dataset: Option<PathBuf>,
+    /// Print one JSON object per checkpoint instead of a table.
+    #[arg(long)]
+    pub json: bool,
 }
 
 /// Arguments of `analyze critic`.
@@ -62,6 +81,7 @@ pub struct CriticArgs {
 pub fn run(cmd: AnalyzeCommand) -> Result<()> {
     match cmd {
         AnalyzeCommand::Critic(a) => critic(&a),
+        AnalyzeCommand::Actor(a) => actor(&a),
     }
 }
 
@@ -71,6 +91,64 @@ fn run_dir_of(checkpoint: &Path) -> Option<PathBuf> {
         .ancestors()
         .find(|d| d.join(RUN_FILE).is_file())
         .map(Path::to_path_buf)
+}
+
+/// The dataset a checkpoint was trained on, unless `given`.
+fn dataset_of(dir: &Path, given: Option<&PathBuf>) -> Result<PathBuf> {
+    match given {
+        Some(p) => Ok(p.clone()),
+        None => {
+            let run = run_dir_of(dir).with_context(|| {
+                format!(
+                    "{} is not inside a run directory; pass --dataset",
+                    dir.display()
+                )
+            })?;
+            Ok(RunOrigin::read(&run)?.dataset)
+        }
+    }
+}
+
+fn actor(args: &ActorArgs) -> Result<()> {
+    let device = Device::default();
+    if !args.json {
+        println!(
+            "{:<48} {:>6} {}  {:>8} {:>7}",
+            "checkpoint",
+            "trans.",
+            ACTION_NAMES
+                .map(|n| format!("{:>7}", format!("MSE {n}")))
+                .join(" "),
+            "MSE mean",
+            "p sign"
+        );
+    }
+    for path in &args.checkpoint {
+        let dir = checkpoint_dir(path)?;
+        let dataset_path = dataset_of(&dir, args.dataset.as_ref())?;
+        let dataset = read_dataset(&dataset_path, &Expect::default())
+            .with_context(|| format!("reading the dataset {}", dataset_path.display()))?;
+        let loaded = load_checkpoint(&dir, &device)
+            .with_context(|| format!("loading the checkpoint {}", dir.display()))?;
+        let fit = actor_fit(&loaded.agent.policy(), &dataset, 64)
+            .with_context(|| format!("scoring the actor of {}", dir.display()))?;
+        if args.json {
+            let mut v = serde_json::to_value(&fit)?;
+            v["checkpoint"] = serde_json::Value::String(dir.display().to_string());
+            v["dataset"] = serde_json::Value::String(dataset_path.display().to_string());
+            println!("{v}");
+        } else {
+            println!(
+                "{:<48} {:>6} {}  {:>8.4} {:>6.1}%",
+                dir.display(),
+                fit.transitions,
+                fit.mse.map(|m| format!("{m:>7.4}")).join(" "),
+                fit.mean_mse(),
+                100.0 * fit.p_sign_agreement
+            );
+        }
+    }
+    Ok(())
 }
 
 fn critic(args: &CriticArgs) -> Result<()> {
@@ -86,18 +164,7 @@ fn critic(args: &CriticArgs) -> Result<()> {
         .iter()
         .map(|p| checkpoint_dir(p))
         .collect::<Result<_>>()?;
-    let dataset_path = match &args.dataset {
-        Some(p) => p.clone(),
-        None => {
-            let run = run_dir_of(&dirs[0]).with_context(|| {
-                format!(
-                    "{} is not inside a run directory; pass --dataset",
-                    dirs[0].display()
-                )
-            })?;
-            RunOrigin::read(&run)?.dataset
-        }
-    };
+    let dataset_path = dataset_of(&dirs[0], args.dataset.as_ref())?;
     let dataset = read_dataset(&dataset_path, &Expect::default())
         .with_context(|| format!("reading the dataset {}", dataset_path.display()))?;
     let threads = match args.threads {

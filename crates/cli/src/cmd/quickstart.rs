@@ -416,6 +416,33 @@ mod tests {
             .unwrap_err()
         );
         assert!(e.contains("one label per checkpoint"), "{e}");
+
+        // The actor fit of both runs, on their own training dataset.
+        crate::run([
+            "equirl",
+            "analyze",
+            "actor",
+            "--checkpoint",
+            runs[0].to_str().unwrap(),
+            "--checkpoint",
+            runs[1].join("best").to_str().unwrap(),
+            "--json",
+        ])
+        .unwrap();
+        let e = format!(
+            "{:#}",
+            crate::run([
+                "equirl",
+                "analyze",
+                "actor",
+                "--checkpoint",
+                runs[0].to_str().unwrap(),
+                "--dataset",
+                crit.to_str().unwrap(),
+            ])
+            .unwrap_err()
+        );
+        assert!(e.contains("reading the dataset"), "{e}");
         let _ = std::fs::remove_dir_all(&dir);
     }
 }

@@ -210,7 +210,8 @@ pub struct Summary {
     pub success_rate: f64,
     /// Episodes cut by the time limit.
     pub time_limit_truncations: usize,
-    /// Episodes cut by the transition budget.
+    /// Episodes cut by the collection: a transition budget, or the authors'
+    /// protocol stopping while they ran.
     pub budget_truncations: usize,
     /// Shape of one observation `[C, H, W]`.
     pub obs_shape: [usize; 3],
@@ -240,7 +241,7 @@ impl fmt::Display for Summary {
         )?;
         writeln!(
             f,
-            "success rate    {:.1}% ({} truncated by time limit, {} by transition budget)",
+            "success rate    {:.1}% ({} truncated by time limit, {} cut by the collection)",
             100.0 * self.success_rate,
             self.time_limit_truncations,
             self.budget_truncations

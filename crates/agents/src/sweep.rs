@@ -741,13 +741,11 @@ impl Grid {
             DatasetSource::ExpertEpisodes { protocol, .. } => protocol,
             _ => Protocol::WholeEpisodes,
         };
-        let collection = match (protocol, limit) {
-            (Protocol::Authors, Limit::Episodes(n)) => Collection::Authors {
-                envs: AUTHORS_ENVS,
-                until_finished: n,
-            },
-            _ => Collection::WholeEpisodes,
-        };
+        // The spec refuses the authors' protocol with a transition budget.
+        let collection = Collection::of(protocol, limit).map_err(|e| SweepError::Data {
+            path: path.clone(),
+            source: e,
+        })?;
         let seed = match needed.source {
             DatasetSource::ExpertEpisodes { seed, .. }
             | DatasetSource::ExpertTransitions { seed, .. } => seed,

@@ -122,6 +122,25 @@ pub enum Collection {
 }
 
 impl Collection {
+    /// What collecting `limit` with `protocol` records.
+    ///
+    /// # Errors
+    /// [`DataError::Usage`] for [`Protocol::Authors`] with a transition budget.
+    pub fn of(protocol: Protocol, limit: Limit) -> Result<Self> {
+        match (protocol, limit) {
+            (Protocol::WholeEpisodes, _) => Ok(Self::WholeEpisodes),
+            (Protocol::Authors, Limit::Episodes(n)) => Ok(Self::Authors {
+                envs: AUTHORS_ENVS,
+                until_finished: n,
+            }),
+            (Protocol::Authors, Limit::Transitions(m)) => Err(DataError::Usage(format!(
+                "the authors' protocol stops after a number of finished episodes, not at a \
+                 transition budget ({m} transitions); collect episodes, or whole episodes up \
+                 to the budget"
+            ))),
+        }
+    }
+
     /// The protocol it records.
     pub fn protocol(self) -> Protocol {
         match self {
@@ -298,20 +317,7 @@ where
             "nothing to collect: the limit is 0".into(),
         ));
     }
-    let collection = match (config.protocol, config.limit) {
-        (Protocol::WholeEpisodes, _) => Collection::WholeEpisodes,
-        (Protocol::Authors, Limit::Episodes(n)) => Collection::Authors {
-            envs: AUTHORS_ENVS,
-            until_finished: n,
-        },
-        (Protocol::Authors, Limit::Transitions(m)) => {
-            return Err(DataError::Usage(format!(
-                "the authors' protocol stops after a number of finished episodes, not at a \
-                 transition budget ({m} transitions); collect episodes, or whole episodes up \
-                 to the budget"
-            )));
-        }
-    };
+    let collection = Collection::of(config.protocol, config.limit)?;
     // No more environments than episodes to play.
     let slots = match (collection, config.limit) {
         (Collection::Authors { envs, .. }, Limit::Episodes(n)) => config.threads.min(n + envs - 1),

@@ -30,8 +30,8 @@ use burn::tensor::{Device, Tensor};
 use serde::{Deserialize, Serialize};
 
 use super::{
-    CriticPair, LazyMetrics, LogScalar, Trained, UpdateMetrics, check_finite, constant, mean_of,
-    min_q, read_metrics,
+    CriticPair, LazyMetrics, LogScalar, Trained, UpdateMetrics, check_finite, constant,
+    greedy_data_mse, mean_of, min_q, read_metrics,
 };
 use crate::batch::TensorBatch;
 use crate::checkpoint::{PartReader, PartWriter};
@@ -170,14 +170,13 @@ pub fn policy_diagnostics(
     sampled: &Tensor<2>,
     data_actions: &Tensor<2>,
 ) -> LazyMetrics {
-    let squared_error = (dist.greedy() - data_actions.clone()).powi_scalar(2);
     vec![
         ("policy/log_std_mean", mean_of(dist.log_std())),
         (
             "policy/log_det_mean",
             mean_of(&crate::dist::tanh_log_det(sampled.clone())),
         ),
-        ("policy/data_mse", mean_of(&squared_error)),
+        ("policy/data_mse", greedy_data_mse(dist, data_actions)),
     ]
 }
 

@@ -30,8 +30,8 @@ use burn::tensor::{Device, Tensor};
 use serde::{Deserialize, Serialize};
 
 use super::{
-    CriticPair, LazyMetrics, Trained, UpdateMetrics, check_finite, constant, mean_of, min_q,
-    read_metrics,
+    CriticPair, LazyMetrics, Trained, UpdateMetrics, check_finite, constant, greedy_data_mse,
+    mean_of, min_q, read_metrics,
 };
 use crate::batch::TensorBatch;
 use crate::checkpoint::{PartReader, PartWriter};
@@ -303,8 +303,7 @@ impl Iql {
         metrics.push(("v/next_mean", mean_of(&next_v)));
         metrics.push(("adv/mean", mean_of(&advantage)));
         metrics.push(("policy/log_std_mean", mean_of(dist.log_std())));
-        let squared_error = (dist.greedy() - batch.actions.clone()).powi_scalar(2);
-        metrics.push(("policy/data_mse", mean_of(&squared_error)));
+        metrics.push(("policy/data_mse", greedy_data_mse(&dist, &batch.actions)));
 
         let losses = read_metrics(vec![
             ("losses/value", value_loss.clone()),

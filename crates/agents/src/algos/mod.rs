@@ -26,6 +26,7 @@ use burn::tensor::{Device, Gradients, Tensor};
 use crate::batch::TensorBatch;
 use crate::checkpoint::{PartReader, PartWriter};
 use crate::config::{AlgoKind, RunConfig};
+use crate::dist::TanhGaussian;
 use crate::error::AgentError;
 use crate::nets::{Actor, Critic, NetShape};
 use crate::policy::GreedyPolicy;
@@ -313,6 +314,12 @@ pub(crate) fn min_q(q1: Tensor<1>, q2: Tensor<1>) -> Tensor<1> {
 /// Mean of a tensor as a `[1]` tensor metric.
 pub(crate) fn mean_of<const D: usize>(t: &Tensor<D>) -> Tensor<1> {
     t.clone().detach().mean()
+}
+
+/// `policy/data_mse`: BC's objective, E‖tanh μ(s) − a‖², as a detached
+/// scalar, so CQL and IQL report how well their actors imitate the data.
+pub(crate) fn greedy_data_mse(dist: &TanhGaussian, actions: &Tensor<2>) -> Tensor<1> {
+    bc::mse_loss(dist.greedy(), actions.clone()).detach()
 }
 
 #[cfg(test)]

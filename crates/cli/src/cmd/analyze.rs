@@ -123,14 +123,24 @@ fn actor(args: &ActorArgs) -> Result<()> {
             "p sign"
         );
     }
+    // Runs of one sweep cell share a dataset: read each one once.
+    let mut datasets: Vec<(PathBuf, equirl_data::Dataset)> = Vec::new();
     for path in &args.checkpoint {
         let dir = checkpoint_dir(path)?;
         let dataset_path = dataset_of(&dir, args.dataset.as_ref())?;
-        let dataset = read_dataset(&dataset_path, &Expect::default())
-            .with_context(|| format!("reading the dataset {}", dataset_path.display()))?;
+        let i = match datasets.iter().position(|(p, _)| *p == dataset_path) {
+            Some(i) => i,
+            None => {
+                let d = read_dataset(&dataset_path, &Expect::default())
+                    .with_context(|| format!("reading the dataset {}", dataset_path.display()))?;
+                datasets.push((dataset_path.clone(), d));
+                datasets.len() - 1
+            }
+        };
+        let dataset = &datasets[i].1;
         let loaded = load_checkpoint(&dir, &device)
             .with_context(|| format!("loading the checkpoint {}", dir.display()))?;
-        let fit = actor_fit(&loaded.agent.policy(), &dataset, 64)
+        let fit = actor_fit(&loaded.agent.policy(), dataset, 64)
             .with_context(|| format!("scoring the actor of {}", dir.display()))?;
         if args.json {
             let mut v = serde_json::to_value(&fit)?;

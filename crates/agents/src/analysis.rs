@@ -86,6 +86,27 @@ pub fn mean_std(values: &[f64]) -> (f64, f64) {
     (mean, var.sqrt())
 }
 
+/// Mean-of-heads Q values of `n` states `obs` ([n, C, h, h] row-major) with
+/// one action each (`actions`, [n, ACTION_DIM]).
+fn mean_q(
+    critic: &Critic,
+    obs: Vec<f32>,
+    actions: Vec<f32>,
+    (n, h): (usize, usize),
+    device: &Device,
+) -> Result<Vec<f64>, RunError> {
+    let obs = Tensor::<4>::from_data(TensorData::new(obs, [n, OBS_CHANNELS, h, h]), device);
+    let actions = Tensor::<2>::from_data(TensorData::new(actions, [n, ACTION_DIM]), device);
+    let (q1, q2) = critic.forward(obs, actions);
+    let q = (q1 + q2).div_scalar(2.0).into_data();
+    let q = q.try_to_vec::<f32>().map_err(|e| AgentError::Shape {
+        what: "critic output".into(),
+        expected: format!("[{n}] f32"),
+        got: format!("{e:?}"),
+    })?;
+    Ok(q.into_iter().map(f64::from).collect())
+}
+
 /// Mean-of-heads Q values of rows `rows` (pairs (transition, angle index)).
 fn score(
     critic: &Critic,
@@ -98,17 +119,8 @@ fn score(
     let mut batch = buffer.gather(&indices).map_err(RunError::Batch)?;
     let row_angles: Vec<f64> = rows.iter().map(|&(_, k)| angles[k]).collect();
     rotate_batch(&mut batch, &row_angles).map_err(RunError::Batch)?;
-    let (n, h) = (batch.len(), batch.obs_size);
-    let obs = Tensor::<4>::from_data(TensorData::new(batch.obs, [n, OBS_CHANNELS, h, h]), device);
-    let actions = Tensor::<2>::from_data(TensorData::new(batch.actions, [n, ACTION_DIM]), device);
-    let (q1, q2) = critic.forward(obs, actions);
-    let q = (q1 + q2).div_scalar(2.0).into_data();
-    let q = q.try_to_vec::<f32>().map_err(|e| AgentError::Shape {
-        what: "critic output".into(),
-        expected: format!("[{n}] f32"),
-        got: format!("{e:?}"),
-    })?;
-    Ok(q.into_iter().map(f64::from).collect())
+    let size = (batch.len(), batch.obs_size);
+    mean_q(critic, batch.obs, batch.actions, size, device)
 }
 
 /// Runs the analysis of `critic` (any kind; autodiff is dropped) on every
@@ -183,6 +195,41 @@ pub struct ActorFit {
     /// Fraction of transitions whose greedy p has the dataset p's sign (the
     /// gripper closes when the expert closes it), over those with p ≠ 0.
     pub p_sign_agreement: f64,
+    /// Whether the run's critic ranks the expert's p above its opposite (when
+    /// a critic was given): tells a critic that has not learnt the gripper
+    /// from an actor that does not follow its critic.
+    pub gripper_critic: Option<GripperCritic>,
+}
+
+/// How often a critic prefers the expert's gripper command p, over the
+/// transitions with p ≠ 0, in three comparisons. A CQL actor only learns p
+/// through ∂Q/∂p at its own action: an actor with the wrong p where the
+/// critic prefers the right one at a distance but not locally is caught in a
+/// local optimum of Q; one whose critic agrees with it was misled.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct GripperCritic {
+    /// Q(s, a) > Q(s, a with p negated), a the dataset action.
+    pub at_data_action: Preference,
+    /// Q(s, g with the expert's p) > Q(s, g with −p), g the greedy action.
+    pub at_greedy_action: Preference,
+    /// Q(s, g with p moved [`LOCAL_P_STEP`] toward the expert's sign) >
+    /// Q(s, g): the sign of the local slope the actor's gradient follows.
+    pub local_slope: Preference,
+    /// Transitions whose greedy p has the wrong sign.
+    pub actor_wrong: usize,
+}
+
+/// The step of [`GripperCritic::local_slope`]'s finite difference in p.
+pub const LOCAL_P_STEP: f32 = 0.05;
+
+/// A fraction of transitions, over all with p ≠ 0 and over those where the
+/// greedy p has the wrong sign (None when there are none).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct Preference {
+    /// Over every transition with p ≠ 0.
+    pub all: f64,
+    /// Over the transitions where the actor's p is wrong.
+    pub where_actor_wrong: Option<f64>,
 }
 
 impl ActorFit {
@@ -192,10 +239,42 @@ impl ActorFit {
     }
 }
 
+/// `actions` with p replaced by `p` per row.
+fn with_p(actions: &[f32], p: impl Fn(usize) -> f32) -> Vec<f32> {
+    let mut a = actions.to_vec();
+    for (i, row) in a.chunks_mut(ACTION_DIM).enumerate() {
+        row[0] = p(i);
+    }
+    a
+}
+
+/// Counts of "the critic prefers the expert's p" in one comparison.
+#[derive(Default, Clone, Copy)]
+struct PreferenceCount {
+    all: usize,
+    where_wrong: usize,
+}
+
+impl PreferenceCount {
+    fn add(&mut self, prefers: bool, actor_wrong: bool) {
+        self.all += usize::from(prefers);
+        self.where_wrong += usize::from(prefers && actor_wrong);
+    }
+
+    fn fractions(self, signed: usize, wrong: usize) -> Preference {
+        Preference {
+            all: self.all as f64 / signed.max(1) as f64,
+            where_actor_wrong: (wrong > 0).then(|| self.where_wrong as f64 / wrong as f64),
+        }
+    }
+}
+
 /// Scores `policy`'s greedy actions on every transition of `dataset`
-/// (unrotated), `batch` observations per forward.
+/// (unrotated), `batch` observations per forward; with a `critic`, also its
+/// preference for the expert's gripper command ([`GripperCritic`]).
 pub fn actor_fit(
     policy: &GreedyPolicy,
+    critic: Option<&Critic>,
     dataset: &Dataset,
     batch: usize,
 ) -> Result<ActorFit, RunError> {
@@ -206,18 +285,50 @@ pub fn actor_fit(
             buffer.len()
         )));
     }
+    let critic = critic.map(|c| c.valid());
+    let device = critic
+        .as_ref()
+        .and_then(|c| c.devices().into_iter().next())
+        .unwrap_or_default();
     let (mut sq, mut agree, mut signed) = ([0f64; ACTION_DIM], 0usize, 0usize);
+    // Data, greedy and local-slope comparisons; transitions with the wrong p.
+    let (mut prefs, mut wrong) = ([PreferenceCount::default(); 3], 0usize);
     let indices: Vec<usize> = (0..buffer.len()).collect();
     for chunk in indices.chunks(batch) {
         let b = buffer.gather(chunk).map_err(RunError::Batch)?;
         let greedy = policy.act_slices(&b.obs, b.len(), b.obs_size)?;
+        let mut right = Vec::with_capacity(b.len());
         for (g, a) in greedy.chunks(ACTION_DIM).zip(b.actions.chunks(ACTION_DIM)) {
             for d in 0..ACTION_DIM {
                 sq[d] += f64::from(g[d] - a[d]).powi(2);
             }
+            let same_sign = (g[0] > 0.0) == (a[0] > 0.0);
+            right.push(same_sign);
             if a[0] != 0.0 {
                 signed += 1;
-                agree += usize::from((g[0] > 0.0) == (a[0] > 0.0));
+                agree += usize::from(same_sign);
+            }
+        }
+        if let Some(critic) = &critic {
+            let size = (b.len(), b.obs_size);
+            let p = |i: usize| b.actions[i * ACTION_DIM];
+            let q = |actions: Vec<f32>| mean_q(critic, b.obs.clone(), actions, size, &device);
+            let data = q(b.actions.clone())?;
+            let data_flipped = q(with_p(&b.actions, |i| -p(i)))?;
+            let greedy_expert = q(with_p(&greedy, p))?;
+            let greedy_flipped = q(with_p(&greedy, |i| -p(i)))?;
+            let greedy_now = q(greedy.clone())?;
+            let step = |i: usize| {
+                let g = greedy[i * ACTION_DIM];
+                (g + LOCAL_P_STEP * p(i).signum()).clamp(-1.0, 1.0)
+            };
+            let greedy_stepped = q(with_p(&greedy, step))?;
+            for i in (0..b.len()).filter(|&i| p(i) != 0.0) {
+                let is_wrong = !right[i];
+                wrong += usize::from(is_wrong);
+                prefs[0].add(data[i] > data_flipped[i], is_wrong);
+                prefs[1].add(greedy_expert[i] > greedy_flipped[i], is_wrong);
+                prefs[2].add(greedy_stepped[i] > greedy_now[i], is_wrong);
             }
         }
     }
@@ -226,6 +337,12 @@ pub fn actor_fit(
         transitions: buffer.len(),
         mse: sq.map(|v| v / n),
         p_sign_agreement: agree as f64 / signed.max(1) as f64,
+        gripper_critic: critic.map(|_| GripperCritic {
+            at_data_action: prefs[0].fractions(signed, wrong),
+            at_greedy_action: prefs[1].fractions(signed, wrong),
+            local_slope: prefs[2].fractions(signed, wrong),
+            actor_wrong: wrong,
+        }),
     })
 }
 
@@ -347,6 +464,70 @@ mod tests {
         assert_eq!((m, s), (0.5, 0.0));
     }
 
+    /// The critic's preference counts equal per-row forwards of the critic on
+    /// the data and greedy actions with p set to ±the expert's p.
+    #[test]
+    fn the_gripper_preference_counts_single_row_critic_comparisons() {
+        use crate::algos::Agent;
+        let dataset = bowl_expert_dataset(2, 0, "gripper preference test");
+        let cfg = tiny_config(AlgoKind::Cql, &[]);
+        let agent = Agent::new(&cfg, &Device::default()).unwrap();
+        let policy = agent.policy();
+        let critic = agent.critic().unwrap();
+        let fit = actor_fit(&policy, Some(critic), &dataset, 5).unwrap();
+        let g = fit.gripper_critic.clone().unwrap();
+        assert_eq!(
+            actor_fit(&policy, None, &dataset, 5)
+                .unwrap()
+                .gripper_critic,
+            None
+        );
+
+        let buffer = ReplayBuffer::from_dataset(&dataset, true);
+        let valid = critic.valid();
+        let device = Device::default();
+        let q_of = |obs: &[f32], a: &[f32], h: usize| -> f64 {
+            let o = Tensor::<4>::from_data(
+                TensorData::new(obs.to_vec(), [1, OBS_CHANNELS, h, h]),
+                &device,
+            );
+            let a = Tensor::<2>::from_data(TensorData::new(a.to_vec(), [1, ACTION_DIM]), &device);
+            let (q1, q2) = valid.forward(o, a);
+            let q: Vec<f32> = (q1 + q2).into_data().to_vec().unwrap();
+            f64::from(q[0]) / 2.0
+        };
+        let (mut data, mut greedy, mut local, mut wrong, mut signed) = (0, 0, 0, 0, 0);
+        for i in 0..buffer.len() {
+            let b = buffer.gather(&[i]).unwrap();
+            let h = b.obs_size;
+            let act = policy.act_slices(&b.obs, 1, h).unwrap();
+            let p = b.actions[0];
+            if p == 0.0 {
+                continue;
+            }
+            signed += 1;
+            let set = |a: &[f32], v: f32| {
+                let mut a = a.to_vec();
+                a[0] = v;
+                a
+            };
+            data +=
+                usize::from(q_of(&b.obs, &b.actions, h) > q_of(&b.obs, &set(&b.actions, -p), h));
+            greedy += usize::from(q_of(&b.obs, &set(&act, p), h) > q_of(&b.obs, &set(&act, -p), h));
+            let stepped = (act[0] + LOCAL_P_STEP * p.signum()).clamp(-1.0, 1.0);
+            local += usize::from(q_of(&b.obs, &set(&act, stepped), h) > q_of(&b.obs, &act, h));
+            wrong += usize::from((act[0] > 0.0) != (p > 0.0));
+        }
+        assert!(signed > 0);
+        assert_eq!(g.actor_wrong, wrong);
+        let close = |f: Preference, k: usize| (f.all - k as f64 / signed as f64).abs() < 1e-9;
+        assert!(close(g.at_data_action, data), "{g:?}");
+        assert!(close(g.at_greedy_action, greedy), "{g:?}");
+        assert!(close(g.local_slope, local), "{g:?}");
+        assert_eq!(g.local_slope.where_actor_wrong.is_some(), wrong > 0);
+        assert!((fit.p_sign_agreement - (signed - wrong) as f64 / signed as f64).abs() < 1e-9);
+    }
+
     /// The per-component fit averages to the BC loss of the same actor on a
     /// batch of every transition (an independent tensor computation), and a
     /// BC-trained actor fits better than its initial self.
@@ -360,7 +541,7 @@ mod tests {
             &["nets.actor=\"equivariant\"", "train.lr=1e-3"],
         );
         let mut agent = Agent::new(&cfg, &Device::default()).unwrap();
-        let fit = actor_fit(&agent.policy(), &dataset, 7).unwrap();
+        let fit = actor_fit(&agent.policy(), None, &dataset, 7).unwrap();
         let buffer = ReplayBuffer::from_dataset(&dataset, true);
         assert_eq!(fit.transitions, buffer.len());
         assert!((0.0..=1.0).contains(&fit.p_sign_agreement));
@@ -379,7 +560,7 @@ mod tests {
         for _ in 0..150 {
             bc.update(&batch).unwrap();
         }
-        let trained = actor_fit(&agent.policy(), &dataset, 64).unwrap();
+        let trained = actor_fit(&agent.policy(), None, &dataset, 64).unwrap();
         assert!(
             trained.mean_mse() < 0.5 * fit.mean_mse(),
             "{fit:?} → {trained:?}"

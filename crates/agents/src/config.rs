@@ -154,6 +154,12 @@ pub struct NetsConfig {
     /// learns from; on a 1 × 1 map it costs little next to the encoder.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub critic_head_width: Option<usize>,
+    /// Width n of the actor's encoder alone (a multiple of 8), n_hidden when
+    /// absent (the paper). Imitating the demonstrations is the actor's job
+    /// only, so at small n a wider actor buys the fit a wider network would
+    /// at a fraction of its cost (the critic and value keep n_hidden).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub actor_width: Option<usize>,
 }
 
 /// Hyper-parameters shared by every algorithm (SPEC §4 "Shared").
@@ -403,6 +409,14 @@ impl RunConfig {
             n,
             "a positive multiple of 8",
         )?;
+        if let Some(w) = self.nets.actor_width {
+            check(
+                w >= 8 && w.is_multiple_of(8),
+                "nets.actor_width",
+                w,
+                "a positive multiple of 8 (or absent: n_hidden)",
+            )?;
+        }
         check(
             self.nets.group_order >= 1,
             "nets.group_order",

@@ -96,6 +96,7 @@ mod tests {
             obs_size: 16,
             n_hidden: 8,
             critic_head: 8,
+            actor_width: 8,
             group_order: 8,
         };
         let online = CnnValue::new(shape, &mut AgentRng::seed_from_u64(1), &device).unwrap();
@@ -128,6 +129,7 @@ mod tests {
             obs_size: 8,
             n_hidden: 8,
             critic_head: 8,
+            actor_width: 8,
             group_order: 8,
         };
         let online = CnnValue::new(shape, &mut AgentRng::seed_from_u64(3), &device).unwrap();

@@ -274,6 +274,7 @@ mod tests {
             obs_size: 32,
             n_hidden: 8,
             critic_head: 8,
+            actor_width: 8,
             group_order: 8,
         };
         let critic = CnnCritic::new(shape, &mut rng, &device).unwrap();
@@ -315,6 +316,7 @@ mod tests {
             obs_size: 16,
             n_hidden: 8,
             critic_head: 8,
+            actor_width: 8,
             group_order: 8,
         };
         let a = CnnValue::new(shape, &mut AgentRng::seed_from_u64(5), &device).unwrap();

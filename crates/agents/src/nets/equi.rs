@@ -494,6 +494,7 @@ mod tests {
             obs_size: 32,
             n_hidden: 16,
             critic_head: 16,
+            actor_width: 16,
             group_order: 8,
         }
     }
@@ -668,6 +669,58 @@ mod tests {
         }
     }
 
+    /// `nets.actor_width` widens the actor alone: its parameters are those
+    /// of an actor built at n = actor_width, it stays equivariant, and the
+    /// critic and value of the same shape keep n_hidden.
+    #[test]
+    fn a_wider_actor_is_the_actor_of_that_width_and_nothing_else_changes() {
+        let device = Device::default();
+        let wide = NetShape {
+            actor_width: 2 * small().n_hidden,
+            ..small()
+        };
+        let same_width = NetShape {
+            n_hidden: wide.actor_width,
+            actor_width: wide.actor_width,
+            ..small()
+        };
+        let mut rng = AgentRng::seed_from_u64(5);
+        for std in [ActorStd::StateDependent, ActorStd::Learned { init: -1.0 }] {
+            let a = build_actor(NetKind::Equivariant, wide, std, &mut rng, &device).unwrap();
+            let b = build_actor(NetKind::Equivariant, same_width, std, &mut rng, &device).unwrap();
+            let narrow =
+                build_actor(NetKind::Equivariant, small(), std, &mut rng, &device).unwrap();
+            assert_eq!(a.num_params(), b.num_params());
+            assert!(a.num_params() > 2 * narrow.num_params());
+            let report = check_actor(&a, 32, Spread, &options(), &device).unwrap();
+            assert!(report.max_exact_rel() < TOL, "{report}");
+        }
+        let critic = |shape| {
+            build_critic(
+                NetKind::Equivariant,
+                shape,
+                &mut AgentRng::seed_from_u64(1),
+                &device,
+            )
+        };
+        assert_eq!(
+            critic(wide).unwrap().num_params(),
+            critic(small()).unwrap().num_params()
+        );
+        let value = |shape| {
+            build_value(
+                NetKind::Equivariant,
+                shape,
+                &mut AgentRng::seed_from_u64(1),
+                &device,
+            )
+        };
+        assert_eq!(
+            value(wide).unwrap().num_params(),
+            value(small()).unwrap().num_params()
+        );
+    }
+
     /// Other sizes and groups: H 64 and 128 (n 8) with C8, and C4 at H 32.
     #[test]
     fn every_input_size_is_equivariant() {
@@ -682,6 +735,7 @@ mod tests {
                 obs_size,
                 n_hidden,
                 critic_head: n_hidden,
+                actor_width: n_hidden,
                 group_order,
             };
             let kind = NetKind::Equivariant;

@@ -145,8 +145,9 @@ fn encoder_expansion(encoder: &EquiEncoder) -> f64 {
 }
 
 impl Actor {
-    /// The actor's FLOPs for observations of `shape`.
+    /// The actor's FLOPs for observations of `shape` (at its own width).
     pub fn flops(&self, shape: NetShape) -> NetFlops {
+        let shape = shape.actor();
         let (kind, state_dependent) = match self {
             Actor::Equivariant(a) => (NetKind::Equivariant, a.state_dependent_std()),
             Actor::Cnn(a) => (NetKind::Cnn, a.state_dependent_std()),
@@ -278,6 +279,7 @@ mod tests {
             obs_size: 32,
             n_hidden: 16,
             critic_head: 16,
+            actor_width: 16,
             group_order: 8,
         };
         let cnn = build_critic(NetKind::Cnn, small, &mut rng, &device).unwrap();

@@ -341,6 +341,9 @@ pub struct NetShape {
     /// (equivariant) or half the hidden neurons (CNN); `nets.critic_head_width`,
     /// n when unset.
     pub critic_head: usize,
+    /// Width of the actor's encoder and head in the same units as n
+    /// (`nets.actor_width`, n when unset).
+    pub actor_width: usize,
     /// Group order N (`nets.group_order`), used by the equivariant nets.
     pub group_order: usize,
 }
@@ -353,6 +356,7 @@ impl NetShape {
             obs_size: 128,
             n_hidden: 64,
             critic_head: 64,
+            actor_width: 64,
             group_order: 8,
         }
     }
@@ -363,7 +367,16 @@ impl NetShape {
             obs_size,
             n_hidden: nets.n_hidden,
             critic_head: nets.critic_head_width.unwrap_or(nets.n_hidden),
+            actor_width: nets.actor_width.unwrap_or(nets.n_hidden),
             group_order: nets.group_order,
+        }
+    }
+
+    /// The shape the actor is built with: width n replaced by the actor's.
+    pub fn actor(self) -> Self {
+        Self {
+            n_hidden: self.actor_width,
+            ..self
         }
     }
 }
@@ -376,6 +389,7 @@ pub fn build_actor(
     rng: &mut AgentRng,
     device: &Device,
 ) -> Result<Actor, AgentError> {
+    let shape = shape.actor();
     match kind {
         NetKind::Equivariant => Ok(Actor::Equivariant(EquiActor::new(shape, std, rng, device)?)),
         NetKind::Cnn => Ok(Actor::Cnn(CnnActor::new(shape, std, rng, device)?)),

@@ -113,14 +113,15 @@ fn actor(args: &ActorArgs) -> Result<()> {
     let device = Device::default();
     if !args.json {
         println!(
-            "{:<48} {:>6} {}  {:>8} {:>7}",
+            "{:<48} {:>6} {}  {:>8} {:>7}  {}",
             "checkpoint",
             "trans.",
             ACTION_NAMES
                 .map(|n| format!("{:>7}", format!("MSE {n}")))
                 .join(" "),
             "MSE mean",
-            "p sign"
+            "p sign",
+            "critic prefers the expert's p: at data a / at greedy a / local slope (same, where the actor's p is wrong)"
         );
     }
     // Runs of one sweep cell share a dataset: read each one once.
@@ -140,7 +141,7 @@ fn actor(args: &ActorArgs) -> Result<()> {
         let dataset = &datasets[i].1;
         let loaded = load_checkpoint(&dir, &device)
             .with_context(|| format!("loading the checkpoint {}", dir.display()))?;
-        let fit = actor_fit(&loaded.agent.policy(), dataset, 64)
+        let fit = actor_fit(&loaded.agent.policy(), loaded.agent.critic(), dataset, 64)
             .with_context(|| format!("scoring the actor of {}", dir.display()))?;
         if args.json {
             let mut v = serde_json::to_value(&fit)?;
@@ -148,8 +149,18 @@ fn actor(args: &ActorArgs) -> Result<()> {
             v["dataset"] = serde_json::Value::String(dataset_path.display().to_string());
             println!("{v}");
         } else {
+            let percent = |f: Option<f64>| f.map_or("-".into(), |f| format!("{:.1}%", 100.0 * f));
+            let critic = fit.gripper_critic.as_ref().map_or("-".into(), |c| {
+                let cmp = [c.at_data_action, c.at_greedy_action, c.local_slope];
+                format!(
+                    "{} ({} of {})",
+                    cmp.map(|f| percent(Some(f.all))).join(" / "),
+                    cmp.map(|f| percent(f.where_actor_wrong)).join(" / "),
+                    c.actor_wrong
+                )
+            });
             println!(
-                "{:<48} {:>6} {}  {:>8.4} {:>6.1}%",
+                "{:<48} {:>6} {}  {:>8.4} {:>6.1}%  {critic}",
                 dir.display(),
                 fit.transitions,
                 fit.mse.map(|m| format!("{m:>7.4}")).join(" "),

@@ -162,12 +162,25 @@ pub struct NetsConfig {
     pub actor_width: Option<usize>,
 }
 
+impl TrainConfig {
+    /// The actor's learning rate (`actor_lr`, else `lr`).
+    pub fn actor_lr(&self) -> f64 {
+        self.actor_lr.unwrap_or(self.lr)
+    }
+}
+
 /// Hyper-parameters shared by every algorithm (SPEC §4 "Shared").
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct TrainConfig {
     /// Adam learning rate of actor, critic and value (paper: 1e-4).
     pub lr: f64,
+    /// The actor's own Adam learning rate, `lr` when absent (the paper).
+    /// Kumar et al.'s CQL trains the actor slower than the critic (1e-4 vs
+    /// 3e-4): an actor that only follows ∂Q/∂a should not settle before the
+    /// critic has learnt where Q is high.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub actor_lr: Option<f64>,
     /// Discount γ (paper: 0.99).
     pub gamma: f64,
     /// Soft target-update rate τ, applied after every update (paper: 0.005).
@@ -430,6 +443,14 @@ impl RunConfig {
             t.lr,
             "a positive number",
         )?;
+        if let Some(lr) = t.actor_lr {
+            check(
+                lr > 0.0 && lr.is_finite(),
+                "train.actor_lr",
+                lr,
+                "a positive number (or absent: train.lr)",
+            )?;
+        }
         check(
             (0.0..1.0).contains(&t.gamma),
             "train.gamma",
@@ -563,6 +584,7 @@ fn set_dotted(root: &mut toml::Value, key: &str, value: toml::Value) -> Result<(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::nets::NetShape;
 
     #[test]
     fn every_preset_parses_and_round_trips_through_json() {
@@ -657,6 +679,35 @@ mod tests {
         assert!(e.contains("train.gamma") && e.contains("γ < 1"), "{e}");
         let e = override_error("env.obs_size=100");
         assert!(e.contains("env.obs_size") && e.contains("100"), "{e}");
+        let e = override_error("train.actor_lr=0");
+        assert!(
+            e.contains("train.actor_lr") && e.contains("positive"),
+            "{e}"
+        );
+        let e = override_error("nets.actor_width=12");
+        assert!(
+            e.contains("nets.actor_width") && e.contains("multiple of 8"),
+            "{e}"
+        );
+    }
+
+    /// The actor's own width and lr default to the shared ones and override them.
+    #[test]
+    fn the_actor_width_and_lr_default_to_the_shared_ones() {
+        let c = load_config("cpu", &[]).unwrap();
+        assert_eq!(c.train.actor_lr(), c.train.lr);
+        assert_eq!(NetShape::new(32, &c.nets).actor_width, c.nets.n_hidden);
+        let c = load_config(
+            "cpu",
+            &["train.actor_lr=1e-4".into(), "nets.actor_width=16".into()],
+        )
+        .unwrap();
+        assert_eq!(c.train.actor_lr(), 1e-4);
+        let shape = NetShape::new(32, &c.nets);
+        assert_eq!(
+            (shape.actor().n_hidden, shape.n_hidden),
+            (16, c.nets.n_hidden)
+        );
     }
 
     #[test]

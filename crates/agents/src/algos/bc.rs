@@ -103,7 +103,7 @@ impl Bc {
         };
         let actor = build_actor(config.nets.actor, shape, std, &mut rng, device)?;
         Ok(Self {
-            actor: Trained::new(actor, config.train.lr),
+            actor: Trained::new(actor, config.train.actor_lr()),
             rng,
             step: 0,
             cfg,

@@ -361,7 +361,7 @@ impl Cql {
         Ok(Self {
             gamma: config.train.gamma,
             tau: config.train.tau,
-            actor: Trained::new(actor, lr),
+            actor: Trained::new(actor, config.train.actor_lr()),
             critic: CriticPair::new(critic, lr),
             log_alpha,
             log_alpha_prime,

@@ -242,7 +242,7 @@ impl Iql {
         Ok(Self {
             gamma: config.train.gamma,
             tau: config.train.tau,
-            actor: Trained::new(actor, lr),
+            actor: Trained::new(actor, config.train.actor_lr()),
             critic: CriticPair::new(critic, lr),
             value: Trained::new(value, lr),
             value_target,

@@ -166,7 +166,7 @@ impl Sac {
             bc_weight: (config.algo == AlgoKind::Sacfd).then_some(cfg.bc_weight),
             gamma: config.train.gamma,
             tau: config.train.tau,
-            actor: Trained::new(actor, lr),
+            actor: Trained::new(actor, config.train.actor_lr()),
             critic: CriticPair::new(critic, lr),
             log_alpha,
             inner_device: device.clone().inner(),

@@ -41,6 +41,7 @@ pub mod error;
 pub mod eval;
 pub mod gif;
 pub mod io;
+pub mod lock;
 pub mod metrics;
 pub mod nets;
 pub mod online;

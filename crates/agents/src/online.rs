@@ -77,6 +77,7 @@ use crate::config::{AlgoKind, RunConfig, load_config};
 use crate::dist::TanhGaussian;
 use crate::error::AgentError;
 use crate::eval::{EvalSettings, Evaluator, sim_env_config};
+use crate::lock::DirLock;
 use crate::metrics::{
     EVAL_BEST_RETURN, EVAL_LENGTH, EVAL_RETURN, EVAL_SUCCESS, MetricsWriter, RUN_COLUMNS,
     TIME_UPDATES_PER_S, TIME_WALL,
@@ -84,7 +85,7 @@ use crate::metrics::{
 use crate::nets::{ACTION_DIM, OBS_CHANNELS};
 use crate::run::{
     BUFFER_FILE, CONFIG_FILE, EvalRecord, REACHED_DIR, RUN_FILE, RunError, check_fresh_dir,
-    clear_run_dir, read_json, write_json,
+    clear_run_dir, lock_run_dir, read_json, write_json,
 };
 use crate::train::{
     Exact, KEEP_CHECKPOINTS, StartMode, StoredEval, best_eval, last_eval, name_of,
@@ -803,6 +804,8 @@ struct SlotStep {
 
 struct OnlineTrainer<'a> {
     plan: &'a OnlinePlan,
+    /// This process's lock on the run directory, held while the run writes.
+    _lock: DirLock,
     agent: Agent,
     state: OnlineState,
     metrics: MetricsWriter,
@@ -837,6 +840,7 @@ impl<'a> OnlineTrainer<'a> {
         progress: &mut (dyn FnMut(&OnlineProgress) + Send),
     ) -> Result<Self, RunError> {
         let dir = &plan.spec.run_dir;
+        let lock = lock_run_dir(dir, plan.spec.start)?;
         let config = &plan.config;
         let online = &config.online;
         let h = config.env.obs_size;
@@ -899,6 +903,7 @@ impl<'a> OnlineTrainer<'a> {
         )?;
         let mut trainer = Self {
             plan,
+            _lock: lock,
             start_env_steps: state.env_steps,
             start_updates: agent.step(),
             agent,

@@ -33,6 +33,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::error::{AgentError, ConfigError};
 use crate::io::write_atomic;
+use crate::lock::{DirLock, LOCK_FILE};
 
 /// `run.json`: how the run was asked for.
 pub const RUN_FILE: &str = "run.json";
@@ -189,6 +190,17 @@ pub enum RunError {
         /// The best evaluation, as text.
         best: String,
     },
+    /// Another process is writing the directory (it holds its lock file).
+    #[error(
+        "{path} is being written by {holder}: wait for it to finish or stop it (a run \
+         directory or sweep root has one writer at a time; --force does not override one)"
+    )]
+    Locked {
+        /// The locked directory.
+        path: PathBuf,
+        /// Who holds the lock, e.g. `process 1234`.
+        holder: String,
+    },
     /// A request that cannot be carried out as given.
     #[error("{0}")]
     Usage(String),
@@ -341,6 +353,19 @@ pub(crate) fn check_fresh_dir(dir: &Path, force: bool) -> Result<(), RunError> {
     }
 }
 
+/// Locks a run directory for the run about to start in it and checks again,
+/// under the lock, that a fresh run may start there: the check made while
+/// planning may be stale if another writer came and went in between.
+pub(crate) fn lock_run_dir(dir: &Path, start: crate::StartMode) -> Result<DirLock, RunError> {
+    let lock = DirLock::acquire(dir)?;
+    match start {
+        crate::StartMode::Fresh => check_fresh_dir(dir, false)?,
+        crate::StartMode::Replace => check_fresh_dir(dir, true)?,
+        crate::StartMode::Resume => {}
+    }
+    Ok(lock)
+}
+
 /// Removes what an earlier run wrote into `dir` (after [`check_fresh_dir`]).
 pub(crate) fn clear_run_dir(dir: &Path) -> Result<(), AgentError> {
     for name in list_entries(dir)? {
@@ -380,7 +405,13 @@ fn list_entries(dir: &Path) -> Result<Vec<String>, AgentError> {
             let mut names = Vec::new();
             for entry in entries {
                 let entry = entry.map_err(|e| AgentError::io("list", dir, e))?;
-                names.push(entry.file_name().to_string_lossy().into_owned());
+                let name = entry.file_name().to_string_lossy().into_owned();
+                // The lock file is not the run's: it is never listed, so
+                // never counted or removed (removing a held one would let a
+                // second writer lock a new file).
+                if name != LOCK_FILE {
+                    names.push(name);
+                }
             }
             names.sort();
             Ok(names)

@@ -1144,7 +1144,8 @@ pub fn start_mode(cell: &Cell, status: &CellStatus) -> StartMode {
 }
 
 fn dir_has_entries(dir: &Path) -> bool {
-    std::fs::read_dir(dir).is_ok_and(|mut d| d.next().is_some())
+    std::fs::read_dir(dir)
+        .is_ok_and(|d| d.flatten().any(|e| e.file_name() != crate::lock::LOCK_FILE))
 }
 
 /// The training request of a cell.

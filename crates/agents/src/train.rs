@@ -64,13 +64,14 @@ use crate::checkpoint::Checkpoints;
 use crate::config::{RotationKind, RunConfig, load_config};
 use crate::error::AgentError;
 use crate::eval::{EvalSettings, Evaluator, sim_env_config, task_name};
+use crate::lock::DirLock;
 use crate::metrics::{
     EVAL_BEST_RETURN, EVAL_LENGTH, EVAL_RETURN, EVAL_SUCCESS, MetricsWriter, RUN_COLUMNS,
     TIME_UPDATES_PER_S, TIME_WALL,
 };
 use crate::run::{
     BEST_DIR, CONFIG_FILE, DatasetFingerprint, EvalRecord, RunError, RunOrigin, RunStatus,
-    RunSummary, check_fresh_dir, clear_run_dir, read_json, write_json,
+    RunSummary, check_fresh_dir, clear_run_dir, lock_run_dir, read_json, write_json,
 };
 
 // The dataset's transitions are the networks' inputs as they are.
@@ -654,6 +655,8 @@ pub(crate) fn checkpoint_step(dir: &Path) -> Option<u64> {
 
 struct Trainer<'a> {
     plan: &'a TrainPlan,
+    /// This process's lock on the run directory, held while the run writes.
+    _lock: DirLock,
     agent: Agent,
     state: LoopState,
     metrics: MetricsWriter,
@@ -673,6 +676,7 @@ struct Trainer<'a> {
 impl<'a> Trainer<'a> {
     fn start(plan: &'a TrainPlan) -> Result<Self, RunError> {
         let dir = &plan.spec.run_dir;
+        let lock = lock_run_dir(dir, plan.spec.start)?;
         let config = &plan.config;
         let checkpoints = Checkpoints::new(dir, KEEP_CHECKPOINTS);
         let best_checkpoints = Checkpoints::new(&dir.join(BEST_DIR), 1);
@@ -729,6 +733,7 @@ impl<'a> Trainer<'a> {
         )?;
         let mut trainer = Self {
             plan,
+            _lock: lock,
             start_step: agent.step(),
             agent,
             wall_before: state.wall_s,
@@ -1427,6 +1432,66 @@ mod tests {
         .unwrap_err()
         .to_string();
         assert!(e.contains("missing"), "{e}");
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    /// One writer per run directory: while another holder has the lock, a
+    /// fresh start, a `--force` replacement and a resume all fail naming the
+    /// holder and write nothing; a plan made before another run filled the
+    /// directory is refused when it starts; a released lock (the holder's
+    /// exit) lets the resume through, and the lock file is never counted as
+    /// the run's or removed by a replacement.
+    #[test]
+    fn a_locked_run_directory_has_one_writer() {
+        let dir = run_dir("locked");
+        let short = ["train.updates=2", "eval.every=2"];
+        let held = crate::lock::DirLock::acquire(&dir).unwrap();
+        // The lock file alone does not make the directory "in use".
+        let fresh = plan(spec(&dir, AlgoKind::Bc, &short, StartMode::Fresh));
+        let pid = std::process::id().to_string();
+        let e = train(&fresh, &mut quiet).unwrap_err();
+        assert!(matches!(e, RunError::Locked { .. }), "{e}");
+        assert!(e.to_string().contains(&pid), "{e}");
+        let replace = plan(spec(&dir, AlgoKind::Bc, &short, StartMode::Replace));
+        assert!(matches!(
+            train(&replace, &mut quiet),
+            Err(RunError::Locked { .. })
+        ));
+        let names = |d: &Path| {
+            let mut n: Vec<String> = std::fs::read_dir(d)
+                .unwrap()
+                .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+                .collect();
+            n.sort();
+            n
+        };
+        assert_eq!(names(&dir), [crate::lock::LOCK_FILE]);
+        drop(held);
+
+        // `fresh` was planned while the directory was empty; another run
+        // fills it first, so starting `fresh` now must not write over it.
+        train(
+            &plan(spec(&dir, AlgoKind::Bc, &short, StartMode::Fresh)),
+            &mut quiet,
+        )
+        .unwrap();
+        let e = train(&fresh, &mut quiet).unwrap_err();
+        assert!(matches!(e, RunError::RunDirInUse { .. }), "{e}");
+
+        let resume = plan(spec(&dir, AlgoKind::Bc, &short, StartMode::Resume));
+        let held = crate::lock::DirLock::acquire(&dir).unwrap();
+        assert!(matches!(
+            train(&resume, &mut quiet),
+            Err(RunError::Locked { .. })
+        ));
+        drop(held);
+        train(&resume, &mut quiet).unwrap();
+        train(
+            &plan(spec(&dir, AlgoKind::Bc, &short, StartMode::Replace)),
+            &mut quiet,
+        )
+        .unwrap();
+        assert!(dir.join(crate::lock::LOCK_FILE).is_file());
         std::fs::remove_dir_all(&dir).unwrap();
     }
 

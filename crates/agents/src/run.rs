@@ -193,7 +193,7 @@ pub enum RunError {
     /// Another process is writing the directory (it holds its lock file).
     #[error(
         "{path} is being written by {holder}: wait for it to finish or stop it (a run \
-         directory or sweep root has one writer at a time; --force does not override one)"
+         directory has one writer at a time; --force does not override one)"
     )]
     Locked {
         /// The locked directory.

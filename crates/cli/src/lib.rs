@@ -16,7 +16,24 @@ pub mod exit_code {
     pub const FAILURE: i32 = 1;
     /// The command line itself was wrong.
     pub const USAGE: i32 = 2;
+    /// Stopped by Ctrl-C or SIGTERM after a checkpoint (128 + SIGINT, as
+    /// shells report it): not complete, `--resume` continues it.
+    pub const INTERRUPTED: i32 = 130;
 }
+
+/// The error a command returns when it stopped on Ctrl-C / SIGTERM after
+/// saving what it had; its message is already printed, the exit status is
+/// [`exit_code::INTERRUPTED`].
+#[derive(Debug)]
+pub struct Interrupted;
+
+impl std::fmt::Display for Interrupted {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str("interrupted")
+    }
+}
+
+impl std::error::Error for Interrupted {}
 
 /// Equivariant offline reinforcement learning for robotic manipulation.
 #[derive(Debug, Parser)]
@@ -97,6 +114,7 @@ pub fn main_impl() -> i32 {
                     exit_code::OK
                 }
             }
+            None if err.downcast_ref::<Interrupted>().is_some() => exit_code::INTERRUPTED,
             None => {
                 eprintln!("error: {err:#}");
                 exit_code::FAILURE

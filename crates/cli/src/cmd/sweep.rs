@@ -387,6 +387,7 @@ fn run_one(grid: &Grid, index: usize, exec: &Execution, worker: bool) -> Result<
         eprintln!("collected {}", needed.path.display());
     }
     let stop = super::train::interrupt::stop_flag();
+    let parent_gone = Arc::clone(&stop);
     let device = Device::default();
     let bar = if worker || exec.quiet {
         ProgressBar::hidden()
@@ -399,9 +400,16 @@ fn run_one(grid: &Grid, index: usize, exec: &Execution, worker: bool) -> Result<
         if worker {
             if throttle.due(p) {
                 let mut out = stdout.lock();
-                let _ = serde_json::to_writer(&mut out, p);
-                let _ = out.write_all(b"\n");
-                let _ = out.flush();
+                let sent = serde_json::to_writer(&mut out, p)
+                    .map_err(std::io::Error::from)
+                    .and_then(|()| out.write_all(b"\n"))
+                    .and_then(|()| out.flush());
+                // The sweep that started this worker reads the other end of
+                // stdout: a broken pipe means it died (e.g. kill -9), so stop
+                // after a checkpoint rather than run on as an orphan.
+                if sent.is_err_and(|e| e.kind() == std::io::ErrorKind::BrokenPipe) {
+                    parent_gone.store(true, std::sync::atomic::Ordering::SeqCst);
+                }
             }
         } else {
             show_progress(&bar, &cell.name(), p);

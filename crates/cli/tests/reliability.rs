@@ -194,14 +194,12 @@ fn a_second_writer_is_refused_and_sigterm_checkpoints() {
         String::from_utf8_lossy(&out.stderr)
     );
     assert_eq!(summary(&dir)["status"], "complete");
+    // One row per log window and one at the last update, none lost or doubled.
     let steps = metric_steps(&dir);
-    let every = steps[0];
-    assert_eq!(
-        steps,
-        (1..=steps.len() as u64)
-            .map(|i| i * every)
-            .collect::<Vec<_>>()
-    );
+    let (every, last) = (steps[0], stopped + 30);
+    let mut expected: Vec<u64> = (1..).map(|i| i * every).take_while(|&s| s < last).collect();
+    expected.push(last);
+    assert_eq!(steps, expected);
     std::fs::remove_dir_all(&root).unwrap();
 }
 

@@ -691,23 +691,19 @@ mod tests {
         );
     }
 
-    /// The actor's own width and lr default to the shared ones and override them.
+    /// The actor's own width and lr default to the shared ones (the paper
+    /// preset sets neither) and override them (the cpu preset's actor is 16).
     #[test]
     fn the_actor_width_and_lr_default_to_the_shared_ones() {
-        let c = load_config("cpu", &[]).unwrap();
+        let c = load_config("paper", &[]).unwrap();
         assert_eq!(c.train.actor_lr(), c.train.lr);
-        assert_eq!(NetShape::new(32, &c.nets).actor_width, c.nets.n_hidden);
-        let c = load_config(
-            "cpu",
-            &["train.actor_lr=1e-4".into(), "nets.actor_width=16".into()],
-        )
-        .unwrap();
+        assert_eq!(NetShape::new(128, &c.nets).actor_width, c.nets.n_hidden);
+        let c = load_config("cpu", &["train.actor_lr=1e-4".into()]).unwrap();
         assert_eq!(c.train.actor_lr(), 1e-4);
         let shape = NetShape::new(32, &c.nets);
-        assert_eq!(
-            (shape.actor().n_hidden, shape.n_hidden),
-            (16, c.nets.n_hidden)
-        );
+        assert_eq!((shape.actor().n_hidden, shape.n_hidden), (16, 8));
+        let c = load_config("cpu", &["nets.actor_width=8".into()]).unwrap();
+        assert_eq!(NetShape::new(32, &c.nets).actor().n_hidden, 8);
     }
 
     #[test]

@@ -45,14 +45,15 @@ fn dataset() -> &'static Path {
     })
 }
 
-fn run(args: &[&str]) -> Output {
+fn run<S: AsRef<std::ffi::OsStr>>(args: &[S]) -> Output {
     Command::new(EXE).args(args).output().unwrap()
 }
 
-/// A long tiny-preset BC run (CNN actor) into `dir`.
-fn long_train(dir: &Path, extra: &[&str]) -> Child {
+/// `train` of a tiny-preset BC run (CNN actor) of `updates` into `dir`.
+fn train_args(dir: &Path, updates: &str) -> Vec<String> {
     let ds = dataset().to_str().unwrap();
-    let mut args = vec![
+    let d = dir.to_str().unwrap();
+    [
         "train",
         "--preset",
         "tiny",
@@ -61,18 +62,23 @@ fn long_train(dir: &Path, extra: &[&str]) -> Child {
         "--dataset",
         ds,
         "--updates",
-        "1000000",
+        updates,
         "--threads",
         "1",
         "--quiet",
         "--set",
         "nets.actor=cnn",
         "--out",
-    ];
-    args.push(dir.to_str().unwrap());
-    args.extend_from_slice(extra);
+        d,
+    ]
+    .map(String::from)
+    .to_vec()
+}
+
+/// A tiny-preset BC run into `dir` that would take hours.
+fn long_train(dir: &Path) -> Child {
     Command::new(EXE)
-        .args(&args)
+        .args(train_args(dir, "1000000"))
         .stdout(Stdio::null())
         .stderr(Stdio::piped())
         .spawn()
@@ -119,46 +125,31 @@ fn metric_steps(dir: &Path) -> Vec<u64> {
 }
 
 /// A second writer is refused and changes nothing — a fresh start as a used
-/// directory, `--force` and `--resume` naming the first one's PID; SIGTERM stops the first after a
-/// checkpoint with status 130 and "interrupted"; the resume then completes
-/// with every metrics row present once.
+/// directory, `--force` and `--resume` naming the first one's PID; SIGTERM
+/// stops the first after a checkpoint with status 130 and "interrupted"; the
+/// resume then completes with every metrics row present once.
 #[test]
 fn a_second_writer_is_refused_and_sigterm_checkpoints() {
     let root = scratch("writers");
     let dir = root.join("run");
-    let mut first = long_train(&dir, &[]);
+    let mut first = long_train(&dir);
     wait_for(
         &dir.join("summary.json"),
         |t| t.contains("\"running\""),
         "the first run",
     );
     let pid = first.id().to_string();
-    let ds = dataset().to_str().unwrap();
     let d = dir.to_str().unwrap();
     for extra in [&[][..], &["--force"], &["--resume"]] {
-        let mut args = vec![
-            "train",
-            "--preset",
-            "tiny",
-            "--algo",
-            "bc",
-            "--dataset",
-            ds,
-            "--updates",
-            "50",
-            "--threads",
-            "1",
-            "--quiet",
-            "--set",
-            "nets.actor=cnn",
-            "--out",
-            d,
-        ];
-        if extra == ["--resume"] {
-            args = vec!["train", "--out", d, "--resume", "--quiet"];
+        let args: Vec<String> = if extra == ["--resume"] {
+            ["train", "--out", d, "--resume", "--quiet"]
+                .map(String::from)
+                .to_vec()
         } else {
-            args.extend_from_slice(extra);
-        }
+            let mut a = train_args(&dir, "50");
+            a.extend(extra.iter().map(|s| s.to_string()));
+            a
+        };
         let out = run(&args);
         let err = String::from_utf8_lossy(&out.stderr);
         assert_eq!(out.status.code(), Some(1), "{extra:?}: {err}");

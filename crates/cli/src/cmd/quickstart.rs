@@ -24,13 +24,12 @@ use equirl_sim::TaskKind;
 use super::sweep::{Execution, execute};
 use crate::report::{collect, write_report};
 
-/// Gradient updates per run by default: the cpu preset's 3000 (Equi-IQL on
-/// 10 block-in-bowl demos reaches its best by 1000–3000 updates since its
-/// log-likelihood no longer goes through atanh). An Equi-IQL update costs
-/// ~0.1 CPU-s at the cpu preset, so the Equi-IQL run (the longer of the two,
-/// one core each) takes ~5–6 minutes with its evaluations on an otherwise
-/// idle 2-core machine.
-pub const DEFAULT_UPDATES: u64 = 3000;
+/// Gradient updates per run by default: the cpu preset's 2000 (Equi-IQL on
+/// 10 block-in-bowl demos reaches its best by 1000–2000 updates with the
+/// preset's width-16 actor). An Equi-IQL update costs ~0.15 CPU-s at the cpu
+/// preset, so the Equi-IQL run (the longer of the two, one core each) takes
+/// ~5–6 minutes with its evaluations on an otherwise idle 2-core machine.
+pub const DEFAULT_UPDATES: u64 = 2000;
 /// Evaluate every this many updates by default.
 pub const DEFAULT_EVAL_EVERY: u64 = 500;
 /// Episodes per evaluation by default.

@@ -493,7 +493,7 @@ mod tests {
             );
             let a = Tensor::<2>::from_data(TensorData::new(a.to_vec(), [1, ACTION_DIM]), &device);
             let (q1, q2) = valid.forward(o, a);
-            let q: Vec<f32> = (q1 + q2).into_data().to_vec().unwrap();
+            let q: Vec<f32> = (q1 + q2).into_data().try_to_vec().unwrap();
             f64::from(q[0]) / 2.0
         };
         let (mut data, mut greedy, mut local, mut wrong, mut signed) = (0, 0, 0, 0, 0);

@@ -109,11 +109,15 @@ fn dataset_of(dir: &Path, given: Option<&PathBuf>) -> Result<PathBuf> {
     }
 }
 
+/// The header of the critic's gripper-preference columns of `analyze actor`.
+const CRITIC_COLUMNS: &str = "critic prefers the expert's p: at data a / at greedy a / local \
+     slope (same, where the actor's p is wrong)";
+
 fn actor(args: &ActorArgs) -> Result<()> {
     let device = Device::default();
     if !args.json {
         println!(
-            "{:<48} {:>6} {}  {:>8} {:>7}  {}",
+            "{:<48} {:>6} {}  {:>8} {:>7}  {CRITIC_COLUMNS}",
             "checkpoint",
             "trans.",
             ACTION_NAMES
@@ -121,7 +125,6 @@ fn actor(args: &ActorArgs) -> Result<()> {
                 .join(" "),
             "MSE mean",
             "p sign",
-            "critic prefers the expert's p: at data a / at greedy a / local slope (same, where the actor's p is wrong)"
         );
     }
     // Runs of one sweep cell share a dataset: read each one once.

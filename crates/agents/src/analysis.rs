@@ -27,7 +27,7 @@ use equirl_data::{Dataset, ReplayBuffer, rotate_batch};
 use serde::{Deserialize, Serialize};
 
 use crate::error::AgentError;
-use crate::nets::{ACTION_DIM, Critic, OBS_CHANNELS};
+use crate::nets::{ACTION_DIM, Critic, CriticFeatures, OBS_CHANNELS};
 use crate::policy::GreedyPolicy;
 use crate::run::RunError;
 
@@ -96,8 +96,21 @@ fn mean_q(
     device: &Device,
 ) -> Result<Vec<f64>, RunError> {
     let obs = Tensor::<4>::from_data(TensorData::new(obs, [n, OBS_CHANNELS, h, h]), device);
+    mean_q_of_features(critic, &critic.encode(obs), actions, device)
+}
+
+/// Mean-of-heads Q values of already encoded states, one action row each
+/// (`actions`, [B, ACTION_DIM]): several action sets of the same states
+/// share one encoder pass.
+fn mean_q_of_features(
+    critic: &Critic,
+    features: &CriticFeatures,
+    actions: Vec<f32>,
+    device: &Device,
+) -> Result<Vec<f64>, RunError> {
+    let n = features.batch();
     let actions = Tensor::<2>::from_data(TensorData::new(actions, [n, ACTION_DIM]), device);
-    let (q1, q2) = critic.forward(obs, actions);
+    let (q1, q2) = critic.q_from_features(features, actions);
     let q = (q1 + q2).div_scalar(2.0).into_data();
     let q = q.try_to_vec::<f32>().map_err(|e| AgentError::Shape {
         what: "critic output".into(),
@@ -310,9 +323,14 @@ pub fn actor_fit(
             }
         }
         if let Some(critic) = &critic {
-            let size = (b.len(), b.obs_size);
+            let (n, h) = (b.len(), b.obs_size);
+            let obs = Tensor::<4>::from_data(
+                TensorData::new(b.obs.clone(), [n, OBS_CHANNELS, h, h]),
+                &device,
+            );
+            let features = critic.encode(obs);
             let p = |i: usize| b.actions[i * ACTION_DIM];
-            let q = |actions: Vec<f32>| mean_q(critic, b.obs.clone(), actions, size, &device);
+            let q = |actions: Vec<f32>| mean_q_of_features(critic, &features, actions, &device);
             let data = q(b.actions.clone())?;
             let data_flipped = q(with_p(&b.actions, |i| -p(i)))?;
             let greedy_expert = q(with_p(&greedy, p))?;

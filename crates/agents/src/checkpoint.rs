@@ -9,7 +9,9 @@
 //! - `state.json`: format version, algorithm, update step, the agent's RNG
 //!   state, each parameter's id, and the training loop's own state (`extra`:
 //!   batch sampler RNG, evaluation history...);
-//! - `config.json`: the resolved run configuration.
+//! - `config.json`: the resolved run configuration;
+//! - `checksums.json`: the length and XXH3-64 of each of the files above,
+//!   written last, verified before a checkpoint is loaded for a resume.
 //!
 //! burn keys optimizer state by parameter id and SafeTensors cannot carry the
 //! ids, so `state.json` records them by parameter path and loading gives the
@@ -18,7 +20,10 @@
 //!
 //! A checkpoint is written into `step-N.tmp/`, renamed to `step-N/` only when
 //! complete, and only then is `latest` replaced (itself atomically): a crash
-//! at any point leaves the previous checkpoint as the latest, whole.
+//! at any point leaves the previous checkpoint as the latest, whole. A
+//! checkpoint damaged later (a flipped byte, a truncated copy) fails its
+//! checksums, and a resume falls back to the newest intact one
+//! ([`Checkpoints::newest_intact`]).
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -31,10 +36,11 @@ use serde::{Deserialize, Serialize};
 
 use crate::algos::Agent;
 use crate::config::{AlgoKind, RunConfig};
-use crate::error::AgentError;
+use crate::error::{AgentError, error_chain};
 use crate::io::write_atomic;
 use crate::paths::{MapAtPath, ReadAtPath, map_by_path, read_by_path};
 use crate::rng::{AgentRng, RngState};
+use equirl_data::checksum::{Checksums, FileDigest, verify_files};
 
 /// Version of the checkpoint layout written by this build.
 pub const FORMAT_VERSION: u32 = 1;
@@ -42,6 +48,7 @@ pub const FORMAT_VERSION: u32 = 1;
 const STATE_FILE: &str = "state.json";
 const CONFIG_FILE: &str = "config.json";
 const LATEST_FILE: &str = "latest";
+const CHECKSUMS_FILE: &str = "checksums.json";
 
 /// Parameter ids per network, by parameter path.
 type IdTable = BTreeMap<String, BTreeMap<String, u64>>;
@@ -219,7 +226,61 @@ fn write_dir(
     })?;
     write_atomic(&path, &json)?;
     let json = config.to_json()?;
-    write_atomic(&dir.join(CONFIG_FILE), json.as_bytes())
+    write_atomic(&dir.join(CONFIG_FILE), json.as_bytes())?;
+    write_checksums(dir)
+}
+
+/// Records the digest of every file of the checkpoint folder `dir`.
+fn write_checksums(dir: &Path) -> Result<(), AgentError> {
+    let mut sums = Checksums::new();
+    for entry in std::fs::read_dir(dir).map_err(|e| AgentError::io("list", dir, e))? {
+        let entry = entry.map_err(|e| AgentError::io("list", dir, e))?;
+        let name = entry.file_name().to_string_lossy().into_owned();
+        if name == CHECKSUMS_FILE || name.ends_with(".tmp") {
+            continue;
+        }
+        let digest = FileDigest::of_file(&entry.path()).map_err(|e| AgentError::Corrupt {
+            path: entry.path(),
+            message: format!("cannot read back for its checksum: {e}"),
+        })?;
+        sums.insert(name, digest);
+    }
+    let path = dir.join(CHECKSUMS_FILE);
+    let json = serde_json::to_vec_pretty(&sums).map_err(|e| AgentError::Json {
+        action: "serialise",
+        path: path.clone(),
+        source: e,
+    })?;
+    write_atomic(&path, &json)
+}
+
+/// Checks the files of the checkpoint folder `dir` against its
+/// `checksums.json` (checkpoints written before checksums were recorded
+/// have none and pass).
+///
+/// # Errors
+/// [`AgentError::Corrupt`] naming the first file that changed or is missing.
+pub fn verify_checkpoint(dir: &Path) -> Result<(), AgentError> {
+    let path = dir.join(CHECKSUMS_FILE);
+    let text = match std::fs::read_to_string(&path) {
+        Ok(text) => text,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(()),
+        Err(e) => return Err(AgentError::io("read", &path, e)),
+    };
+    let sums: Checksums = serde_json::from_str(&text).map_err(|e| AgentError::Json {
+        action: "parse",
+        path: path.clone(),
+        source: e,
+    })?;
+    for (name, status) in verify_files(dir, &sums) {
+        if !status.is_intact() {
+            return Err(AgentError::Corrupt {
+                path: dir.join(name),
+                message: status.to_string(),
+            });
+        }
+    }
+    Ok(())
 }
 
 /// Reads a checkpoint folder (`…/checkpoints/step-N`) onto `device`.
@@ -350,6 +411,79 @@ impl Checkpoints {
             Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(None),
             Err(e) => Err(AgentError::io("read", &path, e)),
         }
+    }
+
+    /// The newest checkpoint that is whole: the one `latest` names unless it
+    /// fails its checksums (with `verify`) or its `state.json` does not
+    /// parse, else the newest older one that passes. Returns it with one
+    /// sentence per checkpoint skipped (which, and why); `None` if no
+    /// checkpoint was ever completed.
+    ///
+    /// # Errors
+    /// [`AgentError::Corrupt`] when checkpoints exist but none is whole,
+    /// listing why each was refused.
+    pub fn newest_intact(
+        &self,
+        verify: bool,
+    ) -> Result<Option<(PathBuf, Vec<String>)>, AgentError> {
+        let mut candidates = Vec::new();
+        let mut skipped = Vec::new();
+        match self.latest() {
+            Ok(Some(dir)) => candidates.push(dir),
+            Ok(None) => {}
+            Err(e) => skipped.push(format!("skipped the latest checkpoint: {e}")),
+        }
+        let mut older: Vec<(u64, PathBuf)> = match std::fs::read_dir(&self.dir) {
+            Ok(entries) => entries
+                .filter_map(|entry| {
+                    let entry = entry.ok()?;
+                    let name = entry.file_name().into_string().ok()?;
+                    let step = name.strip_prefix("step-")?.parse::<u64>().ok()?;
+                    Some((step, entry.path()))
+                })
+                .collect(),
+            Err(_) => Vec::new(),
+        };
+        older.sort_by_key(|(step, _)| std::cmp::Reverse(*step));
+        for (_, dir) in older {
+            if !candidates.contains(&dir) {
+                candidates.push(dir);
+            }
+        }
+        if candidates.is_empty() && skipped.is_empty() {
+            return Ok(None);
+        }
+        for dir in candidates {
+            let check = || -> Result<(), AgentError> {
+                if verify {
+                    verify_checkpoint(&dir)?;
+                }
+                let path = dir.join(STATE_FILE);
+                let text =
+                    std::fs::read_to_string(&path).map_err(|e| AgentError::io("read", &path, e))?;
+                serde_json::from_str::<CheckpointState>(&text).map_err(|e| AgentError::Json {
+                    action: "parse",
+                    path: path.clone(),
+                    source: e,
+                })?;
+                Ok(())
+            };
+            match check() {
+                Ok(()) => return Ok(Some((dir, skipped))),
+                Err(e) => skipped.push(format!(
+                    "skipped the checkpoint {}: {}",
+                    dir.display(),
+                    error_chain(&e)
+                )),
+            }
+        }
+        Err(AgentError::Corrupt {
+            path: self.dir.clone(),
+            message: format!(
+                "no intact checkpoint to resume from: {}",
+                skipped.join("; ")
+            ),
+        })
     }
 
     /// Loads the latest checkpoint, if any.
@@ -538,6 +672,74 @@ mod tests {
         std::fs::write(dir.join("state.json"), "{").unwrap();
         let e = load_checkpoint(&dir, &device).err().unwrap().to_string();
         assert!(e.contains("state.json"), "{e}");
+        std::fs::remove_dir_all(&run_dir).unwrap();
+    }
+
+    /// Every checkpoint records its files' checksums; a flipped weight byte
+    /// fails them, and the newest intact checkpoint is the previous one,
+    /// with a sentence naming the damaged file. Without verification the
+    /// damaged one is taken (its state parses); with none intact, an error
+    /// lists why each was refused.
+    #[test]
+    fn a_damaged_checkpoint_is_skipped_for_the_newest_intact_one() {
+        let cfg = tiny_config(AlgoKind::Bc, &[]);
+        let device = Device::default();
+        let run_dir = temp_run_dir("intact");
+        let checkpoints = Checkpoints::new(&run_dir, 2);
+        assert!(checkpoints.newest_intact(true).unwrap().is_none());
+        let mut agent = Agent::new(&cfg, &device).unwrap();
+        let mut saved = Vec::new();
+        for b in &batches(&cfg, 2, &device) {
+            agent.update(b).unwrap();
+            saved.push(
+                checkpoints
+                    .save(&agent, &cfg, &serde_json::Value::Null)
+                    .unwrap(),
+            );
+        }
+        let sums: Checksums =
+            serde_json::from_slice(&std::fs::read(saved[1].join(CHECKSUMS_FILE)).unwrap()).unwrap();
+        assert!(sums.contains_key("state.json") && sums.contains_key("config.json"));
+        assert!(sums.keys().any(|k| k.ends_with(".safetensors")));
+        verify_checkpoint(&saved[1]).unwrap();
+        assert_eq!(
+            checkpoints.newest_intact(true).unwrap().unwrap(),
+            (saved[1].clone(), vec![])
+        );
+
+        let weights = sums
+            .keys()
+            .find(|k| k.ends_with(".safetensors"))
+            .unwrap()
+            .clone();
+        let file = saved[1].join(&weights);
+        let mut bytes = std::fs::read(&file).unwrap();
+        let last = bytes.len() - 1;
+        bytes[last] ^= 0x01;
+        std::fs::write(&file, &bytes).unwrap();
+        let e = verify_checkpoint(&saved[1]).unwrap_err().to_string();
+        assert!(
+            e.contains(&weights) && e.contains("checksum mismatch"),
+            "{e}"
+        );
+        let (dir, skipped) = checkpoints.newest_intact(true).unwrap().unwrap();
+        assert_eq!(dir, saved[0]);
+        assert_eq!(skipped.len(), 1);
+        assert!(
+            skipped[0].contains("step-000000002") && skipped[0].contains(&weights),
+            "{skipped:?}"
+        );
+        assert_eq!(load_checkpoint(&dir, &device).unwrap().agent.step(), 1);
+        let (dir, _) = checkpoints.newest_intact(false).unwrap().unwrap();
+        assert_eq!(dir, saved[1]);
+
+        // Nothing intact: an error naming both.
+        std::fs::write(saved[0].join("state.json"), "{").unwrap();
+        let e = checkpoints.newest_intact(true).unwrap_err().to_string();
+        assert!(
+            e.contains("step-000000001") && e.contains("step-000000002"),
+            "{e}"
+        );
         std::fs::remove_dir_all(&run_dir).unwrap();
     }
 }

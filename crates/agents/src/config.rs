@@ -42,6 +42,17 @@ pub const PRESETS: &[(&str, &str)] = &[
     ("tiny", include_str!("../../../configs/presets/tiny.toml")),
 ];
 
+/// The largest training batch accepted (the paper's is 64): far beyond any
+/// useful size, and small enough that the batch's index arithmetic and a
+/// first allocation cannot overflow or abort.
+pub const MAX_BATCH_SIZE: usize = 65_536;
+
+/// The most evaluation episodes accepted (the paper's is 100).
+pub const MAX_EVAL_EPISODES: usize = 100_000;
+
+/// The most parallel environments a run may step (each is a physics world).
+pub const MAX_ENVS: usize = 1024;
+
 /// Which RL algorithm a run trains (CQL, IQL and BC offline; SAC and SACfD
 /// online, for the sub-optimal datasets).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
@@ -370,7 +381,8 @@ impl RunConfig {
         Ok(cfg)
     }
 
-    /// Checks the ranges the schema's types cannot express.
+    /// Checks the ranges the schema's types cannot express (and bounds that
+    /// refuse sizes no run could allocate: see [`MAX_BATCH_SIZE`]).
     pub fn validate(&self) -> Result<(), ConfigError> {
         fn check(
             ok: bool,
@@ -459,10 +471,10 @@ impl RunConfig {
         )?;
         check(t.tau > 0.0 && t.tau <= 1.0, "train.tau", t.tau, "0 < τ ≤ 1")?;
         check(
-            t.batch_size >= 1,
+            (1..=MAX_BATCH_SIZE).contains(&t.batch_size),
             "train.batch_size",
             t.batch_size,
-            "at least 1",
+            &format!("1 to {MAX_BATCH_SIZE}"),
         )?;
         check(
             t.log_every >= 1,
@@ -483,18 +495,29 @@ impl RunConfig {
             "at least 1",
         )?;
         check(
-            self.eval.envs >= 1,
+            (1..=MAX_EVAL_EPISODES).contains(&self.eval.episodes),
+            "eval.episodes",
+            self.eval.episodes,
+            &format!("1 to {MAX_EVAL_EPISODES}"),
+        )?;
+        check(
+            (1..=MAX_ENVS).contains(&self.eval.envs),
             "eval.envs",
             self.eval.envs,
-            "at least 1",
+            &format!("1 to {MAX_ENVS}"),
         )?;
         let o = &self.online;
-        check(o.envs >= 1, "online.envs", o.envs, "at least 1")?;
         check(
-            o.batch_size >= 1,
+            (1..=MAX_ENVS).contains(&o.envs),
+            "online.envs",
+            o.envs,
+            &format!("1 to {MAX_ENVS}"),
+        )?;
+        check(
+            (1..=MAX_BATCH_SIZE).contains(&o.batch_size),
             "online.batch_size",
             o.batch_size,
-            "at least 1",
+            &format!("1 to {MAX_BATCH_SIZE}"),
         )?;
         check(
             o.buffer_capacity >= o.batch_size,

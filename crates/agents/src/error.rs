@@ -18,7 +18,7 @@ pub enum ConfigError {
         known: String,
     },
     /// The configuration file could not be read.
-    #[error("cannot read config file {path}: {source}")]
+    #[error("cannot read config file {path}")]
     Read {
         /// The file.
         path: PathBuf,
@@ -82,7 +82,7 @@ pub enum AgentError {
     },
     /// A steerable network could not be built (an unsupported group order,
     /// width or field type); `equirl-nn`'s message names the layer and value.
-    #[error("{what}: {source}")]
+    #[error("{what}")]
     Network {
         /// Which network or layer was being built.
         what: String,
@@ -116,7 +116,7 @@ pub enum AgentError {
         previous: u64,
     },
     /// A file or directory operation failed.
-    #[error("{action} {path}: {source}")]
+    #[error("{action} {path}")]
     Io {
         /// What was being done ("write", "rename", ...).
         action: &'static str,
@@ -137,7 +137,7 @@ pub enum AgentError {
         message: String,
     },
     /// A JSON file of a run directory could not be written or parsed.
-    #[error("{action} {path}: {source}")]
+    #[error("{action} {path}")]
     Json {
         /// What was being done.
         action: &'static str,
@@ -193,4 +193,18 @@ impl AgentError {
             message: message.to_string(),
         }
     }
+}
+
+/// An error and its sources on one line, `a: b: c` — what the binary
+/// prints. Messages name their own subject and leave the cause to the
+/// source, so each part appears once.
+pub fn error_chain(e: &dyn std::error::Error) -> String {
+    let mut text = e.to_string();
+    let mut source = e.source();
+    while let Some(s) = source {
+        text.push_str(": ");
+        text.push_str(&s.to_string());
+        source = s.source();
+    }
+    text
 }

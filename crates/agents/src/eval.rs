@@ -106,10 +106,18 @@ pub struct Evaluator {
 impl Evaluator {
     /// Environments of `env` for `settings`.
     pub fn new(env: EnvConfig, settings: EvalSettings) -> Result<Self, RunError> {
-        if settings.episodes == 0 {
-            return Err(RunError::Usage(
-                "an evaluation needs at least 1 episode".into(),
-            ));
+        use crate::config::{MAX_ENVS, MAX_EVAL_EPISODES};
+        if !(1..=MAX_EVAL_EPISODES).contains(&settings.episodes) {
+            return Err(RunError::Usage(format!(
+                "an evaluation of {} episodes: expected 1 to {MAX_EVAL_EPISODES}",
+                settings.episodes
+            )));
+        }
+        if settings.envs > MAX_ENVS {
+            return Err(RunError::Usage(format!(
+                "an evaluation on {} environments: expected at most {MAX_ENVS}",
+                settings.envs
+            )));
         }
         let obs_size = env.obs_size;
         let envs = settings.envs.clamp(1, settings.episodes);

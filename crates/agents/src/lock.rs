@@ -1,15 +1,12 @@
-//! One writer per directory: an advisory lock file held for the life of the
-//! process that writes a run (or a sweep root).
-//!
-//! The lock is the operating system's (`flock` on Unix, `LockFileEx` on
-//! Windows, through `std::fs::File::try_lock`), so it is released when the
-//! holder exits however it exits — a kill -9 never leaves a stale lock. The
-//! file itself stays behind holding the last holder's PID, which is what the
-//! error of a second writer names; the next holder overwrites it.
+//! One writer per directory: a run (or a sweep root) is locked by the
+//! process that writes it, with [`equirl_data::lock::FileLock`] on the lock
+//! file [`LOCK_FILE`] inside it — released by the OS however the holder
+//! exits, so a kill -9 never leaves a stale lock.
 
-use std::fs::{File, OpenOptions, TryLockError};
-use std::io::{Read, Seek, SeekFrom, Write};
 use std::path::{Path, PathBuf};
+
+use equirl_data::DataError;
+use equirl_data::lock::FileLock;
 
 use crate::error::AgentError;
 use crate::run::RunError;
@@ -20,9 +17,13 @@ pub const LOCK_FILE: &str = ".equirl.lock";
 /// A held lock on a directory; released on drop (or when the process dies).
 #[derive(Debug)]
 pub struct DirLock {
-    /// Kept open: closing the file releases the lock.
-    _file: File,
+    /// Dropped last: the directory is removed (if asked) while still held.
+    _file: FileLock,
     dir: PathBuf,
+    /// Whether [`DirLock::acquire`] created the directory.
+    created: bool,
+    /// Remove the directory on drop (see [`DirLock::discard_on_drop`]).
+    discard: bool,
 }
 
 impl DirLock {
@@ -30,53 +31,59 @@ impl DirLock {
     /// with [`RunError::Locked`] naming the holder's PID when another
     /// process (or another handle in this one) holds it.
     pub fn acquire(dir: &Path) -> Result<Self, RunError> {
-        std::fs::create_dir_all(dir).map_err(|e| AgentError::io("create", dir, e))?;
-        let path = dir.join(LOCK_FILE);
-        let mut file = OpenOptions::new()
-            .read(true)
-            .write(true)
-            .create(true)
-            .truncate(false)
-            .open(&path)
-            .map_err(|e| AgentError::io("open", &path, e))?;
-        match file.try_lock() {
-            Ok(()) => {}
-            Err(TryLockError::WouldBlock) => {
-                let mut holder = String::new();
-                // Best effort: the holder may be writing its PID right now.
-                let _ = file.read_to_string(&mut holder);
-                return Err(RunError::Locked {
-                    path: dir.to_path_buf(),
-                    holder: holder_text(&holder),
-                });
-            }
-            Err(TryLockError::Error(e)) => return Err(AgentError::io("lock", &path, e).into()),
+        if let Some(parent) = dir.parent().filter(|p| !p.as_os_str().is_empty()) {
+            std::fs::create_dir_all(parent).map_err(|e| AgentError::io("create", parent, e))?;
         }
-        let pid = std::process::id();
-        let write = |file: &mut File| -> std::io::Result<()> {
-            file.set_len(0)?;
-            file.seek(SeekFrom::Start(0))?;
-            writeln!(file, "{pid}")?;
-            file.sync_data()
+        // Exactly one of several racing processes sees `created`.
+        let created = match std::fs::create_dir(dir) {
+            Ok(()) => true,
+            Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists && dir.is_dir() => false,
+            Err(e) => return Err(AgentError::io("create", dir, e).into()),
         };
-        write(&mut file).map_err(|e| AgentError::io("write", &path, e))?;
+        let file = FileLock::try_acquire(&dir.join(LOCK_FILE), dir).map_err(|e| match e {
+            DataError::Locked { path, holder } => RunError::Locked { path, holder },
+            DataError::Io { path, source, .. } => AgentError::io("lock", path, source).into(),
+            other => RunError::Usage(other.to_string()),
+        })?;
         Ok(Self {
             _file: file,
             dir: dir.to_path_buf(),
+            created,
+            discard: false,
         })
+    }
+
+    /// Whether a process holds the lock of `dir` now.
+    pub fn is_held(dir: &Path) -> bool {
+        FileLock::is_held(&dir.join(LOCK_FILE))
     }
 
     /// The locked directory.
     pub fn dir(&self) -> &Path {
         &self.dir
     }
+
+    /// Whether this lock created the directory (it did not exist before).
+    pub fn created(&self) -> bool {
+        self.created
+    }
+
+    /// With `on`, the directory is removed when the lock is dropped — still
+    /// held, so no other writer can be in it. A start arms this when it
+    /// created the directory and disarms it once the run is set up, so a
+    /// start that fails half-way leaves nothing behind that would refuse the
+    /// corrected command.
+    pub fn discard_on_drop(&mut self, on: bool) {
+        self.discard = on;
+    }
 }
 
-/// "process 1234" from the lock file's text, or a note that it is unknown.
-fn holder_text(text: &str) -> String {
-    match text.trim().parse::<u32>() {
-        Ok(pid) => format!("process {pid}"),
-        Err(_) => "another process (its PID was not yet written)".into(),
+impl Drop for DirLock {
+    fn drop(&mut self) {
+        if self.discard {
+            // Best effort: the error that caused the drop is what gets reported.
+            let _ = std::fs::remove_dir_all(&self.dir);
+        }
     }
 }
 
@@ -110,9 +117,25 @@ mod tests {
         std::fs::remove_dir_all(&dir).unwrap();
     }
 
+    /// An armed lock removes the directory it created; a disarmed one, or
+    /// one on a directory that existed, leaves it.
     #[test]
-    fn the_holder_is_named_from_the_lock_file() {
-        assert_eq!(holder_text("123\n"), "process 123");
-        assert!(holder_text("").contains("not yet written"));
+    fn a_discarded_lock_removes_only_a_directory_it_created() {
+        let dir = scratch("discard");
+        let mut lock = DirLock::acquire(&dir).unwrap();
+        assert!(lock.created());
+        std::fs::write(dir.join("config.json"), "{}").unwrap();
+        lock.discard_on_drop(lock.created());
+        drop(lock);
+        assert!(!dir.exists());
+
+        let mut lock = DirLock::acquire(&dir).unwrap();
+        lock.discard_on_drop(false);
+        drop(lock);
+        let again = DirLock::acquire(&dir).unwrap();
+        assert!(!again.created());
+        drop(again);
+        assert!(dir.is_dir());
+        std::fs::remove_dir_all(&dir).unwrap();
     }
 }

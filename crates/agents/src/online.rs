@@ -88,8 +88,8 @@ use crate::run::{
     clear_run_dir, lock_run_dir, read_json, write_json,
 };
 use crate::train::{
-    Exact, KEEP_CHECKPOINTS, StartMode, StoredEval, best_eval, last_eval, name_of,
-    resume_differences, sample_batch, update_seed,
+    Exact, KEEP_CHECKPOINTS, StartMode, StoredEval, best_eval, check_batch_fits, last_eval,
+    name_of, resolve_threads, resume_differences, sample_batch, update_seed,
 };
 
 /// Updates applied so far (metrics column).
@@ -204,10 +204,8 @@ impl OnlinePlan {
             )));
         }
         sim_env_config(&config.env).validate()?;
-        let threads = match spec.threads {
-            0 => std::thread::available_parallelism().map_or(1, |n| n.get()),
-            n => n,
-        };
+        let threads = resolve_threads(spec.threads)?;
+        check_batch_fits(config.online.batch_size, config.env.obs_size)?;
         let mut notes = Vec::new();
         match spec.start {
             StartMode::Fresh => check_fresh_dir(&spec.run_dir, false)?,
@@ -840,11 +838,16 @@ impl<'a> OnlineTrainer<'a> {
         progress: &mut (dyn FnMut(&OnlineProgress) + Send),
     ) -> Result<Self, RunError> {
         let dir = &plan.spec.run_dir;
-        let lock = lock_run_dir(dir, plan.spec.start)?;
         let config = &plan.config;
         let online = &config.online;
         let h = config.env.obs_size;
         let env_config = sim_env_config(&config.env);
+        // What can refuse the configuration, before anything is written.
+        let evaluator = Evaluator::new(
+            env_config.clone(),
+            EvalSettings::from_config(config, plan.threads),
+        )?;
+        let lock = lock_run_dir(dir, plan.spec.start)?;
         let checkpoints = Checkpoints::new(dir, KEEP_CHECKPOINTS);
         let mut buffer =
             ReplayBuffer::with_capacity(h, online.buffer_capacity).map_err(RunError::Batch)?;
@@ -897,10 +900,6 @@ impl<'a> OnlineTrainer<'a> {
         };
         write_json(&dir.join(CONFIG_FILE), config)?;
         write_json(&dir.join(RUN_FILE), &origin)?;
-        let evaluator = Evaluator::new(
-            env_config.clone(),
-            EvalSettings::from_config(config, plan.threads),
-        )?;
         let mut trainer = Self {
             plan,
             _lock: lock,
@@ -934,6 +933,7 @@ impl<'a> OnlineTrainer<'a> {
             trainer.checkpoint()?;
         }
         trainer.summary(OnlineStatus::Running, None).write(dir)?;
+        trainer._lock.discard_on_drop(false);
         Ok(trainer)
     }
 

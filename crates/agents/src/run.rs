@@ -239,6 +239,21 @@ pub enum RunStatus {
     Diverged,
 }
 
+impl RunStatus {
+    /// The word a listing shows for a run of this status in `run_dir`: the
+    /// status as stored, except that `running` with no process holding the
+    /// run's lock is `stale` (its process died: kill -9, power loss).
+    pub fn observed(self, run_dir: &Path) -> &'static str {
+        match self {
+            RunStatus::Running if !DirLock::is_held(run_dir) => "stale",
+            RunStatus::Running => "running",
+            RunStatus::Complete => "complete",
+            RunStatus::Interrupted => "interrupted",
+            RunStatus::Diverged => "diverged",
+        }
+    }
+}
+
 /// `summary.json`: what a sweep or report reads of a run.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct RunSummary {
@@ -304,8 +319,12 @@ pub struct RunOrigin {
     pub source: String,
     /// `dotted.key=value` overrides, in the order applied.
     pub overrides: Vec<String>,
-    /// The dataset directory.
+    /// The dataset directory, as given (for display).
     pub dataset: PathBuf,
+    /// The same, made absolute when the run started, so a resume from
+    /// another working directory finds it (absent in older runs).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub dataset_absolute: Option<PathBuf>,
     /// The dataset it held.
     pub fingerprint: DatasetFingerprint,
     /// Worker threads (same seed + same threads → same numbers).
@@ -317,6 +336,15 @@ pub struct RunOrigin {
 }
 
 impl RunOrigin {
+    /// The dataset directory to read: the path as given where it exists
+    /// from here, else the absolute one recorded at the start.
+    pub fn dataset_path(&self) -> PathBuf {
+        match &self.dataset_absolute {
+            Some(abs) if !self.dataset.exists() && abs.exists() => abs.clone(),
+            _ => self.dataset.clone(),
+        }
+    }
+
     /// Reads `run.json` of a run directory.
     pub fn read(run_dir: &Path) -> Result<Self, AgentError> {
         read_json(&run_dir.join(RUN_FILE))
@@ -356,8 +384,12 @@ pub(crate) fn check_fresh_dir(dir: &Path, force: bool) -> Result<(), RunError> {
 /// Locks a run directory for the run about to start in it and checks again,
 /// under the lock, that a fresh run may start there: the check made while
 /// planning may be stale if another writer came and went in between.
+/// The lock removes the directory on drop if it created it, until the
+/// caller calls `discard_on_drop(false)` once the run is set up.
 pub(crate) fn lock_run_dir(dir: &Path, start: crate::StartMode) -> Result<DirLock, RunError> {
-    let lock = DirLock::acquire(dir)?;
+    let mut lock = DirLock::acquire(dir)?;
+    // Until the caller has set the run up (it disarms this then).
+    lock.discard_on_drop(lock.created());
     match start {
         crate::StartMode::Fresh => check_fresh_dir(dir, false)?,
         crate::StartMode::Replace => check_fresh_dir(dir, true)?,

@@ -56,6 +56,7 @@ use equirl_data::DataError;
 use equirl_data::collect::{
     AUTHORS_ENVS, CollectConfig, Collection, Limit, Protocol, collect_expert,
 };
+use equirl_data::lock::lock_dataset_output;
 use equirl_data::minari::{Expect, read_dataset, write_dataset};
 use serde::{Deserialize, Serialize};
 
@@ -63,6 +64,7 @@ use crate::checkpoint::Checkpoints;
 use crate::config::{AlgoKind, NetKind, RunConfig, TaskName, load_config};
 use crate::error::{AgentError, ConfigError};
 use crate::eval::{sim_env_config, sim_task};
+use crate::lock::DirLock;
 use crate::run::{RunError, RunStatus, RunSummary, read_json, write_json};
 use crate::train::{KEEP_CHECKPOINTS, Phase, RunSpec, StartMode, TrainPlan, TrainProgress, train};
 
@@ -77,7 +79,7 @@ pub const LOGS_DIR: &str = "logs";
 #[derive(Debug, thiserror::Error)]
 pub enum SweepError {
     /// The spec file could not be read.
-    #[error("cannot read the sweep spec {path}: {source}")]
+    #[error("cannot read the sweep spec {path}")]
     Read {
         /// The spec file.
         path: PathBuf,
@@ -94,7 +96,7 @@ pub enum SweepError {
         message: String,
     },
     /// A cell's configuration does not resolve.
-    #[error("sweep spec {origin}: run {cell}: {source}")]
+    #[error("sweep spec {origin}: run {cell}")]
     Config {
         /// The spec file.
         origin: String,
@@ -118,7 +120,7 @@ pub enum SweepError {
         path: PathBuf,
     },
     /// Collecting, writing or reading a dataset failed.
-    #[error("dataset {path}: {source}")]
+    #[error("dataset {path}")]
     Data {
         /// The dataset directory.
         path: PathBuf,
@@ -140,7 +142,7 @@ pub enum SweepError {
         expected: String,
     },
     /// A training run failed.
-    #[error("run {run_dir}: {source}")]
+    #[error("run {run_dir}")]
     Run {
         /// The run directory.
         run_dir: PathBuf,
@@ -711,6 +713,17 @@ impl Grid {
         out
     }
 
+    /// Locks the sweep root for this process: one local sweep of a root at
+    /// a time (a second one would resume the runs the first is training).
+    /// Cluster array tasks (`--only-index`) do not take it; the lock of
+    /// each run directory keeps them apart.
+    pub fn lock_root(&self) -> Result<DirLock, SweepError> {
+        DirLock::acquire(&self.spec.root).map_err(|e| SweepError::Run {
+            run_dir: self.spec.root.clone(),
+            source: Box::new(e),
+        })
+    }
+
     /// Makes sure one needed dataset exists: expert datasets are collected
     /// (with the environment of the task's resolved configuration, on
     /// `threads` parallel environments) and written atomically when absent,
@@ -802,6 +815,12 @@ impl Grid {
                 source: e,
             })
         };
+        // Cluster array tasks needing the same dataset wait for the first
+        // to collect it, rather than all collecting it.
+        let (_lock, _) = lock_dataset_output(path, true).map_err(|e| SweepError::Data {
+            path: path.clone(),
+            source: e,
+        })?;
         if path.exists() {
             check(&read()?)?;
             return Ok(false);
@@ -830,18 +849,11 @@ impl Grid {
             path: path.clone(),
             source: e,
         })?;
-        match write_dataset(path, &dataset, false) {
-            Ok(()) => Ok(true),
-            // Another process (a cluster array task) finished the same dataset first.
-            Err(_) if path.join("data").join("metadata.json").is_file() => {
-                check(&read()?)?;
-                Ok(false)
-            }
-            Err(e) => Err(SweepError::Data {
-                path: path.clone(),
-                source: e,
-            }),
-        }
+        write_dataset(path, &dataset, false).map_err(|e| SweepError::Data {
+            path: path.clone(),
+            source: e,
+        })?;
+        Ok(true)
     }
 }
 
@@ -1068,6 +1080,19 @@ pub enum CellStatus {
         /// Updates done (latest checkpoint).
         step: u64,
     },
+    /// Being trained now by another process (it holds the run's lock): a
+    /// sweep leaves it alone.
+    Running {
+        /// Updates done (latest checkpoint; 0 before the first).
+        step: u64,
+    },
+    /// Its summary says `running` but no process holds its lock: the
+    /// process died (kill -9, power loss). Resumes from `step` like
+    /// [`CellStatus::Partial`].
+    Stale {
+        /// Updates done (latest checkpoint).
+        step: u64,
+    },
     /// Finished at the updates the spec asks for.
     Complete {
         /// The run's summary.
@@ -1088,14 +1113,19 @@ impl CellStatus {
         match self {
             CellStatus::Pending => "pending".into(),
             CellStatus::Partial { step } => format!("partial@{step}"),
+            CellStatus::Running { step } => format!("running@{step}"),
+            CellStatus::Stale { step } => format!("stale@{step}"),
             CellStatus::Complete { .. } => "complete".into(),
             CellStatus::Diverged { step, .. } => format!("diverged@{step}"),
         }
     }
 
-    /// Whether a sweep runs this cell (pending or partial).
+    /// Whether a sweep runs this cell (pending, partial or stale).
     pub fn runnable(&self) -> bool {
-        matches!(self, CellStatus::Pending | CellStatus::Partial { .. })
+        matches!(
+            self,
+            CellStatus::Pending | CellStatus::Partial { .. } | CellStatus::Stale { .. }
+        )
     }
 }
 
@@ -1116,6 +1146,11 @@ pub fn cell_status(cell: &Cell) -> Result<CellStatus, SweepError> {
         Err(_) if !cell.run_dir.join(crate::run::SUMMARY_FILE).exists() => None,
         Err(e) => return Err(e.into()),
     };
+    if DirLock::is_held(&cell.run_dir) {
+        return Ok(CellStatus::Running {
+            step: checkpoint_step().unwrap_or(0),
+        });
+    }
     Ok(match summary {
         Some(s) if s.status == RunStatus::Complete && s.step >= cell.updates => {
             CellStatus::Complete {
@@ -1126,6 +1161,11 @@ pub fn cell_status(cell: &Cell) -> Result<CellStatus, SweepError> {
             step: checkpoint_step().unwrap_or(0),
             error: s.error.unwrap_or_default(),
         },
+        Some(s) if s.status == RunStatus::Running && checkpoint_step().is_some() => {
+            CellStatus::Stale {
+                step: checkpoint_step().unwrap_or(0),
+            }
+        }
         _ => match checkpoint_step() {
             Some(step) => CellStatus::Partial { step },
             None => CellStatus::Pending,
@@ -1137,7 +1177,7 @@ pub fn cell_status(cell: &Cell) -> Result<CellStatus, SweepError> {
 /// files of a run killed before its first checkpoint, or resuming.
 pub fn start_mode(cell: &Cell, status: &CellStatus) -> StartMode {
     match status {
-        CellStatus::Partial { .. } => StartMode::Resume,
+        CellStatus::Partial { .. } | CellStatus::Stale { .. } => StartMode::Resume,
         _ if dir_has_entries(&cell.run_dir) => StartMode::Replace,
         _ => StartMode::Fresh,
     }
@@ -1157,6 +1197,7 @@ pub fn run_spec(grid: &Grid, cell: &Cell, start: StartMode, threads: usize) -> R
         run_dir: cell.run_dir.clone(),
         start,
         threads,
+        skip_checksums: false,
     }
 }
 

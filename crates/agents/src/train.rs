@@ -60,7 +60,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::algos::Agent;
 use crate::batch::TensorBatch;
-use crate::checkpoint::Checkpoints;
+use crate::checkpoint::{Checkpoints, load_checkpoint};
 use crate::config::{RotationKind, RunConfig, load_config};
 use crate::error::AgentError;
 use crate::eval::{EvalSettings, Evaluator, sim_env_config, task_name};
@@ -116,6 +116,9 @@ pub struct RunSpec {
     pub start: StartMode,
     /// Worker threads (0: one per core).
     pub threads: usize,
+    /// Read the dataset and the checkpoint without checking their recorded
+    /// checksums (`--no-verify`).
+    pub skip_checksums: bool,
 }
 
 impl RunSpec {
@@ -123,12 +126,13 @@ impl RunSpec {
     pub fn of_run_dir(run_dir: &Path) -> Result<Self, RunError> {
         let origin = RunOrigin::read(run_dir)?;
         Ok(Self {
+            dataset: origin.dataset_path(),
             source: origin.source,
             overrides: origin.overrides,
-            dataset: origin.dataset,
             run_dir: run_dir.to_path_buf(),
             start: StartMode::Resume,
             threads: origin.threads,
+            skip_checksums: false,
         })
     }
 }
@@ -151,28 +155,39 @@ pub struct TrainPlan {
     pub device: Device,
     /// When set, the run stops at the next update boundary after a checkpoint.
     pub stop: Option<Arc<AtomicBool>>,
+    /// The checkpoint a resume continues from: the newest intact one.
+    pub resume_from: Option<PathBuf>,
 }
 
 impl TrainPlan {
     /// Reads the dataset, resolves the configuration against it and checks
     /// the run directory for the start mode. Nothing is written.
     pub fn new(spec: RunSpec, device: Device) -> Result<Self, RunError> {
-        let dataset =
-            read_dataset(&spec.dataset, &Expect::default()).map_err(|e| RunError::Dataset {
-                path: spec.dataset.clone(),
-                source: e,
-            })?;
+        let expect = Expect {
+            skip_checksums: spec.skip_checksums,
+            ..Expect::default()
+        };
+        let dataset = read_dataset(&spec.dataset, &expect).map_err(|e| RunError::Dataset {
+            path: spec.dataset.clone(),
+            source: e,
+        })?;
         let (config, mut notes) =
             resolve_config(&spec.source, &spec.overrides, dataset.meta(), &spec.dataset)?;
-        let threads = match spec.threads {
-            0 => std::thread::available_parallelism().map_or(1, |n| n.get()),
-            n => n,
-        };
+        let threads = resolve_threads(spec.threads)?;
+        check_batch_fits(config.train.batch_size, config.env.obs_size)?;
+        let mut resume_from = None;
         match spec.start {
             StartMode::Fresh => check_fresh_dir(&spec.run_dir, false)?,
             StartMode::Replace => check_fresh_dir(&spec.run_dir, true)?,
             StartMode::Resume => {
                 check_resumable(&spec.run_dir, &config, &dataset, threads, &mut notes)?;
+                let (dir, skipped) = Checkpoints::new(&spec.run_dir, KEEP_CHECKPOINTS)
+                    .newest_intact(!spec.skip_checksums)?
+                    .ok_or_else(|| RunError::NothingToResume {
+                        path: spec.run_dir.clone(),
+                    })?;
+                notes.extend(skipped);
+                resume_from = Some(dir);
             }
         }
         Ok(Self {
@@ -183,6 +198,7 @@ impl TrainPlan {
             threads,
             device,
             stop: None,
+            resume_from,
         })
     }
 
@@ -191,6 +207,24 @@ impl TrainPlan {
         self.stop = Some(flag);
         self
     }
+}
+
+/// A thread-count option resolved (`0`: one per core), refused beyond
+/// [`equirl_sim::limits::max_threads`] before any thread is spawned.
+pub(crate) fn resolve_threads(threads: usize) -> Result<usize, RunError> {
+    equirl_sim::limits::resolve_threads(threads).map_err(|e| RunError::Usage(e.to_string()))
+}
+
+/// Refuses a batch whose observations alone (states and next states) would
+/// not fit in the memory available, before the first update allocates it.
+pub(crate) fn check_batch_fits(batch_size: usize, obs_size: usize) -> Result<(), RunError> {
+    let obs_bytes =
+        (equirl_data::OBS_CHANNELS * obs_size * obs_size * std::mem::size_of::<f32>()) as u128;
+    equirl_sim::limits::check_memory(
+        &format!("a training batch of {batch_size} (its observations and next observations)"),
+        2 * batch_size as u128 * obs_bytes,
+    )
+    .map_err(|e| RunError::Usage(e.to_string()))
 }
 
 /// Where a running training run stands, for progress displays.
@@ -391,7 +425,7 @@ pub(crate) fn resume_differences(
     extendable: &str,
 ) -> Result<Vec<String>, RunError> {
     if Checkpoints::new(run_dir, KEEP_CHECKPOINTS)
-        .latest()?
+        .newest_intact(false)?
         .is_none()
     {
         return Err(RunError::NothingToResume {
@@ -674,16 +708,25 @@ struct Trainer<'a> {
 }
 
 impl<'a> Trainer<'a> {
+    /// Opens the run directory and the loop's state. A start that fails
+    /// removes the directory if it created it, so the corrected command is
+    /// not refused as "not empty".
     fn start(plan: &'a TrainPlan) -> Result<Self, RunError> {
         let dir = &plan.spec.run_dir;
-        let lock = lock_run_dir(dir, plan.spec.start)?;
         let config = &plan.config;
+        // What can refuse the configuration, before anything is written.
+        let evaluator = Evaluator::new(
+            sim_env_config(&config.env),
+            EvalSettings::from_config(config, plan.threads),
+        )?;
+        let lock = lock_run_dir(dir, plan.spec.start)?;
         let checkpoints = Checkpoints::new(dir, KEEP_CHECKPOINTS);
         let best_checkpoints = Checkpoints::new(&dir.join(BEST_DIR), 1);
         let origin = RunOrigin {
             source: plan.spec.source.clone(),
             overrides: plan.spec.overrides.clone(),
             dataset: plan.spec.dataset.clone(),
+            dataset_absolute: std::path::absolute(&plan.spec.dataset).ok(),
             fingerprint: fingerprint(&plan.dataset),
             threads: plan.threads,
             notes: plan.notes.clone(),
@@ -691,9 +734,11 @@ impl<'a> Trainer<'a> {
         };
         let (agent, state, metrics, last_checkpoint) = match plan.spec.start {
             StartMode::Resume => {
-                let loaded = checkpoints
-                    .load_latest(&plan.device)?
+                let from = plan
+                    .resume_from
+                    .as_ref()
                     .ok_or_else(|| RunError::NothingToResume { path: dir.clone() })?;
+                let loaded = load_checkpoint(from, &plan.device)?;
                 let step = loaded.agent.step();
                 if step > config.train.updates {
                     return Err(RunError::Usage(format!(
@@ -727,10 +772,6 @@ impl<'a> Trainer<'a> {
         };
         write_json(&dir.join(CONFIG_FILE), config)?;
         origin.write(dir)?;
-        let evaluator = Evaluator::new(
-            sim_env_config(&config.env),
-            EvalSettings::from_config(config, plan.threads),
-        )?;
         let mut trainer = Self {
             plan,
             _lock: lock,
@@ -752,6 +793,7 @@ impl<'a> Trainer<'a> {
             trainer.checkpoint()?;
         }
         trainer.summary(RunStatus::Running, None).write(dir)?;
+        trainer._lock.discard_on_drop(false);
         Ok(trainer)
     }
 
@@ -1028,6 +1070,7 @@ mod tests {
             run_dir: dir.to_path_buf(),
             start,
             threads: 1,
+            skip_checksums: false,
         }
     }
 

@@ -21,6 +21,13 @@ pub mod exit_code {
     pub const INTERRUPTED: i32 = 130;
 }
 
+/// The parser of every `u64` option (seeds, updates, steps): at most
+/// 2^63 − 1, the largest integer TOML holds, so a value that passes the
+/// command line also passes the configuration it is written into.
+pub fn toml_u64() -> clap::builder::RangedU64ValueParser<u64> {
+    clap::value_parser!(u64).range(..=i64::MAX as u64)
+}
+
 /// The error a command returns when it stopped on Ctrl-C / SIGTERM after
 /// saving what it had; its message is already printed, the exit status is
 /// [`exit_code::INTERRUPTED`].

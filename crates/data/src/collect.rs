@@ -21,7 +21,7 @@ use equirl_sim::{Action, EnvConfig, PolicyInput, SimError, VecEnv, expert_policy
 use serde::{Deserialize, Serialize};
 
 use crate::dataset::{Dataset, DatasetMeta};
-use crate::episode::Episode;
+use crate::episode::{Episode, OBS_CHANNELS};
 use crate::error::{DataError, Result};
 
 /// How much to record.
@@ -317,6 +317,7 @@ where
             "nothing to collect: the limit is 0".into(),
         ));
     }
+    config.check()?;
     let collection = Collection::of(config.protocol, config.limit)?;
     // No more environments than episodes to play.
     let slots = match (collection, config.limit) {
@@ -387,6 +388,35 @@ where
         collection,
     };
     Dataset::new(meta, episodes)
+}
+
+impl CollectConfig {
+    /// Refuses, before any environment is built, a collection whose recorded
+    /// observations could not fit in memory — counting each episode as one
+    /// step (a lower bound: what is refused surely fails) — and thread
+    /// counts beyond [`equirl_sim::limits::max_threads`]. [`collect`] checks
+    /// this first; a caller may check it before creating any output.
+    ///
+    /// # Errors
+    /// [`DataError::Usage`] naming the limit.
+    pub fn check(&self) -> Result<()> {
+        check_collection_fits(self)
+    }
+}
+
+fn check_collection_fits(config: &CollectConfig) -> Result<()> {
+    let too_large = |e: SimError| DataError::Usage(e.to_string());
+    equirl_sim::limits::check_threads(config.threads).map_err(too_large)?;
+    let frame = (OBS_CHANNELS * config.env.obs_size * config.env.obs_size * 4) as u128;
+    let (what, steps) = match config.limit {
+        Limit::Episodes(n) => (format!("{n} episodes"), n as u128 + AUTHORS_ENVS as u128),
+        Limit::Transitions(m) => (format!("{m} transitions"), m as u128),
+    };
+    equirl_sim::limits::check_memory(
+        &format!("collecting {what} (their observations and next observations, at least)"),
+        steps * 2 * frame,
+    )
+    .map_err(too_large)
 }
 
 /// Converts one simulator episode (played with observations recorded) into

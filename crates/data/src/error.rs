@@ -37,9 +37,9 @@ pub enum DataError {
     Arrow {
         /// The Arrow file.
         path: PathBuf,
-        /// The decoder's error.
+        /// The decoder's error, on one line.
         #[source]
-        source: ArrowError,
+        source: ArrowMessage,
     },
     /// A file was readable but its content contradicts the format or the
     /// dataset's own metadata (wrong schema, shape, length, value range …).
@@ -76,6 +76,17 @@ pub enum DataError {
     AlreadyExists {
         /// The existing path.
         path: PathBuf,
+    },
+    /// Another process writes the same output (it holds the lock file).
+    #[error(
+        "{path} is being written by {holder}: wait for it to finish or stop it (an output \
+         has one writer at a time; --force does not override one)"
+    )]
+    Locked {
+        /// What is being written.
+        path: PathBuf,
+        /// Who holds the lock, e.g. `process 1234`.
+        holder: String,
     },
     /// An in-memory episode, transition or dataset breaks an invariant
     /// (inconsistent lengths, out-of-range values, …).
@@ -114,3 +125,42 @@ impl DataError {
 
 /// Result alias of the crate.
 pub type Result<T, E = DataError> = std::result::Result<T, E>;
+
+/// An Arrow error's message folded onto one line: the IPC reader's
+/// flatbuffer verifier reports a corrupt footer as a multi-line trace, which
+/// would otherwise fill the terminal with one error.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct ArrowMessage(String);
+
+impl From<ArrowError> for ArrowMessage {
+    fn from(e: ArrowError) -> Self {
+        let text = e.to_string();
+        let lines: Vec<&str> = text
+            .lines()
+            .map(str::trim)
+            .filter(|l| !l.is_empty())
+            .collect();
+        Self(lines.join("; "))
+    }
+}
+
+impl std::fmt::Display for ArrowMessage {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(&self.0)
+    }
+}
+
+impl std::error::Error for ArrowMessage {}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn an_arrow_message_is_one_line() {
+        let e = ArrowError::ParseError("footer:\n  error A\n\n  while verifying B\n".into());
+        let m = ArrowMessage::from(e).to_string();
+        assert!(!m.contains('\n'), "{m}");
+        assert!(m.contains("error A; while verifying B"), "{m}");
+    }
+}

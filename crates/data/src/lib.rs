@@ -36,7 +36,7 @@
 //!
 //! let dir = std::env::temp_dir().join(format!("equirl-doc-{}", std::process::id()));
 //! write_dataset(&dir, &dataset, true)?;
-//! let back = read_dataset(&dir, &Expect { task: Some(TaskKind::BlockInBowl), obs_size: Some(4) })?;
+//! let back = read_dataset(&dir, &Expect { task: Some(TaskKind::BlockInBowl), obs_size: Some(4), ..Expect::default() })?;
 //! assert_eq!(back, dataset);
 //! # std::fs::remove_dir_all(&dir).ok();
 //!
@@ -52,10 +52,12 @@
 pub mod augment;
 pub mod bench;
 pub mod buffer;
+pub mod checksum;
 pub mod collect;
 pub mod dataset;
 pub mod episode;
 pub mod error;
+pub mod lock;
 pub mod minari;
 
 #[cfg(test)]

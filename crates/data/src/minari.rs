@@ -32,7 +32,13 @@
 //! Reading validates everything (files present, schemas, shapes, lengths,
 //! value ranges, task, and the metadata's own counts and returns) and reports
 //! the first problem with the file it is in. The Arrow decoder only sees
-//! bytes whose footer and block bounds were checked first.
+//! bytes whose footer and block bounds were checked first, and a file is
+//! only read when it is a regular file of a size its metadata allows.
+//!
+//! The dataset metadata records the length and XXH3-64 of every episode file
+//! (`equirl.checksums`, see [`crate::checksum`]); reading checks them unless
+//! [`Expect::skip_checksums`] is set. Datasets written before checksums
+//! existed have none and are read without.
 
 use std::fs;
 use std::path::{Path, PathBuf};
@@ -49,6 +55,7 @@ use arrow_schema::{ArrowError, DataType, Field, Fields, Schema};
 use equirl_sim::TaskKind;
 use serde::{Deserialize, Serialize};
 
+use crate::checksum::{Checksums, FileDigest, FileStatus, verify_files};
 use crate::collect::Collection;
 use crate::dataset::{Dataset, DatasetMeta};
 use crate::episode::{
@@ -78,6 +85,8 @@ pub struct Expect {
     pub task: Option<TaskKind>,
     /// Observation side length the dataset must have.
     pub obs_size: Option<usize>,
+    /// Read without checking the recorded checksums (`--no-verify`).
+    pub skip_checksums: bool,
 }
 
 /// Dataset-level `metadata.json`: Minari's keys plus ours under `equirl`.
@@ -122,6 +131,11 @@ struct EquirlFile {
     /// which were all whole-episode collections.
     #[serde(default)]
     collection: Collection,
+    /// Length and XXH3-64 of every episode file, by path under `data/`
+    /// (`0/part-0.arrow`, `0/metadata.json`, …); empty in datasets written
+    /// before checksums were recorded.
+    #[serde(default, skip_serializing_if = "Checksums::is_empty")]
+    checksums: Checksums,
 }
 
 /// An episode's `metadata.json`.
@@ -235,15 +249,23 @@ fn write_tree(root: &Path, dataset: &Dataset) -> Result<()> {
     fs::create_dir_all(&data).map_err(|e| DataError::io("cannot create directory", &data, e))?;
     let meta = dataset.meta();
     let mut bytes_written = 0u64;
+    let mut checksums = Checksums::new();
+    let mut record = |name: String, digest: FileDigest| {
+        bytes_written += digest.bytes;
+        checksums.insert(name, digest);
+    };
     for (i, episode) in dataset.episodes().iter().enumerate() {
         let dir = data.join(i.to_string());
         fs::create_dir(&dir).map_err(|e| DataError::io("cannot create directory", &dir, e))?;
         let arrow_path = dir.join(EPISODE_FILE);
         let bytes = encode_episode(episode).map_err(|source| DataError::Arrow {
             path: arrow_path.clone(),
-            source,
+            source: source.into(),
         })?;
-        bytes_written += write_file(&arrow_path, &bytes)?;
+        record(
+            format!("{i}/{EPISODE_FILE}"),
+            write_file(&arrow_path, &bytes)?,
+        );
         let ep_meta = EpisodeFile {
             id: i,
             total_steps: episode.len(),
@@ -254,7 +276,10 @@ fn write_tree(root: &Path, dataset: &Dataset) -> Result<()> {
                 discounted_return: episode.discounted_return(GAMMA),
             },
         };
-        bytes_written += write_json(&dir.join(METADATA_FILE), &ep_meta)?;
+        record(
+            format!("{i}/{METADATA_FILE}"),
+            write_json(&dir.join(METADATA_FILE), &ep_meta)?,
+        );
     }
     let file = DatasetFile {
         total_episodes: dataset.episodes().len(),
@@ -281,22 +306,24 @@ fn write_tree(root: &Path, dataset: &Dataset) -> Result<()> {
             success_rate: dataset.success_rate(),
             provenance: meta.provenance.clone(),
             collection: meta.collection,
+            checksums,
         },
     };
     write_json(&data.join(METADATA_FILE), &file)?;
     Ok(())
 }
 
-fn write_file(path: &Path, bytes: &[u8]) -> Result<u64> {
+/// Writes `bytes` to `path` and returns their digest.
+fn write_file(path: &Path, bytes: &[u8]) -> Result<FileDigest> {
     use std::io::Write;
     let mut f = fs::File::create(path).map_err(|e| DataError::io("cannot create", path, e))?;
     f.write_all(bytes)
         .and_then(|()| f.sync_all())
         .map_err(|e| DataError::io("cannot write", path, e))?;
-    Ok(bytes.len() as u64)
+    Ok(FileDigest::of(bytes))
 }
 
-fn write_json<T: Serialize>(path: &Path, value: &T) -> Result<u64> {
+fn write_json<T: Serialize>(path: &Path, value: &T) -> Result<FileDigest> {
     let bytes = serde_json::to_vec(value).map_err(|source| DataError::Json {
         path: path.into(),
         source,
@@ -527,10 +554,19 @@ pub fn read_dataset(path: &Path, expect: &Expect) -> Result<Dataset> {
         ));
     }
     check_no_extra_episodes(&data, file.total_episodes)?;
-
+    if file.total_episodes > MAX_EPISODES {
+        return Err(DataError::invalid(
+            &meta_path,
+            format!(
+                "total_episodes is {}, expected at most {MAX_EPISODES}",
+                file.total_episodes
+            ),
+        ));
+    }
+    let sums = (!expect.skip_checksums && !eq.checksums.is_empty()).then_some(&eq.checksums);
     let mut episodes = Vec::with_capacity(file.total_episodes);
     for i in 0..file.total_episodes {
-        episodes.push(read_episode(&data, i, eq.task, eq.obs_size)?);
+        episodes.push(read_episode(&data, i, eq.task, eq.obs_size, sums)?);
     }
     let meta = DatasetMeta {
         dataset_id: file.dataset_id.clone(),
@@ -570,6 +606,19 @@ pub fn read_dataset(path: &Path, expect: &Expect) -> Result<Dataset> {
     Ok(dataset)
 }
 
+/// Checks every file whose checksum the dataset at `path` records, without
+/// decoding anything: `(path under data/, status)` in path order, or `None`
+/// for a dataset written before checksums were recorded.
+///
+/// # Errors
+/// As [`read_dataset`] for a missing or unreadable dataset metadata file.
+pub fn verify_dataset(path: &Path) -> Result<Option<Vec<(String, FileStatus)>>> {
+    let data = locate_data_dir(path)?;
+    let file: DatasetFile = read_json(&data.join(METADATA_FILE))?;
+    let sums = &file.equirl.checksums;
+    Ok((!sums.is_empty()).then(|| verify_files(&data, sums)))
+}
+
 /// Whether a figure stored in metadata matches the recomputed one (false for NaN).
 fn agrees(stored: f64, actual: f64) -> bool {
     (stored - actual).abs() <= RETURN_TOLERANCE
@@ -593,13 +642,72 @@ fn locate_data_dir(path: &Path) -> Result<PathBuf> {
     ))
 }
 
-fn read_bytes(path: &Path) -> Result<Vec<u8>> {
-    fs::read(path).map_err(|e| DataError::io("cannot read", path, e))
+/// The most episodes a dataset's metadata may list.
+const MAX_EPISODES: usize = 1_000_000;
+
+/// The largest metadata file read (the dataset's lists one checksum per file).
+const MAX_JSON_BYTES: u64 = 256 << 20;
+
+/// Reads a dataset file, refusing before reading anything that is not a
+/// regular file (a link to `/dev/zero` would be read until memory runs out)
+/// or whose size disagrees with the metadata: the recorded length where
+/// `sums` has one, else at most `max_bytes`. Checks the recorded digest.
+fn read_checked(
+    path: &Path,
+    name: &str,
+    sums: Option<&Checksums>,
+    max_bytes: u64,
+) -> Result<Vec<u8>> {
+    let stat = fs::metadata(path).map_err(|e| DataError::io("cannot read", path, e))?;
+    if !stat.is_file() {
+        return Err(DataError::invalid(
+            path,
+            "not a regular file (a device, a pipe or a directory): a dataset holds plain files",
+        ));
+    }
+    let digest = match sums {
+        Some(sums) => Some(sums.get(name).ok_or_else(|| {
+            DataError::invalid(
+                path,
+                format!(
+                    "{name} is not one of the files this dataset was written with (not in \
+                     equirl.checksums); --no-verify reads it anyway"
+                ),
+            )
+        })?),
+        None => None,
+    };
+    let len = stat.len();
+    match digest {
+        Some(d) if len != d.bytes => {
+            let found = FileDigest {
+                bytes: len,
+                xxh3: String::new(),
+            };
+            return Err(DataError::invalid(path, d.mismatch(&found)));
+        }
+        None if len > max_bytes => {
+            return Err(DataError::invalid(
+                path,
+                format!("{len} bytes, more than the {max_bytes} its metadata allows"),
+            ));
+        }
+        _ => {}
+    }
+    let bytes = fs::read(path).map_err(|e| DataError::io("cannot read", path, e))?;
+    if let Some(d) = digest {
+        d.check(path, &bytes)?;
+    }
+    Ok(bytes)
 }
 
 fn read_json<T: for<'de> Deserialize<'de>>(path: &Path) -> Result<T> {
-    let bytes = read_bytes(path)?;
-    serde_json::from_slice(&bytes).map_err(|source| DataError::Json {
+    let bytes = read_checked(path, "", None, MAX_JSON_BYTES)?;
+    parse_json(path, &bytes)
+}
+
+fn parse_json<T: for<'de> Deserialize<'de>>(path: &Path, bytes: &[u8]) -> Result<T> {
+    serde_json::from_slice(bytes).map_err(|source| DataError::Json {
         path: path.into(),
         source,
     })
@@ -722,7 +830,13 @@ fn check_no_extra_episodes(data: &Path, total: usize) -> Result<()> {
     Ok(())
 }
 
-fn read_episode(data: &Path, id: usize, task: TaskKind, obs_size: usize) -> Result<Episode> {
+fn read_episode(
+    data: &Path,
+    id: usize,
+    task: TaskKind,
+    obs_size: usize,
+    sums: Option<&Checksums>,
+) -> Result<Episode> {
     let dir = data.join(id.to_string());
     if !dir.is_dir() {
         return Err(DataError::invalid(
@@ -731,7 +845,13 @@ fn read_episode(data: &Path, id: usize, task: TaskKind, obs_size: usize) -> Resu
         ));
     }
     let meta_path = dir.join(METADATA_FILE);
-    let meta: EpisodeFile = read_json(&meta_path)?;
+    let bytes = read_checked(
+        &meta_path,
+        &format!("{id}/{METADATA_FILE}"),
+        sums,
+        MAX_JSON_BYTES,
+    )?;
+    let meta: EpisodeFile = parse_json(&meta_path, &bytes)?;
     if meta.id != id {
         return Err(DataError::invalid(
             &meta_path,
@@ -754,11 +874,19 @@ fn read_episode(data: &Path, id: usize, task: TaskKind, obs_size: usize) -> Resu
         ));
     }
     let arrow_path = episode_data_file(&dir)?;
-    let bytes = read_bytes(&arrow_path)?;
+    let name = arrow_path
+        .file_name()
+        .map(|n| format!("{id}/{}", n.to_string_lossy()))
+        .unwrap_or_default();
+    // Observations (T + 1 rows) plus generous room for the other columns
+    // and the IPC framing.
+    let frame = (OBS_CHANNELS * obs_size * obs_size * 4) as u64;
+    let max_bytes = (meta.total_steps as u64 + 1) * (frame + 1024) + (1 << 20);
+    let bytes = read_checked(&arrow_path, &name, sums, max_bytes)?;
     let mut parts = decode_episode(&bytes, obs_size, meta.total_steps).map_err(|e| match e {
         Decode::Arrow(source) => DataError::Arrow {
             path: arrow_path.clone(),
-            source,
+            source: source.into(),
         },
         Decode::Invalid(problem) => DataError::invalid(&arrow_path, problem),
     })?;

@@ -110,6 +110,11 @@ pub struct BlockSummary {
     pub per_irrep_pair: Vec<(IrrepId, IrrepId, usize)>,
 }
 
+/// The largest expanded filter a layer may have (2^28 f32 values, 1 GiB):
+/// beyond it the basis and the expansion would not fit in memory, so
+/// [`R2ConvConfig::init`] refuses it before allocating anything.
+pub const MAX_FILTER_ELEMENTS: u128 = 1 << 28;
+
 /// A steerable convolution: equivariant map between two field types.
 #[derive(Module, Debug)]
 pub struct R2Conv {
@@ -161,6 +166,22 @@ impl R2ConvConfig {
                     expected: "at least one field".into(),
                 });
             }
+        }
+        let filter = (self.out_type.size() as u128)
+            * (self.in_type.size() as u128)
+            * (self.kernel_size as u128).pow(2);
+        if filter > MAX_FILTER_ELEMENTS {
+            return Err(NnError::InvalidArgument {
+                context: ctx.into(),
+                name: "in_type × out_type × kernel²".into(),
+                value: format!(
+                    "{} × {} × {}² = {filter} filter elements",
+                    self.in_type.size(),
+                    self.out_type.size(),
+                    self.kernel_size
+                ),
+                expected: format!("at most {MAX_FILTER_ELEMENTS} (a 1 GiB filter)"),
+            });
         }
         let rings = RingParams::e2cnn_default(self.kernel_size)?;
         let in_groups = group_fields(&self.in_type);

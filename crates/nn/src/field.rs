@@ -15,6 +15,10 @@ use crate::group::{Group, GroupElement, IrrepId};
 use crate::gspace::GSpace;
 use crate::repr::Representation;
 
+/// The most copies one `NxNAME` term of [`FieldType::parse`] accepts: far
+/// beyond any network's width, and refused before the copies are made.
+pub const MAX_COPIES: usize = 65_536;
+
 /// The type of a feature map: its channels split into fields, each
 /// transforming by one representation. Cheap to clone (the list is shared).
 #[derive(Clone, Debug, Serialize, Deserialize)]
@@ -96,6 +100,11 @@ impl FieldType {
             };
             if count == 0 {
                 return Err(fail(format!("zero copies in `{term}`")));
+            }
+            if count > MAX_COPIES {
+                return Err(fail(format!(
+                    "{count} copies in `{term}`, at most {MAX_COPIES}"
+                )));
             }
             let repr = repr_by_name(gspace, name)
                 .ok_or_else(|| fail(format!("unknown representation `{name}` in `{term}`")))?;

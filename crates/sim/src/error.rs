@@ -29,6 +29,17 @@ pub enum SimError {
         /// What the field accepts.
         expected: &'static str,
     },
+    /// A size or count beyond what this machine can hold or run, refused
+    /// before anything is allocated (see [`crate::limits`]).
+    #[error("{what}: {requested} requested, the limit is {limit}")]
+    TooLarge {
+        /// What was asked for, e.g. `threads`.
+        what: String,
+        /// The request, printed.
+        requested: String,
+        /// The limit and where it comes from.
+        limit: String,
+    },
     /// An action component that is NaN or infinite (out-of-range finite values are clamped instead).
     #[error("action component {index} ({name}) is {value}: expected a finite number in [-1, 1]")]
     NonFiniteAction {

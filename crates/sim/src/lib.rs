@@ -65,6 +65,7 @@ pub mod env;
 pub mod error;
 pub mod gripper;
 pub mod layout;
+pub mod limits;
 pub mod planners;
 pub mod raycast;
 pub mod render;

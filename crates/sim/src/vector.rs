@@ -114,6 +114,7 @@ impl VecEnv {
                 expected: "at least 1 environment",
             });
         }
+        crate::limits::check_threads(threads)?;
         let envs = (0..num_envs)
             .map(|_| Env::new(config.clone()))
             .collect::<Result<Vec<_>, _>>()?;

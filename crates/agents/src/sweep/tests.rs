@@ -168,9 +168,7 @@ fn spec_errors_name_the_key_and_value() {
     let base = tiny_spec(Path::new("x"));
     let err = |from: &str, to: &str| {
         assert!(base.contains(from), "{from}");
-        grid_of(&base.replacen(from, to, 1))
-            .unwrap_err()
-            .to_string()
+        crate::error::error_chain(&grid_of(&base.replacen(from, to, 1)).unwrap_err())
     };
     let e = err("updates = 6", "updatez = 6");
     assert!(e.contains("updatez") && e.contains("test.toml"), "{e}");

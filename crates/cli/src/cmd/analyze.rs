@@ -104,7 +104,7 @@ fn dataset_of(dir: &Path, given: Option<&PathBuf>) -> Result<PathBuf> {
                     dir.display()
                 )
             })?;
-            Ok(RunOrigin::read(&run)?.dataset)
+            Ok(RunOrigin::read(&run)?.dataset_path())
         }
     }
 }
@@ -191,10 +191,7 @@ fn critic(args: &CriticArgs) -> Result<()> {
     let dataset_path = dataset_of(&dirs[0], args.dataset.as_ref())?;
     let dataset = read_dataset(&dataset_path, &Expect::default())
         .with_context(|| format!("reading the dataset {}", dataset_path.display()))?;
-    let threads = match args.threads {
-        0 => std::thread::available_parallelism().map_or(1, |n| n.get()),
-        n => n,
-    };
+    let threads = equirl_sim::limits::resolve_threads(args.threads).context("--threads")?;
     let pool = rayon::ThreadPoolBuilder::new()
         .num_threads(threads)
         .build()

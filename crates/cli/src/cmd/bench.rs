@@ -38,11 +38,7 @@ pub struct SimBenchArgs {
 pub fn run(cmd: BenchCommand) -> Result<()> {
     match cmd {
         BenchCommand::Sim(args) => {
-            let threads = if args.threads == 0 {
-                std::thread::available_parallelism().map_or(1, |n| n.get())
-            } else {
-                args.threads
-            };
+            let threads = equirl_sim::limits::resolve_threads(args.threads).context("--threads")?;
             let finger_model = args.finger_model.parse().context("--finger-model")?;
             let base = EnvConfig {
                 finger_model,

@@ -12,6 +12,7 @@ use equirl_agents::run::RunError;
 use equirl_agents::suboptimal::{Level, RecordSpec, record_suboptimal};
 use equirl_agents::train::StartMode;
 use equirl_data::collect::{AUTHORS_ENVS, CollectConfig, Limit, Protocol, collect_expert};
+use equirl_data::lock::{FileLock, lock_dataset_output};
 use equirl_data::minari::write_dataset;
 
 use super::sim::EnvArgs;
@@ -38,7 +39,7 @@ pub struct ExpertArgs {
     #[arg(long, value_enum, default_value_t = ProtocolArg::WholeEpisodes)]
     pub protocol: ProtocolArg,
     /// Base seed.
-    #[arg(long, default_value_t = 0)]
+    #[arg(long, value_parser = crate::toml_u64(), default_value_t = 0)]
     pub seed: u64,
     /// Dataset directory to create (Minari layout: PATH/data/…).
     #[arg(long)]
@@ -98,7 +99,7 @@ pub struct SuboptimalArgs {
     pub limit: LimitArgs,
     /// Seed of the recording (episode i resets with seed + i) and, for a new
     /// run, its master seed (override of `seed`).
-    #[arg(long, default_value_t = 0)]
+    #[arg(long, value_parser = crate::toml_u64(), default_value_t = 0)]
     pub seed: u64,
     /// Dataset directory to create (Minari layout).
     #[arg(long)]
@@ -125,7 +126,7 @@ pub struct SuboptimalArgs {
     pub from_run: Option<PathBuf>,
     /// Give up after this many environment steps (override of `online.max_env_steps`;
     /// with --resume it extends the run).
-    #[arg(long)]
+    #[arg(long, value_parser = crate::toml_u64())]
     pub max_env_steps: Option<u64>,
     /// Worker threads for training, evaluation and recording (0: one per core).
     #[arg(long, default_value_t = 0)]
@@ -235,23 +236,24 @@ impl LimitArgs {
     }
 }
 
-/// Refuses early, before spending time collecting, to overwrite a dataset.
-fn check_out(out: &Path, force: bool) -> Result<()> {
+/// Claims the dataset output for this process, early, before spending time
+/// collecting: refuses one that another collection writes, or that exists
+/// (without `--force`), and clears what killed collections left next to it.
+fn claim_out(out: &Path, force: bool) -> Result<FileLock> {
+    let (lock, removed) = lock_dataset_output(out, false)?;
+    for path in removed {
+        eprintln!(
+            "removed {}, left by a collection that was killed",
+            path.display()
+        );
+    }
     if out.exists() && !force {
         bail!(
             "{} already exists; refusing to overwrite it (use --force to replace it)",
             out.display()
         );
     }
-    Ok(())
-}
-
-fn resolve_threads(threads: usize) -> usize {
-    if threads == 0 {
-        std::thread::available_parallelism().map_or(1, |n| n.get())
-    } else {
-        threads
-    }
+    Ok(lock)
 }
 
 /// A bar counting recorded episodes or transitions.
@@ -271,7 +273,7 @@ fn record_bar(limit: Limit, quiet: bool) -> (indicatif::ProgressBar, usize, &'st
 fn suboptimal(args: &SuboptimalArgs) -> Result<()> {
     let threshold = args.threshold()?;
     let limit = args.limit.limit()?;
-    check_out(&args.out, args.force)?;
+    let _out = claim_out(&args.out, args.force)?;
     let device = Device::default();
     let mut spec = args.spec(threshold)?;
     if let Some(from) = &args.from_run {
@@ -414,8 +416,7 @@ fn expert(args: &ExpertArgs) -> Result<()> {
              --transitions"
         );
     }
-    check_out(&args.out, args.force)?;
-    let threads = resolve_threads(args.threads);
+    let threads = equirl_sim::limits::resolve_threads(args.threads).context("--threads")?;
     let (bar, total, unit) = record_bar(limit, false);
     let what = match protocol {
         Protocol::WholeEpisodes => format!("{total} expert {unit}"),
@@ -437,6 +438,8 @@ fn expert(args: &ExpertArgs) -> Result<()> {
         dataset_id: args.dataset_id.clone(),
         description,
     };
+    config.check()?;
+    let _out = claim_out(&args.out, args.force)?;
     let start = std::time::Instant::now();
     let dataset = collect_expert(&config, |done, total| {
         // The authors' protocol plays N + 4 episodes.

@@ -4,7 +4,7 @@ use std::path::PathBuf;
 
 use anyhow::{Context, Result};
 use clap::{Args, Subcommand};
-use equirl_data::minari::{Expect, read_dataset};
+use equirl_data::minari::{Expect, read_dataset, verify_dataset};
 use equirl_sim::TaskKind;
 
 /// Dataset commands.
@@ -25,6 +25,13 @@ pub struct InfoArgs {
     /// Print the summary as JSON.
     #[arg(long)]
     pub json: bool,
+    /// Also print the checksum status of every file (length and XXH3 as
+    /// written); fails if any file changed.
+    #[arg(long, conflicts_with = "no_verify")]
+    pub verify: bool,
+    /// Read without checking the recorded checksums.
+    #[arg(long)]
+    pub no_verify: bool,
 }
 
 /// Runs a data subcommand.
@@ -41,9 +48,13 @@ fn info(args: &InfoArgs) -> Result<()> {
         .map(str::parse)
         .transpose()
         .context("--task")?;
+    if args.verify {
+        print_file_checks(&args.path)?;
+    }
     let expect = Expect {
         task,
         obs_size: None,
+        skip_checksums: args.no_verify,
     };
     let dataset = read_dataset(&args.path, &expect)
         .with_context(|| format!("reading the dataset at {}", args.path.display()))?;
@@ -55,6 +66,32 @@ fn info(args: &InfoArgs) -> Result<()> {
         );
     } else {
         println!("{summary}");
+    }
+    Ok(())
+}
+
+/// `data info --verify`: one line per recorded file; an error if any changed.
+fn print_file_checks(path: &std::path::Path) -> Result<()> {
+    let checks = verify_dataset(path)
+        .with_context(|| format!("reading the dataset at {}", path.display()))?;
+    let Some(checks) = checks else {
+        println!(
+            "{}: no checksums recorded (written before equirl recorded them); nothing to verify",
+            path.display()
+        );
+        return Ok(());
+    };
+    let bad = checks.iter().filter(|(_, s)| !s.is_intact()).count();
+    for (name, status) in &checks {
+        println!("{status:<4} {name}");
+    }
+    println!("{} of {} files intact", checks.len() - bad, checks.len());
+    if bad > 0 {
+        anyhow::bail!(
+            "{}: {bad} file{} changed or missing since the dataset was written",
+            path.display(),
+            if bad == 1 { "" } else { "s" }
+        );
     }
     Ok(())
 }

@@ -24,7 +24,7 @@ pub struct EvalArgs {
     #[arg(long)]
     pub episodes: Option<usize>,
     /// Episode i resets with seed-base + i (default: the run's eval.seed_base).
-    #[arg(long)]
+    #[arg(long, value_parser = crate::toml_u64())]
     pub seed_base: Option<u64>,
     /// Parallel environments (default: the run's eval.envs).
     #[arg(long)]
@@ -85,10 +85,7 @@ pub fn run(args: &EvalArgs) -> Result<()> {
         }
         config.env.task = task;
     }
-    let threads = match args.threads {
-        0 => std::thread::available_parallelism().map_or(1, |n| n.get()),
-        n => n,
-    };
+    let threads = equirl_sim::limits::resolve_threads(args.threads).context("--threads")?;
     let mut settings = EvalSettings::from_config(&config, threads);
     if let Some(n) = args.episodes {
         settings.episodes = n;

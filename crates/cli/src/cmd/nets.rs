@@ -73,7 +73,7 @@ pub struct NetsArgs {
     #[arg(long, default_value_t = 4)]
     pub batch: usize,
     /// Seed of the check's random inputs (the networks use the config's seed).
-    #[arg(long, default_value_t = 0)]
+    #[arg(long, value_parser = crate::toml_u64(), default_value_t = 0)]
     pub check_seed: u64,
 }
 

@@ -40,7 +40,7 @@ pub struct ConvArgs {
     #[arg(long, default_value_t = 29)]
     pub size: usize,
     /// Seed of the layer's initialisation and of the test inputs.
-    #[arg(long, default_value_t = 0)]
+    #[arg(long, value_parser = crate::toml_u64(), default_value_t = 0)]
     pub seed: u64,
 }
 

@@ -48,10 +48,10 @@ pub struct QuickstartArgs {
     #[arg(long, default_value_t = 10)]
     pub episodes: usize,
     /// Gradient updates per run.
-    #[arg(long, default_value_t = DEFAULT_UPDATES)]
+    #[arg(long, value_parser = crate::toml_u64(), default_value_t = DEFAULT_UPDATES)]
     pub updates: u64,
     /// Evaluate every K updates.
-    #[arg(long, default_value_t = DEFAULT_EVAL_EVERY)]
+    #[arg(long, value_parser = crate::toml_u64(), default_value_t = DEFAULT_EVAL_EVERY)]
     pub eval_every: u64,
     /// Greedy episodes per evaluation.
     #[arg(long, default_value_t = DEFAULT_EVAL_EPISODES)]
@@ -60,7 +60,7 @@ pub struct QuickstartArgs {
     #[arg(long, default_value = "cpu")]
     pub preset: String,
     /// Training seed of both runs.
-    #[arg(long, default_value_t = 0)]
+    #[arg(long, value_parser = crate::toml_u64(), default_value_t = 0)]
     pub seed: u64,
     /// Override a config key of both runs (repeatable).
     #[arg(long = "set", value_name = "KEY=VALUE")]

@@ -87,7 +87,7 @@ pub struct RolloutArgs {
     #[arg(long, default_value_t = 100)]
     pub episodes: usize,
     /// Base seed.
-    #[arg(long, default_value_t = 0)]
+    #[arg(long, value_parser = crate::toml_u64(), default_value_t = 0)]
     pub seed: u64,
     /// Worker threads (0: one per core); results do not depend on it.
     #[arg(long, default_value_t = 0)]
@@ -100,7 +100,7 @@ pub struct RenderArgs {
     #[command(flatten)]
     pub env: EnvArgs,
     /// Reset seed.
-    #[arg(long, default_value_t = 0)]
+    #[arg(long, value_parser = crate::toml_u64(), default_value_t = 0)]
     pub seed: u64,
     /// Expert steps to take after the reset (the episode may end earlier).
     #[arg(long, default_value_t = 4)]
@@ -123,11 +123,11 @@ fn rollout(args: &RolloutArgs) -> Result<()> {
     if args.episodes == 0 {
         bail!("--episodes 0: expected at least 1 episode");
     }
-    let threads = if args.threads == 0 {
-        std::thread::available_parallelism().map_or(1, |n| n.get())
-    } else {
-        args.threads
-    };
+    let threads = equirl_sim::limits::resolve_threads(args.threads).context("--threads")?;
+    equirl_sim::limits::check_memory(
+        &format!("{} episode records", args.episodes),
+        args.episodes as u128 * std::mem::size_of::<equirl_sim::Episode>() as u128,
+    )?;
     let slots = threads.min(args.episodes);
     let mut envs = VecEnv::new(config.clone(), slots, threads).context("creating environments")?;
     let seeds: Vec<u64> = (0..args.episodes as u64)

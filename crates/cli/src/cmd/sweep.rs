@@ -61,7 +61,7 @@ pub struct SweepArgs {
     #[arg(long)]
     pub only_index: Option<usize>,
     /// Gradient updates of every run, replacing the spec's (per-variant ones included).
-    #[arg(long)]
+    #[arg(long, value_parser = crate::toml_u64())]
     pub updates: Option<u64>,
     /// Override a config key of every run, after the spec's own `set` (repeatable).
     #[arg(long = "set", value_name = "KEY=VALUE")]
@@ -503,6 +503,7 @@ fn can_spawn_children() -> bool {
 /// `ROOT/spec.toml`.
 pub fn execute(grid: &Grid, exec: &Execution) -> Result<SweepOutcome> {
     let start = Instant::now();
+    let _root = grid.lock_root()?;
     grid.write_manifest()?;
     let spec_copy = write_spec_copy(grid)?;
     let statuses = statuses(grid)?;

@@ -32,16 +32,16 @@ pub struct TrainArgs {
     #[arg(long = "set", value_name = "KEY=VALUE")]
     pub set: Vec<String>,
     /// Gradient updates (override of `train.updates`).
-    #[arg(long)]
+    #[arg(long, value_parser = crate::toml_u64())]
     pub updates: Option<u64>,
     /// Master seed (override of `seed`).
-    #[arg(long)]
+    #[arg(long, value_parser = crate::toml_u64())]
     pub seed: Option<u64>,
     /// Turn the random rotation of sampled transitions off (`augment.enabled=false`).
     #[arg(long)]
     pub no_augment: bool,
     /// Evaluate every K updates (override of `eval.every`).
-    #[arg(long)]
+    #[arg(long, value_parser = crate::toml_u64())]
     pub eval_every: Option<u64>,
     /// Episodes per evaluation (override of `eval.episodes`).
     #[arg(long)]
@@ -57,6 +57,10 @@ pub struct TrainArgs {
     /// Replace an earlier run in --out.
     #[arg(long)]
     pub force: bool,
+    /// Read the dataset and the checkpoint to resume from without checking
+    /// their recorded checksums.
+    #[arg(long)]
+    pub no_verify: bool,
     /// Print no progress bar.
     #[arg(long)]
     pub quiet: bool,
@@ -105,6 +109,7 @@ impl TrainArgs {
             if self.threads != 0 {
                 spec.threads = self.threads;
             }
+            spec.skip_checksums = self.no_verify;
             return Ok(spec);
         }
         let (Some(source), Some(dataset)) = (&self.preset, &self.dataset) else {
@@ -121,6 +126,7 @@ impl TrainArgs {
                 StartMode::Fresh
             },
             threads: self.threads,
+            skip_checksums: self.no_verify,
         })
     }
 }

@@ -584,11 +584,30 @@ impl Report {
         let updates: Vec<String> = updates.iter().map(u64::to_string).collect();
         let wall: f64 = summaries.iter().map(|s| s.wall_s).sum();
         let longest = summaries.iter().map(|s| s.wall_s).fold(0.0, f64::max);
+        // The unfinished ones by what they are now (`stale`: the process died).
+        let mut unfinished: BTreeMap<&str, usize> = BTreeMap::new();
+        for r in &self.runs {
+            if let Some(s) = r
+                .summary
+                .as_ref()
+                .filter(|s| s.status != RunStatus::Complete)
+            {
+                *unfinished.entry(s.status.observed(&r.run_dir)).or_default() += 1;
+            }
+        }
+        let unfinished: Vec<String> = unfinished
+            .iter()
+            .map(|(word, n)| format!("{n} {word}"))
+            .collect();
+        let started = if unfinished.is_empty() {
+            format!("{} started", summaries.len())
+        } else {
+            format!("{} started: {}", summaries.len(), unfinished.join(", "))
+        };
         format!(
-            "{complete} of {} runs complete ({} started); updates per run: {}; run wall time \
+            "{complete} of {} runs complete ({started}); updates per run: {}; run wall time \
              {:.2} h summed, {:.0} s the longest",
             self.runs.len(),
-            summaries.len(),
             if updates.is_empty() {
                 "-".to_string()
             } else {

@@ -92,6 +92,7 @@ fn fake_run(
         source: "tiny".into(),
         overrides: vec![],
         dataset: PathBuf::from(format!("data/{task}/{dataset}")),
+        dataset_absolute: None,
         fingerprint: DatasetFingerprint {
             dataset_id: "x".into(),
             episodes: 1,
@@ -295,8 +296,8 @@ fn a_folder_of_runs_gives_the_paper_tables() {
 
     assert_eq!(
         report.runs_line(),
-        "18 of 19 runs complete (19 started); updates per run: 2000; run wall time 0.01 h \
-         summed, 1 s the longest"
+        "18 of 19 runs complete (19 started: 1 stale); updates per run: 2000; run wall time \
+         0.01 h summed, 1 s the longest"
     );
     let out = dir.join("report");
     let files = write_report(&report, &out).unwrap();

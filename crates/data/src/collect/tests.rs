@@ -63,6 +63,7 @@ fn expert_collection_round_trips_and_ignores_thread_count() {
     let expect = Expect {
         task: Some(TaskKind::BlockInBowl),
         obs_size: Some(H),
+        ..Expect::default()
     };
     assert_eq!(read_dataset(&path, &expect).unwrap(), ds);
 }

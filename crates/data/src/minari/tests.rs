@@ -255,6 +255,7 @@ fn expectations_are_checked() {
     let wrong_task = Expect {
         task: Some(TaskKind::DrawerOpening),
         obs_size: None,
+        ..Expect::default()
     };
     let err = err_text(&path, &wrong_task);
     assert!(
@@ -265,11 +266,13 @@ fn expectations_are_checked() {
     let wrong_size = Expect {
         task: None,
         obs_size: Some(128),
+        ..Expect::default()
     };
     assert!(err_text(&path, &wrong_size).contains("observations are 4×4 px, expected 128×128"));
     let right = Expect {
         task: Some(TaskKind::BlockInBowl),
         obs_size: Some(4),
+        ..Expect::default()
     };
     read_dataset(&path, &right).unwrap();
 }
@@ -279,7 +282,12 @@ fn expectations_are_checked() {
 fn corrupt_or_mismatched_files_give_clear_errors() {
     let dir = TempDir::new("corrupt");
     let fresh = |name: &str| write_sample(&dir, name, TaskKind::BlockInBowl, 4).0;
-    let any = Expect::default();
+    // The structural checks behind the checksums (a dataset from another
+    // writer has none); `checksums_catch_what_validation_cannot` covers those.
+    let any = Expect {
+        skip_checksums: true,
+        ..Expect::default()
+    };
 
     // Truncated Arrow file.
     let p = fresh("truncated");
@@ -417,6 +425,92 @@ fn corrupt_or_mismatched_files_give_clear_errors() {
     assert!(err.contains("nowhere: no such dataset directory"), "{err}");
 }
 
+/// What passes every structural check — an in-range byte flip in a depth
+/// pixel, an episode's files copied over another's — is caught by the
+/// checksums, naming the file; a cut file and a stray file are refused
+/// before reading; a link to a device is never read, checksums or not;
+/// `skip_checksums` reads a changed file; `verify_dataset` reports each file.
+#[test]
+fn checksums_catch_what_validation_cannot() {
+    let dir = TempDir::new("sums");
+    let (p, ds) = write_sample(&dir, "flip", TaskKind::BlockInBowl, 4);
+    let unverified = Expect {
+        skip_checksums: true,
+        ..Expect::default()
+    };
+    // The last byte of the first observation's depth (little-endian f32 of a
+    // value in [0, 0.32]): flipping its lowest bit keeps it in range.
+    let f = p.join("data/2/part-0.arrow");
+    let mut bytes = fs::read(&f).unwrap();
+    let depth0 = ds.episodes()[2].parts().depth[0].to_le_bytes();
+    let at = bytes
+        .windows(4)
+        .position(|w| w == depth0)
+        .expect("the first depth value is stored verbatim");
+    bytes[at] ^= 1;
+    fs::write(&f, &bytes).unwrap();
+    let err = err_text(&p, &Expect::default());
+    assert!(
+        err.contains("data/2/part-0.arrow") && err.contains("checksum mismatch"),
+        "{err}"
+    );
+    let flipped = read_dataset(&p, &unverified).expect("in range: passes without checksums");
+    assert_ne!(flipped, ds);
+    let report = verify_dataset(&p).unwrap().unwrap();
+    assert_eq!(report.len(), 2 * ds.episodes().len());
+    let bad: Vec<_> = report.iter().filter(|(_, s)| !s.is_intact()).collect();
+    assert_eq!(bad.len(), 1);
+    assert_eq!(bad[0].0, "2/part-0.arrow");
+
+    // Episode 1's files copied over episode 3's (ids fixed up to pass).
+    let (p, _) = write_sample(&dir, "swap", TaskKind::BlockInBowl, 4);
+    fs::copy(p.join("data/1/part-0.arrow"), p.join("data/3/part-0.arrow")).unwrap();
+    let text = fs::read_to_string(p.join("data/1/metadata.json")).unwrap();
+    fs::write(
+        p.join("data/3/metadata.json"),
+        text.replace("\"id\":1", "\"id\":3"),
+    )
+    .unwrap();
+    let err = err_text(&p, &Expect::default());
+    assert!(
+        err.contains("data/3/") && err.contains("checksum mismatch"),
+        "{err}"
+    );
+
+    // Cut short: refused on its length, before it is read.
+    let (p, _) = write_sample(&dir, "cut", TaskKind::BlockInBowl, 4);
+    let f = p.join("data/0/part-0.arrow");
+    let bytes = fs::read(&f).unwrap();
+    fs::write(&f, &bytes[..bytes.len() - 3]).unwrap();
+    let err = err_text(&p, &Expect::default());
+    assert!(
+        err.contains("bytes, but") && err.contains("were written"),
+        "{err}"
+    );
+
+    // A data file under another name than the one written.
+    let (p, _) = write_sample(&dir, "renamed", TaskKind::BlockInBowl, 4);
+    fs::rename(p.join("data/0/part-0.arrow"), p.join("data/0/part-9.arrow")).unwrap();
+    let err = err_text(&p, &Expect::default());
+    assert!(err.contains("not one of the files"), "{err}");
+
+    // A link to a device that never ends: refused unread, with or without.
+    #[cfg(unix)]
+    {
+        let (p, _) = write_sample(&dir, "zero", TaskKind::BlockInBowl, 4);
+        let f = p.join("data/1/part-0.arrow");
+        fs::remove_file(&f).unwrap();
+        std::os::unix::fs::symlink("/dev/zero", &f).unwrap();
+        for expect in [&Expect::default(), &unverified] {
+            let err = err_text(&p, expect);
+            assert!(
+                err.contains("data/1/part-0.arrow") && err.contains("not a regular file"),
+                "{err}"
+            );
+        }
+    }
+}
+
 fn mpath_of(p: &Path) -> PathBuf {
     p.join("data/metadata.json")
 }
@@ -445,7 +539,11 @@ fn out_of_range_values_in_a_valid_file_are_rejected() {
         encode_episode(&bad).unwrap(),
     )
     .unwrap();
-    let err = err_text(&path, &Expect::default());
+    let unverified = Expect {
+        skip_checksums: true,
+        ..Expect::default()
+    };
+    let err = err_text(&path, &unverified);
     assert!(
         err.contains("data/1/part-0.arrow")
             && err.contains("observation 1 pixel (0, 1) has depth 0.9"),

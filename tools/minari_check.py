@@ -11,8 +11,13 @@ episode, checks shapes, dtypes, value ranges and flags against the metadata,
 re-reads one episode file with pyarrow alone, and prints shapes and returns.
 It exits non-zero on the first failed check.
 
+It also recomputes the length and XXH3-64 of every file listed in the
+metadata's `equirl.checksums` (with the `xxhash` package, when installed), so
+the digests equirl writes are checked by an independent implementation.
+
 Needs `pip install "minari[arrow]" pillow` (minari 0.5.x imports PIL in its
-arrow storage). Not used by the build or the tests.
+arrow storage), and `xxhash` for the checksum check. Not used by the build or
+the tests.
 """
 
 import argparse
@@ -99,6 +104,22 @@ def main():
         print(f"  mean length        {np.mean(lengths):.2f} (median {np.median(lengths):.1f})")
         print(f"  mean return        {mean_return:.4f} (γ = {GAMMA}; metadata says {ours['mean_return']:.4f})")
         print(f"  success rate       {successes / len(lengths):.3f}")
+
+        sums = ours.get("checksums", {})
+        try:
+            import xxhash
+        except ImportError:
+            xxhash = None
+        if sums and xxhash is not None:
+            for name, digest in sums.items():
+                data = (root / "data" / name).read_bytes()
+                check(len(data) == digest["bytes"], f"{name}: {len(data)} bytes, metadata says {digest['bytes']}")
+                check(xxhash.xxh3_64_hexdigest(data) == digest["xxh3"], f"{name}: XXH3-64 disagrees with the metadata")
+            print(f"xxhash {xxhash.VERSION}: {len(sums)} files match equirl.checksums (length and XXH3-64)")
+        elif sums:
+            print(f"  ({len(sums)} checksums recorded; pip install xxhash to check them)")
+        else:
+            print("  (no checksums recorded: a dataset written before they were)")
 
         # Plain pyarrow, without minari: the episode file is an Arrow IPC file.
         path = root / "data" / "0" / "part-0.arrow"

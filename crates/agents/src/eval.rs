@@ -327,6 +327,6 @@ mod tests {
         )
         .err()
         .unwrap();
-        assert!(e.to_string().contains("at least 1 episode"), "{e}");
+        assert!(e.to_string().contains("0 episodes: expected 1 to"), "{e}");
     }
 }

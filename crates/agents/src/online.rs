@@ -72,7 +72,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::algos::Agent;
 use crate::batch::TensorBatch;
-use crate::checkpoint::Checkpoints;
+use crate::checkpoint::{Checkpoints, load_checkpoint};
 use crate::config::{AlgoKind, RunConfig, load_config};
 use crate::dist::TanhGaussian;
 use crate::error::AgentError;
@@ -89,7 +89,7 @@ use crate::run::{
 };
 use crate::train::{
     Exact, KEEP_CHECKPOINTS, StartMode, StoredEval, best_eval, check_batch_fits, last_eval,
-    name_of, resolve_threads, resume_differences, sample_batch, update_seed,
+    name_of, resolve_threads, resume_differences, resume_point, sample_batch, update_seed,
 };
 
 /// Updates applied so far (metrics column).
@@ -183,6 +183,8 @@ pub struct OnlinePlan {
     pub device: Device,
     /// When set, the run stops at the next vector step after a checkpoint.
     pub stop: Option<Arc<AtomicBool>>,
+    /// The checkpoint a resume continues from: the newest intact one.
+    pub resume_from: Option<PathBuf>,
 }
 
 impl OnlinePlan {
@@ -207,10 +209,14 @@ impl OnlinePlan {
         let threads = resolve_threads(spec.threads)?;
         check_batch_fits(config.online.batch_size, config.env.obs_size)?;
         let mut notes = Vec::new();
+        let mut resume_from = None;
         match spec.start {
             StartMode::Fresh => check_fresh_dir(&spec.run_dir, false)?,
             StartMode::Replace => check_fresh_dir(&spec.run_dir, true)?,
-            StartMode::Resume => check_resumable(&spec, &config, threads, &mut notes)?,
+            StartMode::Resume => {
+                check_resumable(&spec, &config, threads, &mut notes)?;
+                resume_from = Some(resume_point(&spec.run_dir, true, &mut notes)?);
+            }
         }
         Ok(Self {
             spec,
@@ -219,6 +225,7 @@ impl OnlinePlan {
             threads,
             device,
             stop: None,
+            resume_from,
         })
     }
 
@@ -878,9 +885,11 @@ impl<'a> OnlineTrainer<'a> {
         };
         let resumed = plan.spec.start == StartMode::Resume;
         let (agent, state, metrics, log) = if resumed {
-            let loaded = checkpoints
-                .load_latest(&plan.device)?
+            let from = plan
+                .resume_from
+                .as_ref()
                 .ok_or_else(|| RunError::NothingToResume { path: dir.clone() })?;
+            let loaded = load_checkpoint(from, &plan.device)?;
             let n = loaded.agent.metric_names().len();
             let mut state = OnlineState::from_extra(&loaded.extra, n, online.envs, &loaded.dir)?;
             raise_threshold(dir, plan.spec.threshold, &mut state)?;

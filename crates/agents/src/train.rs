@@ -181,13 +181,11 @@ impl TrainPlan {
             StartMode::Replace => check_fresh_dir(&spec.run_dir, true)?,
             StartMode::Resume => {
                 check_resumable(&spec.run_dir, &config, &dataset, threads, &mut notes)?;
-                let (dir, skipped) = Checkpoints::new(&spec.run_dir, KEEP_CHECKPOINTS)
-                    .newest_intact(!spec.skip_checksums)?
-                    .ok_or_else(|| RunError::NothingToResume {
-                        path: spec.run_dir.clone(),
-                    })?;
-                notes.extend(skipped);
-                resume_from = Some(dir);
+                resume_from = Some(resume_point(
+                    &spec.run_dir,
+                    !spec.skip_checksums,
+                    &mut notes,
+                )?);
             }
         }
         Ok(Self {
@@ -207,6 +205,23 @@ impl TrainPlan {
         self.stop = Some(flag);
         self
     }
+}
+
+/// The checkpoint a resume of `run_dir` continues from: the newest intact
+/// one ([`Checkpoints::newest_intact`]); a sentence for each one skipped
+/// goes into `notes`.
+pub(crate) fn resume_point(
+    run_dir: &Path,
+    verify: bool,
+    notes: &mut Vec<String>,
+) -> Result<PathBuf, RunError> {
+    let (dir, skipped) = Checkpoints::new(run_dir, KEEP_CHECKPOINTS)
+        .newest_intact(verify)?
+        .ok_or_else(|| RunError::NothingToResume {
+            path: run_dir.to_path_buf(),
+        })?;
+    notes.extend(skipped);
+    Ok(dir)
 }
 
 /// A thread-count option resolved (`0`: one per core), refused beyond

@@ -175,6 +175,14 @@ impl TrainPlan {
             resolve_config(&spec.source, &spec.overrides, dataset.meta(), &spec.dataset)?;
         let threads = resolve_threads(spec.threads)?;
         check_batch_fits(config.train.batch_size, config.env.obs_size)?;
+        let transitions = dataset.total_steps();
+        if config.train.batch_size > transitions {
+            notes.push(format!(
+                "train.batch_size {} is more than the dataset's {transitions} transitions: \
+                 batches repeat transitions (sampling is with replacement)",
+                config.train.batch_size
+            ));
+        }
         let mut resume_from = None;
         match spec.start {
             StartMode::Fresh => check_fresh_dir(&spec.run_dir, false)?,

@@ -195,7 +195,8 @@ fn a_second_writer_is_refused_and_sigterm_checkpoints() {
 }
 
 /// kill -9 of a sweep leaves no orphan: its worker sees the broken progress
-/// pipe, checkpoints and exits, and the run is `interrupted`, resumable.
+/// pipe, checkpoints and exits, and the run is `interrupted`; rerunning the
+/// sweep resumes it with every metrics row present once.
 #[test]
 fn a_killed_sweep_leaves_no_worker_running() {
     let root = scratch("sweep");
@@ -241,20 +242,28 @@ fn a_killed_sweep_leaves_no_worker_running() {
         );
         std::thread::sleep(Duration::from_millis(100));
     }
+    // Rerunning the sweep resumes the run (to a nearer end) and loses no row.
+    let stopped = summary(&run_dir)["step"].as_u64().unwrap();
     let out = run(&[
-        "train",
-        "--out",
-        run_dir.to_str().unwrap(),
-        "--resume",
+        "sweep",
+        spec.to_str().unwrap(),
+        "--threads",
+        "1",
         "--quiet",
         "--updates",
-        &(summary(&run_dir)["step"].as_u64().unwrap() + 10).to_string(),
+        &(stopped + 10).to_string(),
     ]);
     assert!(
         out.status.success(),
         "{}",
         String::from_utf8_lossy(&out.stderr)
     );
+    assert_eq!(summary(&run_dir)["status"], "complete");
+    let steps = metric_steps(&run_dir);
+    let (every, last) = (steps[0], stopped + 10);
+    let mut expected: Vec<u64> = (1..).map(|i| i * every).take_while(|&s| s < last).collect();
+    expected.push(last);
+    assert_eq!(steps, expected);
     std::fs::remove_dir_all(&root).unwrap();
 }
 

@@ -565,10 +565,19 @@ fn decoder_never_panics_on_arbitrary_bytes() {
     let mut rng = ChaCha8Rng::seed_from_u64(2024);
     let mut decoded = 0usize;
     let mut cases = 0usize;
+    let mut multi_line = 0usize;
+    // Every error is also one line as reported (the flatbuffer verifier's
+    // traces span several).
     let mut check = |bytes: &[u8]| {
         cases += 1;
-        if decode_episode(bytes, 3, steps).is_ok() {
-            decoded += 1;
+        match decode_episode(bytes, 3, steps) {
+            Ok(_) => decoded += 1,
+            Err(Decode::Arrow(e)) => {
+                multi_line += usize::from(e.to_string().trim_end().contains('\n'));
+                let shown = crate::error::ArrowMessage::from(e).to_string();
+                assert!(!shown.contains('\n'), "{shown}");
+            }
+            Err(Decode::Invalid(problem)) => assert!(!problem.contains('\n'), "{problem}"),
         }
     };
     // Random byte strings, some dressed with the Arrow magic to get past the first check.
@@ -601,7 +610,7 @@ fn decoder_never_panics_on_arbitrary_bytes() {
         check(&bytes);
     }
     // Truncations never decode: the footer is gone.
-    eprintln!("fuzz: {decoded} of {cases} decoded");
+    eprintln!("fuzz: {decoded} of {cases} decoded; {multi_line} multi-line Arrow errors folded");
     assert!(cases > 8000);
     assert!(
         decoded < cases / 2,

@@ -338,6 +338,32 @@ pub fn load_checkpoint(dir: &Path, device: &Device) -> Result<LoadedCheckpoint, 
     })
 }
 
+/// The checkpoint folder `path` designates: itself (a folder with
+/// `state.json`), or the one named by its `latest` or `checkpoints/latest`
+/// (a run directory, its `best` folder or a `checkpoints` folder).
+///
+/// # Errors
+/// [`AgentError::Corrupt`] when `path` is none of these.
+pub fn find_checkpoint(path: &Path) -> Result<PathBuf, AgentError> {
+    if path.join(STATE_FILE).is_file() {
+        return Ok(path.to_path_buf());
+    }
+    for base in [path.to_path_buf(), path.join("checkpoints")] {
+        let latest = base.join(LATEST_FILE);
+        if latest.is_file() {
+            let name =
+                std::fs::read_to_string(&latest).map_err(|e| AgentError::io("read", &latest, e))?;
+            return Ok(base.join(name.trim()));
+        }
+    }
+    Err(AgentError::Corrupt {
+        path: path.to_path_buf(),
+        message: "not a checkpoint: expected a folder with state.json, or a run, best or \
+                  checkpoints folder with a `latest` file"
+            .into(),
+    })
+}
+
 /// The checkpoints of one run directory.
 #[derive(Debug, Clone)]
 pub struct Checkpoints {

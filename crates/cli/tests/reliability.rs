@@ -24,18 +24,7 @@ fn dataset() -> &'static Path {
     static DIR: OnceLock<PathBuf> = OnceLock::new();
     DIR.get_or_init(|| {
         let dir = scratch("data").join("bowl-1");
-        let out = run(&[
-            "collect",
-            "expert",
-            "--task",
-            "block_in_bowl",
-            "--episodes",
-            "1",
-            "--obs-size",
-            "32",
-            "--out",
-            dir.to_str().unwrap(),
-        ]);
+        let out = run(&collect_args(&dir, &["--episodes", "1"]));
         assert!(
             out.status.success(),
             "{}",
@@ -43,6 +32,23 @@ fn dataset() -> &'static Path {
         );
         dir
     })
+}
+
+/// `collect expert` of block in bowl at 32 px into `out`, with `extra`.
+fn collect_args(out: &Path, extra: &[&str]) -> Vec<String> {
+    let mut args: Vec<String> = [
+        "collect",
+        "expert",
+        "--task",
+        "block_in_bowl",
+        "--obs-size",
+        "32",
+    ]
+    .map(String::from)
+    .to_vec();
+    args.extend(extra.iter().map(|s| s.to_string()));
+    args.extend(["--out".to_string(), out.to_str().unwrap().to_string()]);
+    args
 }
 
 fn run<S: AsRef<std::ffi::OsStr>>(args: &[S]) -> Output {
@@ -124,6 +130,45 @@ fn metric_steps(dir: &Path) -> Vec<u64> {
         .collect()
 }
 
+/// Asserts one metrics row per log window and one at update `last`: none
+/// lost or doubled by an interruption and its resume.
+fn assert_rows_complete(dir: &Path, last: u64) {
+    let steps = metric_steps(dir);
+    let every = steps[0];
+    let mut expected: Vec<u64> = (1..).map(|i| i * every).take_while(|&s| s < last).collect();
+    expected.push(last);
+    assert_eq!(steps, expected);
+}
+
+/// A sweep spec under `root` of one BC run on the shared dataset that would
+/// take hours; returns the spec file and the sweep root.
+fn long_sweep(root: &Path) -> (PathBuf, PathBuf) {
+    let spec = root.join("spec.toml");
+    let runs = root.join("root");
+    std::fs::write(
+        &spec,
+        format!(
+            "preset = \"tiny\"\nroot = {:?}\ntasks = [\"block_in_bowl\"]\nseeds = [0]\n\
+             updates = 1000000\n[[datasets]]\nkind = \"path\"\nname = \"bowl-1\"\npath = {:?}\n\
+             [[variants]]\nname = \"bc\"\nalgo = \"bc\"\nactor = \"cnn\"\ncritic = \"cnn\"\n",
+            runs.to_str().unwrap(),
+            dataset().to_str().unwrap()
+        ),
+    )
+    .unwrap();
+    (spec, runs)
+}
+
+/// `equirl sweep SPEC` in the background, quiet, one thread.
+fn spawn_sweep(spec: &Path) -> Child {
+    Command::new(EXE)
+        .args(["sweep", spec.to_str().unwrap(), "--threads", "1", "--quiet"])
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap()
+}
+
 /// A second writer is refused and changes nothing — a fresh start as a used
 /// directory, `--force` and `--resume` naming the first one's PID; SIGTERM
 /// stops the first after a checkpoint with status 130 and "interrupted"; the
@@ -185,12 +230,7 @@ fn a_second_writer_is_refused_and_sigterm_checkpoints() {
         String::from_utf8_lossy(&out.stderr)
     );
     assert_eq!(summary(&dir)["status"], "complete");
-    // One row per log window and one at the last update, none lost or doubled.
-    let steps = metric_steps(&dir);
-    let (every, last) = (steps[0], stopped + 30);
-    let mut expected: Vec<u64> = (1..).map(|i| i * every).take_while(|&s| s < last).collect();
-    expected.push(last);
-    assert_eq!(steps, expected);
+    assert_rows_complete(&dir, stopped + 30);
     std::fs::remove_dir_all(&root).unwrap();
 }
 
@@ -200,25 +240,8 @@ fn a_second_writer_is_refused_and_sigterm_checkpoints() {
 #[test]
 fn a_killed_sweep_leaves_no_worker_running() {
     let root = scratch("sweep");
-    let spec = root.join("spec.toml");
-    let runs = root.join("root");
-    std::fs::write(
-        &spec,
-        format!(
-            "preset = \"tiny\"\nroot = {:?}\ntasks = [\"block_in_bowl\"]\nseeds = [0]\n\
-             updates = 1000000\n[[datasets]]\nkind = \"path\"\nname = \"bowl-1\"\npath = {:?}\n\
-             [[variants]]\nname = \"bc\"\nalgo = \"bc\"\nactor = \"cnn\"\ncritic = \"cnn\"\n",
-            runs.to_str().unwrap(),
-            dataset().to_str().unwrap()
-        ),
-    )
-    .unwrap();
-    let mut sweep = Command::new(EXE)
-        .args(["sweep", spec.to_str().unwrap(), "--threads", "1", "--quiet"])
-        .stdout(Stdio::null())
-        .stderr(Stdio::null())
-        .spawn()
-        .unwrap();
+    let (spec, runs) = long_sweep(&root);
+    let mut sweep = spawn_sweep(&spec);
     let run_dir = runs.join("block_in_bowl/bowl-1/bc/seed-0");
     wait_for(
         &run_dir.join("summary.json"),
@@ -259,11 +282,7 @@ fn a_killed_sweep_leaves_no_worker_running() {
         String::from_utf8_lossy(&out.stderr)
     );
     assert_eq!(summary(&run_dir)["status"], "complete");
-    let steps = metric_steps(&run_dir);
-    let (every, last) = (steps[0], stopped + 10);
-    let mut expected: Vec<u64> = (1..).map(|i| i * every).take_while(|&s| s < last).collect();
-    expected.push(last);
-    assert_eq!(steps, expected);
+    assert_rows_complete(&run_dir, stopped + 10);
     std::fs::remove_dir_all(&root).unwrap();
 }
 
@@ -310,20 +329,7 @@ fn expect_error(out: &Output, code: i32, needles: &[&str], case: &str) {
 fn unbounded_inputs_are_refused_before_anything_is_made() {
     let root = scratch("bounds");
     let out = root.join("ds");
-    let o = out.to_str().unwrap();
-    let collect = |extra: &[&str]| {
-        let mut a = vec![
-            "collect",
-            "expert",
-            "--task",
-            "block_in_bowl",
-            "--obs-size",
-            "32",
-        ];
-        a.extend(extra);
-        a.extend(["--out", o]);
-        run_bounded(&a)
-    };
+    let collect = |extra: &[&str]| run_bounded(&collect_args(&out, extra));
     for (episodes, needle) in [("18446744073709551615", "GiB"), ("1000000000", "GiB")] {
         let r = collect(&["--episodes", episodes]);
         expect_error(&r, 1, &[needle, "limit"], &format!("--episodes {episodes}"));
@@ -473,18 +479,7 @@ fn corrupt_datasets_are_refused_and_dead_staging_is_cleared() {
     let out = root.join("fresh");
     let staging = root.join("fresh.tmp-4194305-1");
     std::fs::create_dir_all(staging.join("data")).unwrap();
-    let args = [
-        "collect",
-        "expert",
-        "--task",
-        "block_in_bowl",
-        "--episodes",
-        "1",
-        "--obs-size",
-        "32",
-        "--out",
-        out.to_str().unwrap(),
-    ];
+    let args = collect_args(&out, &["--episodes", "1"]);
     let r = run_bounded(&args);
     assert!(r.status.success(), "{}", String::from_utf8_lossy(&r.stderr));
     assert!(String::from_utf8_lossy(&r.stderr).contains("fresh.tmp-4194305-1"));
@@ -492,7 +487,7 @@ fn corrupt_datasets_are_refused_and_dead_staging_is_cleared() {
     // Another collection holding the output (here: this test) is named.
     let _held = equirl_data::lock::lock_dataset_output(&out, false).unwrap();
     let mut forced = args.to_vec();
-    forced.push("--force");
+    forced.push("--force".into());
     expect_error(
         &run_bounded(&forced),
         1,
@@ -592,27 +587,10 @@ fn a_resume_falls_back_to_the_newest_intact_checkpoint() {
 #[test]
 fn a_live_run_is_left_alone_and_a_dead_one_is_stale() {
     let root = scratch("stale");
-    let spec = root.join("spec.toml");
-    let runs = root.join("root");
-    std::fs::write(
-        &spec,
-        format!(
-            "preset = \"tiny\"\nroot = {:?}\ntasks = [\"block_in_bowl\"]\nseeds = [0]\n\
-             updates = 1000000\n[[datasets]]\nkind = \"path\"\nname = \"bowl-1\"\npath = {:?}\n\
-             [[variants]]\nname = \"bc\"\nalgo = \"bc\"\nactor = \"cnn\"\ncritic = \"cnn\"\n",
-            runs.to_str().unwrap(),
-            dataset().to_str().unwrap()
-        ),
-    )
-    .unwrap();
+    let (spec, runs) = long_sweep(&root);
     let s = spec.to_str().unwrap();
     let run_dir = runs.join("block_in_bowl/bowl-1/bc/seed-0");
-    let mut sweep = Command::new(EXE)
-        .args(["sweep", s, "--threads", "1", "--quiet"])
-        .stdout(Stdio::null())
-        .stderr(Stdio::null())
-        .spawn()
-        .unwrap();
+    let mut sweep = spawn_sweep(&spec);
     wait_for(
         &run_dir.join("checkpoints/latest"),
         |t| !t.trim().is_empty(),

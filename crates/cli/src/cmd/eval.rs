@@ -2,7 +2,7 @@
 
 use std::path::{Path, PathBuf};
 
-use anyhow::{Context, Result, bail};
+use anyhow::{Context, Result};
 use burn::tensor::Device;
 use clap::Args;
 use equirl_agents::eval::{EvalSettings, evaluate, record_episode, sim_env_config, task_name};
@@ -46,25 +46,10 @@ pub struct EvalArgs {
     pub json: bool,
 }
 
-/// The checkpoint folder `path` designates: itself, or the one its `latest`
-/// (or its `checkpoints/latest`) names.
+/// The checkpoint folder `path` designates (see
+/// [`equirl_agents::checkpoint::find_checkpoint`]).
 pub(crate) fn checkpoint_dir(path: &Path) -> Result<PathBuf> {
-    if path.join("state.json").is_file() {
-        return Ok(path.to_path_buf());
-    }
-    for base in [path.to_path_buf(), path.join("checkpoints")] {
-        let latest = base.join("latest");
-        if latest.is_file() {
-            let name = std::fs::read_to_string(&latest)
-                .with_context(|| format!("reading {}", latest.display()))?;
-            return Ok(base.join(name.trim()));
-        }
-    }
-    bail!(
-        "{} is not a checkpoint: expected a folder with state.json, or a run, best or \
-         checkpoints folder with a `latest` file",
-        path.display()
-    )
+    Ok(equirl_agents::checkpoint::find_checkpoint(path)?)
 }
 
 /// Runs `equirl eval`.

@@ -92,6 +92,11 @@ pub struct RolloutArgs {
     /// Worker threads (0: one per core); results do not depend on it.
     #[arg(long, default_value_t = 0)]
     pub threads: usize,
+    /// Print one JSON object instead: per episode its seed, length, discounted
+    /// return, success and the XXH3-64 of its first and last observations'
+    /// `2 × H × H` little-endian f32 bytes (to compare rollouts bit for bit).
+    #[arg(long)]
+    pub json: bool,
 }
 
 /// Arguments of `sim render`.
@@ -139,7 +144,7 @@ fn rollout(args: &RolloutArgs) -> Result<()> {
         PolicyKind::Expert => run_episodes(
             &mut envs,
             &seeds,
-            false,
+            args.json,
             expert_policy(&config, slots),
             |d, _| bar.set_position(d as u64),
         ),
@@ -161,7 +166,7 @@ fn rollout(args: &RolloutArgs) -> Result<()> {
                     })
                     .collect())
             };
-            run_episodes(&mut envs, &seeds, false, policy, |d, _| {
+            run_episodes(&mut envs, &seeds, args.json, policy, |d, _| {
                 bar.set_position(d as u64)
             })
         }
@@ -169,6 +174,39 @@ fn rollout(args: &RolloutArgs) -> Result<()> {
     .context("rolling out")?;
     let seconds = start.elapsed().as_secs_f64();
     bar.finish_and_clear();
+    if args.json {
+        let digest = |o: Option<&equirl_sim::Observation>| {
+            o.map(|o| {
+                let bytes: Vec<u8> = o
+                    .to_channels()
+                    .iter()
+                    .flat_map(|v| v.to_le_bytes())
+                    .collect();
+                equirl_data::checksum::FileDigest::of(&bytes).xxh3
+            })
+        };
+        let list: Vec<serde_json::Value> = episodes
+            .iter()
+            .map(|e| {
+                serde_json::json!({
+                    "seed": e.seed,
+                    "length": e.len(),
+                    "return": e.discounted_return(0.99),
+                    "success": e.terminated,
+                    "first_obs_xxh3": digest(e.observations.first()),
+                    "last_obs_xxh3": digest(e.observations.last()),
+                })
+            })
+            .collect();
+        let out = serde_json::json!({
+            "task": config.task.to_string(),
+            "obs_size": config.obs_size,
+            "policy": format!("{:?}", args.policy).to_lowercase(),
+            "episodes": list,
+        });
+        println!("{}", serde_json::to_string_pretty(&out)?);
+        return Ok(());
+    }
     let n = episodes.len() as f64;
     let successes = episodes.iter().filter(|e| e.terminated).count();
     let mut lengths: Vec<usize> = episodes.iter().map(|e| e.len()).collect();

@@ -401,7 +401,7 @@ mod tests {
             "{:#}",
             crate::run(["equirl", "eval", "--checkpoint", data_s]).unwrap_err()
         );
-        assert!(err.contains("is not a checkpoint"), "{err}");
+        assert!(err.contains("not a checkpoint"), "{err}");
         let _ = std::fs::remove_dir_all(&dir);
     }
 }

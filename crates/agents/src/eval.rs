@@ -72,6 +72,10 @@ pub struct EvalResult {
     pub lengths: Vec<usize>,
     /// Whether each episode succeeded.
     pub successes: Vec<bool>,
+    /// The greedy actions of each episode, step by step (what `equirl eval
+    /// --json` prints, so other front ends can be checked against it).
+    #[serde(default)]
+    pub actions: Vec<Vec<[f32; 5]>>,
 }
 
 impl EvalResult {
@@ -83,6 +87,10 @@ impl EvalResult {
             .collect();
         let lengths: Vec<usize> = episodes.iter().map(Episode::len).collect();
         let successes: Vec<bool> = episodes.iter().map(|e| e.terminated).collect();
+        let actions = episodes
+            .iter()
+            .map(|e| e.actions.iter().map(|a| a.0).collect())
+            .collect();
         let n = episodes.len().max(1) as f64;
         Self {
             mean_return: returns.iter().sum::<f64>() / n,
@@ -91,6 +99,7 @@ impl EvalResult {
             returns,
             lengths,
             successes,
+            actions,
         }
     }
 }

@@ -104,6 +104,7 @@ def test_a_vector_env_matches_single_envs():
 
 
 def test_a_trained_policy_acts_as_the_rust_eval(tmp_path):
+    """Greedy actions equal `equirl eval`'s on the same observations, step by step."""
     data, run = tmp_path / "data", tmp_path / "run"
     summary = equirl.collect_expert("block_in_bowl", 2, data, obs_size=H, threads=1)
     assert summary["episodes"] == 2
@@ -122,6 +123,8 @@ def test_a_trained_policy_acts_as_the_rust_eval(tmp_path):
         while True:
             action = policy(obs)
             assert action.shape == (5,) and np.all(np.abs(action) <= 1)
+            # The same greedy action as the Rust evaluation took, bit for bit.
+            np.testing.assert_array_equal(action, np.array(result["actions"][i][steps], dtype=np.float32))
             obs, reward, terminated, truncated, _ = env.step(action)
             total += discount * reward
             discount *= 0.99

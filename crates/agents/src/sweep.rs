@@ -65,7 +65,11 @@ use crate::config::{AlgoKind, NetKind, RunConfig, TaskName, load_config};
 use crate::error::{AgentError, ConfigError};
 use crate::eval::{sim_env_config, sim_task};
 use crate::lock::DirLock;
+use crate::online::{
+    OnlinePlan, OnlineProgress, OnlineSpec, OnlineStatus, branch_run, train_online,
+};
 use crate::run::{RunError, RunStatus, RunSummary, read_json, write_json};
+use crate::suboptimal::{Level, RecordSpec, record_suboptimal};
 use crate::train::{KEEP_CHECKPOINTS, Phase, RunSpec, StartMode, TrainPlan, TrainProgress, train};
 
 /// The grid file a sweep writes into its root.
@@ -173,6 +177,10 @@ pub enum DatasetKind {
     Expert,
     /// A dataset directory made elsewhere (e.g. `equirl collect suboptimal`).
     Path,
+    /// Sub-optimal data (SPEC §5), made by the sweep when missing: SACfD
+    /// trained online until its evaluation return exceeds the level's
+    /// threshold, then recording greedily.
+    Suboptimal,
 }
 
 /// One `[[datasets]]` entry of a spec.
@@ -187,9 +195,18 @@ pub struct DatasetSpec {
     /// expert: one dataset per entry, of exactly this many transitions (e.g. `[1000]`).
     #[serde(default)]
     pub transitions: Vec<usize>,
-    /// expert: base collection seed; episode i resets with seed + i (default: 0).
+    /// expert, suboptimal: base collection seed; episode i resets with seed + i
+    /// (default: 0); for suboptimal also the SACfD run's seed.
     #[serde(default)]
     pub seed: u64,
+    /// suboptimal: `near-random` (return threshold 0.2) or `medium` (0.4).
+    pub level: Option<Level>,
+    /// suboptimal: another return threshold instead of a level.
+    pub threshold: Option<f64>,
+    /// suboptimal: overrides of the SACfD run (e.g. `online.max_env_steps=...`),
+    /// after the preset and the task's environment.
+    #[serde(default)]
+    pub set: Vec<String>,
     /// expert: which steps an `episodes` dataset keeps: `whole_episodes`
     /// (default; rows `expert-<n>`) or `authors`, the paper authors' 5
     /// lock-step environments until n episodes finished (rows
@@ -363,8 +380,70 @@ pub enum DatasetSource {
         /// Base seed.
         seed: u64,
     },
+    /// Recorded by a SACfD policy that exceeded a return threshold, made
+    /// when missing: one SACfD run per task, seed and threshold, a higher
+    /// threshold's run continued from a copy of the lower one's (as
+    /// `collect suboptimal --from-run` does).
+    Suboptimal {
+        /// The mean discounted evaluation return the policy must exceed.
+        threshold: f64,
+        /// Whole episodes to record (or `transitions`).
+        episodes: Option<usize>,
+        /// Transitions to record.
+        transitions: Option<usize>,
+        /// The SACfD run's seed and the recording's base seed.
+        seed: u64,
+        /// Overrides of the SACfD run.
+        set: Vec<String>,
+    },
     /// A directory that must exist.
     Given,
+}
+
+impl DatasetSource {
+    /// The SACfD run directory that makes a sub-optimal dataset at `path`:
+    /// `sacfd-seed-<seed>-r<threshold>` beside it, shared by the datasets of
+    /// that threshold.
+    pub fn suboptimal_run_dir(&self, path: &Path) -> Option<PathBuf> {
+        match self {
+            DatasetSource::Suboptimal {
+                seed, threshold, ..
+            } => Some(
+                path.parent()
+                    .unwrap_or_else(|| Path::new("."))
+                    .join(format!("{}{threshold}", sacfd_prefix(*seed))),
+            ),
+            _ => None,
+        }
+    }
+}
+
+/// The name stem of the SACfD runs of a seed: `sacfd-seed-<seed>-r`.
+fn sacfd_prefix(seed: u64) -> String {
+    format!("sacfd-seed-{seed}-r")
+}
+
+/// The SACfD run beside `run_dir` of the same seed that reached the highest
+/// threshold below `threshold`, if any: a higher threshold's run starts as a
+/// copy of it.
+fn lower_reached_run(run_dir: &Path, seed: u64, threshold: f64) -> Option<PathBuf> {
+    let prefix = sacfd_prefix(seed);
+    let entries = std::fs::read_dir(run_dir.parent()?).ok()?;
+    entries
+        .flatten()
+        .filter_map(|e| {
+            let t: f64 = e
+                .file_name()
+                .to_str()?
+                .strip_prefix(&prefix)?
+                .parse()
+                .ok()?;
+            let reached = crate::online::OnlineSummary::read(&e.path())
+                .is_ok_and(|s| s.status == OnlineStatus::Reached && s.threshold == Some(t));
+            (t < threshold && reached).then(|| (t, e.path()))
+        })
+        .max_by(|a, b| a.0.total_cmp(&b.0))
+        .map(|(_, path)| path)
 }
 
 /// A dataset row of the grid (independent of the task).
@@ -710,6 +789,15 @@ impl Grid {
                 path: cell.dataset_path.clone(),
             });
         }
+        // A SACfD run serves its thresholds in increasing order (it can be
+        // continued to a higher one, not taken back to a lower).
+        out.sort_by(|a, b| {
+            let key = |d: &NeededDataset| match d.source {
+                DatasetSource::Suboptimal { threshold, .. } => threshold,
+                _ => f64::NEG_INFINITY,
+            };
+            key(a).total_cmp(&key(b))
+        });
         out
     }
 
@@ -733,10 +821,14 @@ impl Grid {
         &self,
         needed: &NeededDataset,
         threads: usize,
-        progress: impl FnMut(usize, usize),
+        stop: Option<Arc<AtomicBool>>,
+        progress: impl FnMut(usize, usize) + Send,
     ) -> Result<bool, SweepError> {
         let path = &needed.path;
         let limit = match needed.source {
+            DatasetSource::Suboptimal { .. } => {
+                return self.ensure_suboptimal(needed, threads, stop, progress);
+            }
             DatasetSource::Given => {
                 if path.exists() {
                     return Ok(false);
@@ -762,7 +854,9 @@ impl Grid {
         let seed = match needed.source {
             DatasetSource::ExpertEpisodes { seed, .. }
             | DatasetSource::ExpertTransitions { seed, .. } => seed,
-            DatasetSource::Given => unreachable!("returned above"),
+            DatasetSource::Given | DatasetSource::Suboptimal { .. } => {
+                unreachable!("returned above")
+            }
         };
         let (_, config) = self
             .env_configs
@@ -857,6 +951,183 @@ impl Grid {
     }
 }
 
+impl Grid {
+    /// [`Grid::ensure_dataset`] for a sub-optimal dataset: trains (or
+    /// resumes) the task's SACfD run of the dataset's seed until its
+    /// evaluation return exceeds the threshold, then records greedily.
+    /// `progress` counts environment steps of the training, then the
+    /// episodes (or transitions) recorded. A present dataset is checked
+    /// against the spec (task, size, threshold).
+    fn ensure_suboptimal(
+        &self,
+        needed: &NeededDataset,
+        threads: usize,
+        stop: Option<Arc<AtomicBool>>,
+        mut progress: impl FnMut(usize, usize) + Send,
+    ) -> Result<bool, SweepError> {
+        let DatasetSource::Suboptimal {
+            threshold,
+            episodes,
+            transitions,
+            seed,
+            set,
+        } = &needed.source
+        else {
+            unreachable!("called for sub-optimal datasets")
+        };
+        let path = &needed.path;
+        let data_err = |e: DataError| SweepError::Data {
+            path: path.clone(),
+            source: e,
+        };
+        let limit = match (episodes, transitions) {
+            (Some(n), _) => Limit::Episodes(*n),
+            (None, Some(m)) => Limit::Transitions(*m),
+            (None, None) => unreachable!("every row has a size"),
+        };
+        let (_, config) = self
+            .env_configs
+            .iter()
+            .find(|(t, _)| *t == needed.task)
+            .expect("every task of the grid has a config");
+        let env = &config.env;
+        // Array tasks needing the same dataset wait for the first to make it.
+        let (_lock, _) = lock_dataset_output(path, true).map_err(data_err)?;
+        if path.exists() {
+            let dataset = read_dataset(path, &Expect::default()).map_err(data_err)?;
+            let meta = dataset.meta();
+            let found_threshold = meta.provenance.get("threshold").and_then(|t| t.as_f64());
+            let size_ok = match limit {
+                Limit::Episodes(n) => dataset.episodes().len() == n,
+                Limit::Transitions(m) => dataset.total_steps() == m,
+            };
+            let sim = sim_env_config(env);
+            if size_ok
+                && found_threshold == Some(*threshold)
+                && meta.task == sim.task
+                && meta.obs_size == sim.obs_size
+            {
+                return Ok(false);
+            }
+            return Err(SweepError::DatasetMismatch {
+                path: path.clone(),
+                found: format!(
+                    "{} episodes ({} transitions) of {} at {} px by policy {}, threshold {:?}",
+                    dataset.episodes().len(),
+                    dataset.total_steps(),
+                    meta.task,
+                    meta.obs_size,
+                    meta.policy,
+                    found_threshold
+                ),
+                expected: format!(
+                    "{limit:?} of {} at {} px by SACfD past return {threshold}",
+                    sim.task, sim.obs_size
+                ),
+            });
+        }
+        let run_dir = needed
+            .source
+            .suboptimal_run_dir(path)
+            .expect("a sub-optimal source");
+        let run_err = |e: RunError| SweepError::Run {
+            run_dir: run_dir.clone(),
+            source: Box::new(e),
+        };
+        let resumable = Checkpoints::new(&run_dir, KEEP_CHECKPOINTS)
+            .latest()
+            .map_err(|e| run_err(e.into()))?
+            .is_some();
+        let device = Device::default();
+        let lower = (!resumable)
+            .then(|| lower_reached_run(&run_dir, *seed, *threshold))
+            .flatten();
+        let spec = if resumable {
+            let mut spec = OnlineSpec::of_run_dir(&run_dir).map_err(run_err)?;
+            spec.threads = threads;
+            spec.threshold = Some(*threshold);
+            spec
+        } else if let Some(from) = lower {
+            // Continue the lower threshold's run in a copy (it keeps serving
+            // its own datasets).
+            let mut spec = OnlineSpec::of_run_dir(&from).map_err(run_err)?;
+            spec.threads = threads;
+            spec.threshold = Some(*threshold);
+            OnlinePlan::new(spec.clone(), device.clone()).map_err(run_err)?;
+            if run_dir.exists() {
+                // Left by a copy or a start killed before its first checkpoint.
+                std::fs::remove_dir_all(&run_dir)
+                    .map_err(|e| run_err(AgentError::io("remove", &run_dir, e).into()))?;
+            }
+            branch_run(&from, &run_dir).map_err(run_err)?;
+            spec.run_dir = run_dir.clone();
+            spec
+        } else {
+            let mut overrides = vec![
+                "algo=sacfd".to_string(),
+                format!("env.task={}", task_str(needed.task)),
+                format!("env.obs_size={}", env.obs_size),
+                format!("env.drot={}", env.drot),
+                format!("env.max_steps={}", env.max_steps),
+                format!("seed={seed}"),
+            ];
+            overrides.extend(set.iter().cloned());
+            OnlineSpec {
+                source: self.spec.preset.clone(),
+                overrides,
+                start: if dir_has_entries(&run_dir) {
+                    StartMode::Replace
+                } else {
+                    StartMode::Fresh
+                },
+                run_dir: run_dir.clone(),
+                threads,
+                threshold: Some(*threshold),
+            }
+        };
+        let mut plan = OnlinePlan::new(spec, device.clone()).map_err(run_err)?;
+        if let Some(flag) = stop {
+            plan = plan.with_stop(flag);
+        }
+        let summary = train_online(&plan, &mut |p: &OnlineProgress| {
+            progress(p.env_steps as usize, p.max_env_steps as usize)
+        })
+        .map_err(run_err)?;
+        match summary.status {
+            OnlineStatus::Reached => {}
+            OnlineStatus::Interrupted => {
+                return Err(run_err(RunError::Usage(format!(
+                    "interrupted while training SACfD for {} (checkpointed at {} env steps): \
+                     rerun the sweep to continue",
+                    path.display(),
+                    summary.env_steps
+                ))));
+            }
+            status => {
+                return Err(run_err(RunError::ThresholdNotReached {
+                    run_dir: run_dir.clone(),
+                    threshold: *threshold,
+                    env_steps: summary.env_steps,
+                    best: format!(
+                        "{:?} ({status:?})",
+                        summary.best_eval.map(|e| e.mean_return)
+                    ),
+                }));
+            }
+        }
+        let record = RecordSpec {
+            limit,
+            seed: *seed,
+            out: path.clone(),
+            overwrite: false,
+            dataset_id: None,
+            threads: threads.max(1),
+        };
+        record_suboptimal(&run_dir, &record, &device, progress).map_err(run_err)?;
+        Ok(true)
+    }
+}
+
 /// A dataset the grid trains on.
 #[derive(Debug, Clone, PartialEq)]
 pub struct NeededDataset {
@@ -882,6 +1153,13 @@ fn dataset_rows(spec: &SweepSpec, origin: &str) -> Result<Vec<DatasetRow>, Sweep
     for (i, d) in spec.datasets.iter().enumerate() {
         let key = format!("datasets[{i}]");
         match d.kind {
+            DatasetKind::Expert | DatasetKind::Path
+                if d.level.is_some() || d.threshold.is_some() || !d.set.is_empty() =>
+            {
+                return Err(bad(format!(
+                    "{key}: `level`, `threshold` and `set` are for kind = \"suboptimal\""
+                )));
+            }
             DatasetKind::Expert => {
                 let protocol = d.protocol.unwrap_or_default();
                 if protocol == Protocol::Authors && !d.transitions.is_empty() {
@@ -943,6 +1221,73 @@ fn dataset_rows(spec: &SweepSpec, origin: &str) -> Result<Vec<DatasetRow>, Sweep
                         source: DatasetSource::ExpertTransitions {
                             transitions: m,
                             seed: d.seed,
+                        },
+                        path: None,
+                    });
+                }
+            }
+            DatasetKind::Suboptimal => {
+                let threshold = match (d.level, d.threshold) {
+                    (Some(level), None) => level.threshold(),
+                    (None, Some(t)) if t.is_finite() => t,
+                    _ => {
+                        return Err(bad(format!(
+                            "{key}: kind = \"suboptimal\" needs one of `level = \"near-random\" | \
+                             \"medium\"` and `threshold = R` (a finite return)"
+                        )));
+                    }
+                };
+                if d.name.is_some() || d.path.is_some() || d.protocol.is_some() {
+                    return Err(bad(format!(
+                        "{key}: `name`, `path` and `protocol` are not for kind = \"suboptimal\""
+                    )));
+                }
+                let sizes = d.episodes.len() + d.transitions.len();
+                if sizes == 0 {
+                    return Err(bad(format!(
+                        "{key}: kind = \"suboptimal\" needs `episodes = [...]` or `transitions = [...]`"
+                    )));
+                }
+                if d.label.is_some() && sizes > 1 {
+                    return Err(bad(format!(
+                        "{key}.label: one label for {sizes} datasets; split the entry"
+                    )));
+                }
+                let (stem, title) = match Level::of_threshold(threshold) {
+                    Some(Level::NearRandom) => ("near-random".to_string(), "Near-Random"),
+                    Some(Level::Medium) => ("medium".to_string(), "Medium"),
+                    None => (format!("r{threshold}"), "Return >"),
+                };
+                let sized = d
+                    .episodes
+                    .iter()
+                    .map(|&n| (Some(n), None, format!("{stem}-{n}"), format!("{n}")))
+                    .chain(d.transitions.iter().map(|&m| {
+                        (
+                            None,
+                            Some(m),
+                            format!("{stem}-{m}t"),
+                            format!("{m} transitions"),
+                        )
+                    }));
+                for (episodes, transitions, name, size) in sized {
+                    if episodes == Some(0) || transitions == Some(0) {
+                        return Err(bad(format!("{key}: 0 is not a dataset size")));
+                    }
+                    let default_label = match (Level::of_threshold(threshold), sizes) {
+                        (Some(_), 1) => title.to_string(),
+                        (Some(_), _) => format!("{title}, {size}"),
+                        (None, _) => format!("{title} {threshold}, {size}"),
+                    };
+                    rows.push(DatasetRow {
+                        name,
+                        label: d.label.clone().unwrap_or(default_label),
+                        source: DatasetSource::Suboptimal {
+                            threshold,
+                            episodes,
+                            transitions,
+                            seed: d.seed,
+                            set: d.set.clone(),
                         },
                         path: None,
                     });

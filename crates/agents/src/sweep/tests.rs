@@ -296,8 +296,8 @@ fn cached_datasets_are_reused_only_for_the_same_protocol() {
         whole.needed_datasets().remove(0),
     );
     assert_ne!(a.path, w.path);
-    assert!(authors.ensure_dataset(&a, 2, |_, _| {}).unwrap());
-    assert!(!authors.ensure_dataset(&a, 1, |_, _| {}).unwrap());
+    assert!(authors.ensure_dataset(&a, 2, None, |_, _| {}).unwrap());
+    assert!(!authors.ensure_dataset(&a, 1, None, |_, _| {}).unwrap());
     let ds = read_dataset(&a.path, &Expect::default()).unwrap();
     assert_eq!(
         ds.meta().collection,
@@ -308,7 +308,7 @@ fn cached_datasets_are_reused_only_for_the_same_protocol() {
     );
     assert_eq!(ds.episodes().len(), 5, "one finished plus four partial");
     assert!(ds.meta().description.contains("authors' protocol"));
-    assert!(whole.ensure_dataset(&w, 1, |_, _| {}).unwrap());
+    assert!(whole.ensure_dataset(&w, 1, None, |_, _| {}).unwrap());
     assert_eq!(
         read_dataset(&w.path, &Expect::default())
             .unwrap()
@@ -321,7 +321,7 @@ fn cached_datasets_are_reused_only_for_the_same_protocol() {
         let mut swapped = needed.clone();
         swapped.path = other.path.clone();
         let e = grid
-            .ensure_dataset(&swapped, 1, |_, _| {})
+            .ensure_dataset(&swapped, 1, None, |_, _| {})
             .unwrap_err()
             .to_string();
         assert!(
@@ -410,9 +410,9 @@ fn an_interrupted_sweep_resumes_and_skips_finished_runs() {
     let grid = grid_of(&tiny_spec(&root)).unwrap();
     assert_eq!(grid.cells.len(), 4);
     for needed in grid.needed_datasets() {
-        assert!(grid.ensure_dataset(&needed, 1, |_, _| {}).unwrap());
+        assert!(grid.ensure_dataset(&needed, 1, None, |_, _| {}).unwrap());
         // Present and matching: not collected again.
-        assert!(!grid.ensure_dataset(&needed, 1, |_, _| {}).unwrap());
+        assert!(!grid.ensure_dataset(&needed, 1, None, |_, _| {}).unwrap());
     }
     let status = |i: usize| cell_status(&grid.cells[i]).unwrap();
     assert!((0..4).all(|i| status(i) == CellStatus::Pending));
@@ -493,7 +493,7 @@ fn an_interrupted_sweep_resumes_and_skips_finished_runs() {
     let mut needed = other.needed_datasets().remove(0);
     needed.path = grid.cells[0].dataset_path.clone();
     let e = other
-        .ensure_dataset(&needed, 1, |_, _| {})
+        .ensure_dataset(&needed, 1, None, |_, _| {})
         .unwrap_err()
         .to_string();
     assert!(
@@ -513,7 +513,7 @@ fn a_missing_given_dataset_is_a_clear_error() {
     let grid = grid_of(&text).unwrap();
     let needed = grid.needed_datasets();
     let e = grid
-        .ensure_dataset(&needed[0], 1, |_, _| {})
+        .ensure_dataset(&needed[0], 1, None, |_, _| {})
         .unwrap_err()
         .to_string();
     assert!(
@@ -579,4 +579,113 @@ fn runs_outside_a_sweep_get_the_paper_column_names() {
         let cfg = load_config("tiny", &o).unwrap();
         assert_eq!(infer_variant(&cfg), (name.to_string(), label.to_string()));
     }
+}
+
+/// Sub-optimal rows: named by level (or threshold) and size, validated;
+/// made on demand by one SACfD run per task and seed, lower threshold first
+/// (the higher continues the same run); a present dataset is checked, not
+/// made again. Thresholds below any return (−1, −0.5) are reached at the
+/// first evaluation, so the runs take seconds.
+#[test]
+fn suboptimal_datasets_are_made_on_demand_by_one_sacfd_run() {
+    let root = temp_root("subopt");
+    let spec = format!(
+        r#"
+preset = "tiny"
+root = "{}"
+tasks = ["drawer_opening"]
+seeds = [0]
+updates = 2
+eval_every = 2
+eval_episodes = 1
+
+[[datasets]]
+kind = "suboptimal"
+threshold = -0.5
+episodes = [2]
+seed = 3
+set = ["online.max_env_steps=40", "online.eval_every=10", "eval.episodes=2", "online.expert_episodes=2", "nets.actor=cnn", "nets.critic=cnn"]
+
+[[datasets]]
+kind = "suboptimal"
+threshold = -1.0
+transitions = [7]
+seed = 3
+set = ["online.max_env_steps=40", "online.eval_every=10", "eval.episodes=2", "online.expert_episodes=2", "nets.actor=cnn", "nets.critic=cnn"]
+
+[[variants]]
+name = "bc"
+algo = "bc"
+actor = "cnn"
+critic = "cnn"
+"#,
+        root.display()
+    );
+    let grid = grid_of(&spec).unwrap();
+    let names: Vec<&str> = grid.datasets.iter().map(|d| d.name.as_str()).collect();
+    assert_eq!(names, ["r-0.5-2", "r-1-7t"]);
+    let needed = grid.needed_datasets();
+    // The lower threshold first, whatever the spec's order.
+    assert_eq!(needed[0].name, "r-1-7t");
+    let run_dir = needed[0]
+        .source
+        .suboptimal_run_dir(&needed[0].path)
+        .unwrap();
+    let higher = needed[1]
+        .source
+        .suboptimal_run_dir(&needed[1].path)
+        .unwrap();
+    assert!(run_dir.ends_with("drawer_opening/sacfd-seed-3-r-1"));
+    assert!(higher.ends_with("drawer_opening/sacfd-seed-3-r-0.5"));
+    for (i, d) in needed.iter().enumerate() {
+        assert!(grid.ensure_dataset(d, 1, None, |_, _| {}).unwrap());
+        assert!(!grid.ensure_dataset(d, 1, None, |_, _| {}).unwrap());
+        if i == 0 {
+            // Marks the lower run, to see that the higher one is its copy.
+            std::fs::write(run_dir.join("marker"), "lower").unwrap();
+        }
+    }
+    let read = |i: usize| read_dataset(&needed[i].path, &Expect::default()).unwrap();
+    assert_eq!(read(0).total_steps(), 7);
+    assert_eq!(read(1).episodes().len(), 2);
+    for (i, t, dir) in [
+        (0, -1.0, "sacfd-seed-3-r-1"),
+        (1, -0.5, "sacfd-seed-3-r-0.5"),
+    ] {
+        let meta = read(i).meta().clone();
+        assert_eq!(meta.provenance["threshold"].as_f64(), Some(t));
+        assert!(meta.provenance["run_dir"].as_str().unwrap().ends_with(dir));
+    }
+    // The higher threshold's run is a continued copy of the lower one's,
+    // which keeps its own threshold.
+    let summary = |d: &Path| crate::online::OnlineSummary::read(d).unwrap();
+    assert_eq!(summary(&run_dir).threshold, Some(-1.0));
+    assert_eq!(summary(&higher).threshold, Some(-0.5));
+    assert_eq!(
+        std::fs::read_to_string(higher.join("marker")).unwrap(),
+        "lower"
+    );
+
+    let err = |text: &str| {
+        crate::error::error_chain(
+            &grid_of(&spec.replacen("threshold = -0.5", text, 1)).unwrap_err(),
+        )
+    };
+    assert!(err("level = \"expert\"").contains("expert"));
+    assert!(err("").contains("needs one of `level"));
+    let e = err("level = \"medium\"\nthreshold = 0.4");
+    assert!(e.contains("needs one of `level"), "{e}");
+    let e = crate::error::error_chain(
+        &grid_of(&tiny_spec(&root).replacen(
+            "episodes = [2]",
+            "episodes = [2]\nlevel = \"medium\"",
+            1,
+        ))
+        .unwrap_err(),
+    );
+    assert!(e.contains("are for kind = \"suboptimal\""), "{e}");
+    let medium = grid_of(&spec.replacen("threshold = -0.5", "level = \"medium\"", 1)).unwrap();
+    assert_eq!(medium.datasets[0].name, "medium-2");
+    assert_eq!(medium.datasets[0].label, "Medium");
+    std::fs::remove_dir_all(&root).unwrap();
 }

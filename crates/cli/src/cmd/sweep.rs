@@ -241,8 +241,50 @@ fn dataset_what(source: &equirl_agents::sweep::DatasetSource) -> String {
         DatasetSource::ExpertTransitions { transitions, seed } => {
             format!(" ({transitions} expert transitions, seed {seed})")
         }
+        DatasetSource::Suboptimal {
+            threshold,
+            episodes,
+            transitions,
+            seed,
+            ..
+        } => {
+            let size = match (episodes, transitions) {
+                (Some(n), _) => format!("{n} episode{}", s(n)),
+                (None, Some(m)) => format!("{m} transitions"),
+                (None, None) => String::new(),
+            };
+            format!(
+                " (sub-optimal: SACfD seed {seed} online until its evaluation return exceeds \
+                 {threshold}, then {size} recorded greedily)"
+            )
+        }
         DatasetSource::Given => String::new(),
     }
+}
+
+/// For `--dry-run`: where the SACfD run of a sub-optimal dataset stands and
+/// what it may still cost.
+fn suboptimal_cost(grid: &Grid, needed: &equirl_agents::sweep::NeededDataset) -> Option<String> {
+    let run_dir = needed.source.suboptimal_run_dir(&needed.path)?;
+    let budget = equirl_agents::config::load_config(&grid.spec.preset, &[])
+        .map(|c| c.online.max_env_steps)
+        .ok();
+    let budget = budget.map_or(String::new(), |b| {
+        format!(" of at most {b} (online.max_env_steps)")
+    });
+    Some(match equirl_agents::online::OnlineSummary::read(&run_dir) {
+        Ok(s) => format!(
+            "  SACfD run {}: {:?} at {} env steps{budget}, threshold {:?}",
+            run_dir.display(),
+            s.status,
+            s.env_steps,
+            s.threshold
+        ),
+        Err(_) => format!(
+            "  SACfD run {}: to start; costs up to the env steps{budget} plus the expert seeding",
+            run_dir.display()
+        ),
+    })
 }
 
 /// `--dry-run`: one line per cell with its status, then the datasets and the pool.
@@ -271,6 +313,11 @@ fn dry_run(grid: &Grid, exec: &Execution) -> Result<()> {
             needed.path.display(),
             dataset_what(&needed.source)
         );
+        if !needed.path.exists()
+            && let Some(line) = suboptimal_cost(grid, &needed)
+        {
+            println!("{line}");
+        }
     }
     let runnable = statuses.iter().filter(|s| s.runnable()).count();
     let (k, t) = pool_for(grid, exec, runnable);
@@ -378,15 +425,15 @@ fn write_spec_copy(grid: &Grid) -> Result<PathBuf> {
 fn run_one(grid: &Grid, index: usize, exec: &Execution, worker: bool) -> Result<()> {
     let cell = grid.cell(index)?;
     let threads = exec.threads.or(grid.spec.threads).unwrap_or(1);
+    let stop = super::train::interrupt::stop_flag();
     if let Some(needed) = grid
         .needed_datasets()
         .into_iter()
         .find(|d| d.path == cell.dataset_path)
-        && grid.ensure_dataset(&needed, threads, |_, _| {})?
+        && grid.ensure_dataset(&needed, threads, Some(Arc::clone(&stop)), |_, _| {})?
     {
         eprintln!("collected {}", needed.path.display());
     }
-    let stop = super::train::interrupt::stop_flag();
     let parent_gone = Arc::clone(&stop);
     let device = Device::default();
     let bar = if worker || exec.quiet {
@@ -543,7 +590,8 @@ pub fn execute(grid: &Grid, exec: &Execution) -> Result<SweepOutcome> {
             bar.set_style(style);
         }
         bar.set_message(format!("dataset {}", d.path.display()));
-        let collected = grid.ensure_dataset(d, cores(), |done, total| {
+        let stop = super::train::interrupt::stop_flag();
+        let collected = grid.ensure_dataset(d, cores(), Some(stop), |done, total| {
             bar.set_length(total as u64);
             bar.set_position(done as u64);
         })?;

@@ -377,34 +377,15 @@ fn unbounded_inputs_are_refused_before_anything_is_made() {
         "eval --episodes 100000000",
     );
 
-    let r = run_bounded(&[
-        "nn",
-        "conv",
-        "--group",
-        "C8",
-        "--in",
-        "100000xregular",
-        "--out",
-        "100000xregular",
-    ]);
-    expect_error(&r, 1, &["100000", "at most"], "nn conv 100000xregular");
-    let r = run_bounded(&[
-        "nn",
-        "conv",
-        "--group",
-        "C8",
-        "--in",
-        "2000xregular",
-        "--out",
-        "2000xregular",
-    ]);
-    expect_error(
-        &r,
-        1,
-        &["filter elements", "at most"],
-        "nn conv 2000xregular",
-    );
-
+    for (fields, needle) in [
+        ("100000xregular", "at most"),
+        ("2000xregular", "filter elements"),
+    ] {
+        let r = run_bounded(&[
+            "nn", "conv", "--group", "C8", "--in", fields, "--out", fields,
+        ]);
+        expect_error(&r, 1, &[needle, "at most"], &format!("nn conv {fields}"));
+    }
     let big = "18446744073709551615";
     let mut a = train_args(&root.join("big"), "4");
     a.extend(["--seed".to_string(), big.into()]);

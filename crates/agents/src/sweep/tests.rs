@@ -589,6 +589,8 @@ fn runs_outside_a_sweep_get_the_paper_column_names() {
 #[test]
 fn suboptimal_datasets_are_made_on_demand_by_one_sacfd_run() {
     let root = temp_root("subopt");
+    // The online runs' budget: thresholds below any return need one evaluation.
+    let set = r#"set = ["online.max_env_steps=40", "online.eval_every=10", "eval.episodes=2", "online.expert_episodes=2", "nets.actor=cnn", "nets.critic=cnn"]"#;
     let spec = format!(
         r#"
 preset = "tiny"
@@ -604,14 +606,14 @@ kind = "suboptimal"
 threshold = -0.5
 episodes = [2]
 seed = 3
-set = ["online.max_env_steps=40", "online.eval_every=10", "eval.episodes=2", "online.expert_episodes=2", "nets.actor=cnn", "nets.critic=cnn"]
+{set}
 
 [[datasets]]
 kind = "suboptimal"
 threshold = -1.0
 transitions = [7]
 seed = 3
-set = ["online.max_env_steps=40", "online.eval_every=10", "eval.episodes=2", "online.expert_episodes=2", "nets.actor=cnn", "nets.critic=cnn"]
+{set}
 
 [[variants]]
 name = "bc"

@@ -1,5 +1,6 @@
 //! Command-line front end of equirl: clap definitions and glue that turns
 //! arguments into library calls. No algorithm lives here.
+#![warn(missing_docs)]
 
 use std::ffi::OsString;
 
@@ -46,10 +47,12 @@ impl std::error::Error for Interrupted {}
 #[derive(Debug, Parser)]
 #[command(name = "equirl", version, about, long_about = None)]
 pub struct Cli {
+    /// The command to run.
     #[command(subcommand)]
     pub command: Command,
 }
 
+/// The `equirl` commands.
 #[derive(Debug, Subcommand)]
 pub enum Command {
     /// Simulator: roll out policies, render observations.

@@ -60,6 +60,8 @@
 //! # Ok::<(), equirl_sim::SimError>(())
 //! ```
 
+#![warn(missing_docs)]
+
 pub mod bench;
 pub mod env;
 pub mod error;

@@ -31,8 +31,10 @@ pub enum CollectCommand {
 /// Arguments of `collect expert`.
 #[derive(Debug, Args)]
 pub struct ExpertArgs {
+    /// The simulator options.
     #[command(flatten)]
     pub env: EnvArgs,
+    /// How much to record.
     #[command(flatten)]
     pub limit: LimitArgs,
     /// Which steps of the --episodes N to keep (recorded in the dataset's metadata).
@@ -95,6 +97,7 @@ pub struct SuboptimalArgs {
     /// A named threshold: near-random (0.2) or medium (0.4).
     #[arg(long)]
     pub level: Option<String>,
+    /// How much to record.
     #[command(flatten)]
     pub limit: LimitArgs,
     /// Seed of the recording (episode i resets with seed + i) and, for a new

@@ -78,6 +78,7 @@ fn parse_angle(s: &str) -> Result<f32, String> {
 /// Arguments of `sim rollout`.
 #[derive(Debug, Args)]
 pub struct RolloutArgs {
+    /// The simulator options.
     #[command(flatten)]
     pub env: EnvArgs,
     /// Policy that acts.
@@ -102,6 +103,7 @@ pub struct RolloutArgs {
 /// Arguments of `sim render`.
 #[derive(Debug, Args)]
 pub struct RenderArgs {
+    /// The simulator options.
     #[command(flatten)]
     pub env: EnvArgs,
     /// Reset seed.

@@ -691,3 +691,28 @@ critic = "cnn"
     assert_eq!(medium.datasets[0].label, "Medium");
     std::fs::remove_dir_all(&root).unwrap();
 }
+
+/// Every committed experiment spec parses and expands into its grid (the
+/// paper's and the cpu preset's), so a change of the spec format cannot
+/// leave one behind.
+#[test]
+fn every_committed_experiment_spec_expands() {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../experiments");
+    let mut checked = 0;
+    for preset in ["cpu", "paper"] {
+        for entry in std::fs::read_dir(root.join(preset)).unwrap() {
+            let path = entry.unwrap().path();
+            if path.extension().is_some_and(|e| e == "toml") {
+                let origin = path.display().to_string();
+                let text = std::fs::read_to_string(&path).unwrap();
+                let spec = SweepSpec::from_toml_str(&text, &origin)
+                    .unwrap_or_else(|e| panic!("{}", crate::error::error_chain(&e)));
+                let grid = Grid::new(spec, &origin)
+                    .unwrap_or_else(|e| panic!("{}", crate::error::error_chain(&e)));
+                assert!(!grid.cells.is_empty(), "{origin}");
+                checked += 1;
+            }
+        }
+    }
+    assert!(checked >= 12, "{checked} specs");
+}

@@ -29,6 +29,7 @@ use burn::module::Module;
 use burn::tensor::{Device, Tensor};
 use serde::{Deserialize, Serialize};
 
+use super::sac::{actor_loss, alpha_loss, td_target};
 use super::{
     CriticPair, LazyMetrics, LogScalar, Trained, UpdateMetrics, check_finite, constant,
     greedy_data_mse, mean_of, min_q, read_metrics,
@@ -146,21 +147,6 @@ pub const METRICS_LAGRANGE: &[&str] = &[
 /// [`METRICS_LAGRANGE`] less its last two.
 pub const METRICS: &[&str] = METRICS_LAGRANGE.split_at(METRICS_LAGRANGE.len() - 2).0;
 
-/// L_α = −log α · E[log π + H̄].
-///
-/// # Shapes
-/// - log_alpha: `[1]` (tracked), log_pi: `[B]` (no gradient)
-/// - output: loss `[1]`
-pub fn alpha_loss(
-    log_alpha: Tensor<1>,
-    log_pi: Tensor<1>,
-    target_entropy: f64,
-) -> (Tensor<1>, LazyMetrics) {
-    let metrics = vec![("policy/log_prob_mean", mean_of(&log_pi))];
-    let loss = (log_alpha * log_pi.add_scalar(target_entropy).mean()).neg();
-    (loss, metrics)
-}
-
 /// Where the policy's log π comes from and how close it is to the data:
 /// the mean log σ, the mean tanh log-det of its samples (see
 /// [`crate::dist::tanh_log_det`]) and the MSE of its greedy action to the
@@ -178,38 +164,6 @@ pub fn policy_diagnostics(
         ),
         ("policy/data_mse", greedy_data_mse(dist, data_actions)),
     ]
-}
-
-/// L_π = E[α log π(ã|s) − min Q(s, ã)]; in the warm start `q_pi` is the
-/// dataset actions' log-likelihood instead.
-///
-/// # Shapes
-/// - log_pi, q_pi: `[B]`
-/// - output: loss `[1]`
-pub fn actor_loss(alpha: f64, log_pi: Tensor<1>, q_pi: Tensor<1>) -> Tensor<1> {
-    (log_pi.mul_scalar(alpha) - q_pi).mean()
-}
-
-/// y = r + γ (1 − terminated)(min Q̂(s', a') − α log π(a'|s')), the entropy
-/// term only with `backup_entropy`.
-///
-/// # Shapes
-/// - all inputs and the output: `[B]`
-pub fn td_target(
-    rewards: Tensor<1>,
-    terminated: Tensor<1>,
-    next_q: Tensor<1>,
-    next_log_pi: Tensor<1>,
-    alpha: f64,
-    gamma: f64,
-    backup_entropy: bool,
-) -> Tensor<1> {
-    let soft_q = if backup_entropy {
-        next_q - next_log_pi.mul_scalar(alpha)
-    } else {
-        next_q
-    };
-    rewards + terminated.neg().add_scalar(1.0) * soft_q.mul_scalar(gamma)
 }
 
 /// Row-wise T · logsumexp(x / T), computed stably.
@@ -594,38 +548,6 @@ mod tests {
     #[test]
     fn loss_functions_match_hand_computed_values() {
         let d = Device::default();
-        // L_α = −ln α · mean(log π + H̄) = −ln 0.5 · ((−3 − 5) + (1 − 5)) / 2.
-        let (l, _) = alpha_loss(t1(&[0.5f32.ln()], &d), t1(&[-3.0, 1.0], &d), -5.0);
-        assert_close(values(l)[0], -(0.5f64.ln()) * -6.0, 1e-6, "alpha loss");
-        let l = actor_loss(0.1, t1(&[-2.0, 4.0], &d), t1(&[1.0, 3.0], &d));
-        assert_close(
-            values(l)[0],
-            ((-0.2 - 1.0) + (0.4 - 3.0)) / 2.0,
-            1e-6,
-            "actor loss",
-        );
-        let y = td_target(
-            t1(&[0.0, 1.0], &d),
-            t1(&[0.0, 1.0], &d),
-            t1(&[2.0, 7.0], &d),
-            t1(&[-1.0, 0.0], &d),
-            0.5,
-            0.9,
-            true,
-        );
-        let y = values(y);
-        assert_close(y[0], 0.9 * (2.0 + 0.5), 1e-6, "y0");
-        assert_close(y[1], 1.0, 1e-6, "y1 terminated");
-        let y = values(td_target(
-            t1(&[0.0], &d),
-            t1(&[0.0], &d),
-            t1(&[2.0], &d),
-            t1(&[-1.0], &d),
-            0.5,
-            0.9,
-            false,
-        ));
-        assert_close(y[0], 1.8, 1e-6, "no entropy backup");
         // T · logsumexp(x / T) row-wise, including large values.
         let x = [1.0f32, 2.0, 3.0, 100.0, 101.0, 99.0];
         let s = values(soft_max_rows(t2(&x, 2, &d), 2.0));

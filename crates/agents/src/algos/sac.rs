@@ -1,8 +1,9 @@
 //! Soft actor-critic (Haarnoja et al. 2018) and SAC from demonstrations, the
 //! online agents that record the sub-optimal datasets (SPEC §4–5).
 //!
-//! Per update, from the pre-update networks — SAC's part of CQL, whose loss
-//! functions ([`alpha_loss`], [`actor_loss`], [`td_target`]) it shares:
+//! Per update, from the pre-update networks — the SAC losses, which CQL
+//! builds on ([`alpha_loss`], [`actor_loss`], [`td_target`] are defined here
+//! and `cql` adds its conservative term to them):
 //! - α: L_α = −log α · E[log π(ã|s) + H̄] (auto-tuned, α₀ = 0.01, lr 1e-3, H̄ = −5).
 //! - π: L_π = E[α log π(ã|s) − min(Q₁, Q₂)(s, ã)], ã ~ π(·|s) reparameterised;
 //!   the critic's encoder features enter detached, so only its heads are
@@ -26,10 +27,9 @@ use burn::module::Module;
 use burn::tensor::{Device, Tensor};
 use serde::{Deserialize, Serialize};
 
-use super::cql::{actor_loss, alpha_loss, td_target};
 use super::{
-    CriticPair, LogScalar, Trained, UpdateMetrics, check_finite, constant, mean_of, min_q,
-    read_metrics,
+    CriticPair, LazyMetrics, LogScalar, Trained, UpdateMetrics, check_finite, constant, mean_of,
+    min_q, read_metrics,
 };
 use crate::batch::TensorBatch;
 use crate::checkpoint::{PartReader, PartWriter};
@@ -99,6 +99,53 @@ pub const METRICS_FD: &[&str] = &[
 
 /// Scalars a SAC update reports, in order: [`METRICS_FD`] less its last two.
 pub const METRICS: &[&str] = METRICS_FD.split_at(METRICS_FD.len() - 2).0;
+
+/// L_α = −log α · E[log π + H̄].
+///
+/// # Shapes
+/// - log_alpha: `[1]` (tracked), log_pi: `[B]` (no gradient)
+/// - output: loss `[1]`
+pub fn alpha_loss(
+    log_alpha: Tensor<1>,
+    log_pi: Tensor<1>,
+    target_entropy: f64,
+) -> (Tensor<1>, LazyMetrics) {
+    let metrics = vec![("policy/log_prob_mean", mean_of(&log_pi))];
+    let loss = (log_alpha * log_pi.add_scalar(target_entropy).mean()).neg();
+    (loss, metrics)
+}
+
+/// L_π = E[α log π(ã|s) − min Q(s, ã)]; in the warm start `q_pi` is the
+/// dataset actions' log-likelihood instead.
+///
+/// # Shapes
+/// - log_pi, q_pi: `[B]`
+/// - output: loss `[1]`
+pub fn actor_loss(alpha: f64, log_pi: Tensor<1>, q_pi: Tensor<1>) -> Tensor<1> {
+    (log_pi.mul_scalar(alpha) - q_pi).mean()
+}
+
+/// y = r + γ (1 − terminated)(min Q̂(s', a') − α log π(a'|s')), the entropy
+/// term only with `backup_entropy`.
+///
+/// # Shapes
+/// - all inputs and the output: `[B]`
+pub fn td_target(
+    rewards: Tensor<1>,
+    terminated: Tensor<1>,
+    next_q: Tensor<1>,
+    next_log_pi: Tensor<1>,
+    alpha: f64,
+    gamma: f64,
+    backup_entropy: bool,
+) -> Tensor<1> {
+    let soft_q = if backup_entropy {
+        next_q - next_log_pi.mul_scalar(alpha)
+    } else {
+        next_q
+    };
+    rewards + terminated.neg().add_scalar(1.0) * soft_q.mul_scalar(gamma)
+}
 
 /// L_Q = Σ_heads E[(Q_i(s, a) − y)²], the TD regression of both heads.
 ///
@@ -318,6 +365,43 @@ mod tests {
 
     fn t2(v: &[f32], rows: usize, device: &Device) -> Tensor<2> {
         Tensor::from_data(TensorData::new(v.to_vec(), [rows, v.len() / rows]), device)
+    }
+
+    #[test]
+    fn sac_loss_functions_match_hand_computed_values() {
+        let d = Device::default();
+        // L_α = −ln α · mean(log π + H̄) = −ln 0.5 · ((−3 − 5) + (1 − 5)) / 2.
+        let (l, _) = alpha_loss(t1(&[0.5f32.ln()], &d), t1(&[-3.0, 1.0], &d), -5.0);
+        assert_close(values(l)[0], -(0.5f64.ln()) * -6.0, 1e-6, "alpha loss");
+        let l = actor_loss(0.1, t1(&[-2.0, 4.0], &d), t1(&[1.0, 3.0], &d));
+        assert_close(
+            values(l)[0],
+            ((-0.2 - 1.0) + (0.4 - 3.0)) / 2.0,
+            1e-6,
+            "actor loss",
+        );
+        let y = td_target(
+            t1(&[0.0, 1.0], &d),
+            t1(&[0.0, 1.0], &d),
+            t1(&[2.0, 7.0], &d),
+            t1(&[-1.0, 0.0], &d),
+            0.5,
+            0.9,
+            true,
+        );
+        let y = values(y);
+        assert_close(y[0], 0.9 * (2.0 + 0.5), 1e-6, "y0");
+        assert_close(y[1], 1.0, 1e-6, "y1 terminated");
+        let y = values(td_target(
+            t1(&[0.0], &d),
+            t1(&[0.0], &d),
+            t1(&[2.0], &d),
+            t1(&[-1.0], &d),
+            0.5,
+            0.9,
+            false,
+        ));
+        assert_close(y[0], 1.8, 1e-6, "no entropy backup");
     }
 
     #[test]

@@ -424,6 +424,11 @@ fn write_spec_copy(grid: &Grid) -> Result<PathBuf> {
 /// `--only-index I`: one cell in this process (its dataset made first).
 fn run_one(grid: &Grid, index: usize, exec: &Execution, worker: bool) -> Result<()> {
     let cell = grid.cell(index)?;
+    if !worker {
+        // So `equirl report ROOT` knows the grid (rows, columns, seeds) even
+        // when every cell was run this way (atomic: array tasks may race).
+        grid.write_manifest()?;
+    }
     let threads = exec.threads.or(grid.spec.threads).unwrap_or(1);
     let stop = super::train::interrupt::stop_flag();
     if let Some(needed) = grid

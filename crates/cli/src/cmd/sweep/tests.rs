@@ -314,3 +314,19 @@ fn dry_run_names_the_collection_protocol() {
     );
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// Cells run only with `--only-index` (as by hand or a cluster) still leave
+/// the grid's manifest, so the report knows its rows and seeds and marks the
+/// entries that have fewer seeds than the grid (`(1/2)`).
+#[test]
+fn only_index_runs_leave_the_manifest_for_the_report() {
+    let dir = temp_dir("onlyindex");
+    let spec = write_spec(&dir);
+    sweep(&spec, &["--only-index", "2", "--threads", "1"]).unwrap();
+    let root = dir.join("out");
+    assert!(root.join(equirl_agents::sweep::MANIFEST_FILE).is_file());
+    crate::run(["equirl", "report", root.to_str().unwrap()]).unwrap();
+    let md = std::fs::read_to_string(root.join("report.md")).unwrap();
+    assert!(md.contains("(1/2)"), "{md}");
+    let _ = std::fs::remove_dir_all(&dir);
+}

@@ -68,7 +68,7 @@ use crate::lock::DirLock;
 use crate::online::{
     OnlinePlan, OnlineProgress, OnlineSpec, OnlineStatus, branch_run, train_online,
 };
-use crate::run::{RunError, RunStatus, RunSummary, read_json, write_json};
+use crate::run::{RunError, RunStatus, RunSummary, read_json};
 use crate::suboptimal::{Level, RecordSpec, record_suboptimal};
 use crate::train::{KEEP_CHECKPOINTS, Phase, RunSpec, StartMode, TrainPlan, TrainProgress, train};
 
@@ -763,10 +763,24 @@ impl Grid {
         }
     }
 
-    /// Writes `ROOT/sweep.json` (atomically).
+    /// Writes `ROOT/sweep.json` atomically, through a temporary file of this
+    /// process's own: cluster array tasks starting together all write it
+    /// (the same content), and must not rename each other's half-written file.
     pub fn write_manifest(&self) -> Result<(), SweepError> {
         std::fs::create_dir_all(&self.root).map_err(|e| AgentError::io("create", &self.root, e))?;
-        write_json(&self.root.join(MANIFEST_FILE), &self.manifest())?;
+        let path = self.root.join(MANIFEST_FILE);
+        let mut json =
+            serde_json::to_vec_pretty(&self.manifest()).map_err(|e| AgentError::Json {
+                action: "serialise",
+                path: path.clone(),
+                source: e,
+            })?;
+        json.push(b'\n');
+        let tmp = self
+            .root
+            .join(format!("{MANIFEST_FILE}.tmp-{}", std::process::id()));
+        std::fs::write(&tmp, &json).map_err(|e| AgentError::io("write", &tmp, e))?;
+        std::fs::rename(&tmp, &path).map_err(|e| AgentError::io("rename into place", &path, e))?;
         Ok(())
     }
 

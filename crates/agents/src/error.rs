@@ -169,11 +169,7 @@ pub enum AgentError {
 
 impl AgentError {
     /// Wraps an I/O error with the action and path it concerns.
-    pub(crate) fn io(
-        action: &'static str,
-        path: impl Into<PathBuf>,
-        source: std::io::Error,
-    ) -> Self {
+    pub fn io(action: &'static str, path: impl Into<PathBuf>, source: std::io::Error) -> Self {
         AgentError::Io {
             action,
             path: path.into(),

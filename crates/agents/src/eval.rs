@@ -194,7 +194,7 @@ pub fn record_episode(
 
 /// The batched callback [`run_episodes`] calls: one actor forward for all
 /// playing environments.
-pub(crate) fn batched(
+pub fn batched(
     policy: &GreedyPolicy,
     obs_size: usize,
 ) -> impl FnMut(&PolicyInput<'_>) -> Result<Vec<Action>, SimError> + '_ {

@@ -1,4 +1,7 @@
-//! Networks and offline RL algorithms for equirl.
+//! Networks and offline RL algorithms for equirl: what one run learns, and
+//! the loops that train and evaluate it. Depends on `sim`, `data` and `nn`
+//! only; grids of runs, the sub-optimal protocol and the analyses built on
+//! runs live above it in `equirl-experiments`.
 //!
 //! - [`config`]: the run configuration (presets `paper`, `cpu`, `tiny` and overrides).
 //! - [`nets`]: actor, twin critic and value networks behind kind-agnostic
@@ -13,16 +16,10 @@
 //! - [`metrics`]: namespaced scalars to JSONL and CSV.
 //! - [`online`]: the online loop of SAC / SACfD (parallel environments,
 //!   expert-seeded replay buffer, return threshold, exact resume).
-//! - [`suboptimal`]: the sub-optimal dataset protocol (train to a return
-//!   threshold, record with the greedy policy).
 //! - [`train`]: the offline training loop (sample, augment, update, evaluate,
 //!   checkpoint, exact resume) behind `equirl train`.
 //! - [`eval`]: greedy evaluation on fixed seeds in parallel environments.
 //! - [`run`]: the run directory's layout, summary and errors.
-//! - [`analysis`]: the invariant-critic analysis (ΔQ of rotated (s, a) per angle).
-//! - [`sweep`]: grids of runs (tasks × datasets × variants × seeds): expansion,
-//!   datasets, status, resuming, worker pool.
-//! - [`gif`]: animated GIFs of an episode's observations.
 //! - [`bench`]: measured cost of one update (`equirl bench agents`).
 //!
 //! Devices are chosen by the caller: pass a plain device (`Device::default()`
@@ -31,7 +28,6 @@
 #![warn(missing_docs)]
 
 pub mod algos;
-pub mod analysis;
 pub mod batch;
 pub mod bench;
 pub mod checkpoint;
@@ -39,7 +35,6 @@ pub mod config;
 pub mod dist;
 pub mod error;
 pub mod eval;
-pub mod gif;
 pub mod io;
 pub mod lock;
 pub mod metrics;
@@ -49,11 +44,10 @@ pub(crate) mod paths;
 pub mod policy;
 pub mod rng;
 pub mod run;
-pub mod suboptimal;
-pub mod sweep;
 pub mod target;
-#[cfg(test)]
-pub(crate) mod testutil;
+#[cfg(any(test, feature = "testutil"))]
+#[doc(hidden)]
+pub mod testutil;
 pub mod train;
 
 pub use algos::{Agent, UpdateMetrics};

@@ -1367,39 +1367,13 @@ impl<'a> OnlineTrainer<'a> {
 }
 
 #[cfg(test)]
-pub(crate) mod tests {
+mod tests {
     use super::*;
     use crate::eval::evaluate;
+    use crate::testutil::online::{plan, quiet, run_dir, spec};
     use crate::testutil::{
-        cnn_overrides, csv_without_time, fixed_batch, jsonl_without_time, read, weight_tensors,
+        csv_without_time, fixed_batch, jsonl_without_time, read, weight_tensors,
     };
-
-    pub(crate) fn run_dir(tag: &str) -> PathBuf {
-        let dir = std::env::temp_dir().join(format!("equirl-online-{tag}-{}", std::process::id()));
-        let _ = std::fs::remove_dir_all(&dir);
-        dir
-    }
-
-    /// The tiny preset's SACfD with CNN networks and `extra` overrides.
-    pub(crate) fn spec(
-        dir: &Path,
-        extra: &[&str],
-        start: StartMode,
-        threshold: Option<f64>,
-    ) -> OnlineSpec {
-        OnlineSpec {
-            source: "tiny".into(),
-            overrides: cnn_overrides(AlgoKind::Sacfd, extra),
-            run_dir: dir.to_path_buf(),
-            start,
-            threads: 1,
-            threshold,
-        }
-    }
-
-    pub(crate) fn plan(spec: OnlineSpec) -> OnlinePlan {
-        OnlinePlan::new(spec, Device::default()).unwrap()
-    }
 
     /// SACfD improves its greedy evaluation return over a fixed budget from
     /// the start: drawer opening (the shortest expert episodes, 9 steps) at
@@ -1452,8 +1426,6 @@ pub(crate) mod tests {
         );
         std::fs::remove_dir_all(&dir).unwrap();
     }
-
-    pub(crate) fn quiet(_: &OnlineProgress) {}
 
     /// Timers and parameter ids out of a checkpoint's state.json.
     fn state_without_times(dir: &Path) -> serde_json::Value {

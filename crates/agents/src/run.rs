@@ -462,7 +462,7 @@ fn shortlist(names: &[String]) -> String {
 }
 
 /// Reads and parses a JSON file.
-pub(crate) fn read_json<T: serde::de::DeserializeOwned>(path: &Path) -> Result<T, AgentError> {
+pub fn read_json<T: serde::de::DeserializeOwned>(path: &Path) -> Result<T, AgentError> {
     let text = std::fs::read_to_string(path).map_err(|e| AgentError::io("read", path, e))?;
     serde_json::from_str(&text).map_err(|e| AgentError::Json {
         action: "parse",
@@ -472,7 +472,7 @@ pub(crate) fn read_json<T: serde::de::DeserializeOwned>(path: &Path) -> Result<T
 }
 
 /// Writes a value as pretty JSON, atomically.
-pub(crate) fn write_json<T: Serialize>(path: &Path, value: &T) -> Result<(), AgentError> {
+pub fn write_json<T: Serialize>(path: &Path, value: &T) -> Result<(), AgentError> {
     let mut json = serde_json::to_vec_pretty(value).map_err(|e| AgentError::Json {
         action: "serialise",
         path: path.to_path_buf(),

@@ -1,5 +1,7 @@
 //! Shared helpers of the algorithm tests: tiny configs, fixed batches and
 //! an independent f64 implementation of the tanh-Gaussian log-density.
+//! Compiled for this crate's tests and, behind the `testutil` feature, for
+//! the tests of the crates above it; not part of the API.
 
 use std::collections::BTreeMap;
 use std::path::Path;
@@ -14,7 +16,7 @@ use crate::config::{AlgoKind, RunConfig, load_config};
 use crate::rng::AgentRng;
 
 /// Overrides selecting `algo` with CNN networks, then `extra`.
-pub(crate) fn cnn_overrides(algo: AlgoKind, extra: &[&str]) -> Vec<String> {
+pub fn cnn_overrides(algo: AlgoKind, extra: &[&str]) -> Vec<String> {
     let mut overrides: Vec<String> = vec![
         format!("algo={}", algo.name()),
         "nets.actor=cnn".into(),
@@ -27,7 +29,7 @@ pub(crate) fn cnn_overrides(algo: AlgoKind, extra: &[&str]) -> Vec<String> {
 
 /// `episodes` scripted-expert episodes of block in bowl at 32 px (the tiny
 /// preset's size), episode i reset with seed `seed + i`.
-pub(crate) fn bowl_expert_dataset(episodes: usize, seed: u64, description: &str) -> Dataset {
+pub fn bowl_expert_dataset(episodes: usize, seed: u64, description: &str) -> Dataset {
     let config = CollectConfig {
         env: EnvConfig {
             obs_size: 32,
@@ -44,12 +46,12 @@ pub(crate) fn bowl_expert_dataset(episodes: usize, seed: u64, description: &str)
 }
 
 /// The `tiny` preset for `algo` with CNN networks and extra overrides.
-pub(crate) fn tiny_config(algo: AlgoKind, extra: &[&str]) -> RunConfig {
+pub fn tiny_config(algo: AlgoKind, extra: &[&str]) -> RunConfig {
     load_config("tiny", &cnn_overrides(algo, extra)).unwrap()
 }
 
 /// The raw arrays of a batch.
-pub(crate) struct RawBatch {
+pub struct RawBatch {
     pub obs: Vec<f32>,
     pub actions: Vec<f32>,
     pub rewards: Vec<f32>,
@@ -60,12 +62,7 @@ pub(crate) struct RawBatch {
 /// A reproducible batch of `b` transitions of side `h`: depth in [0, 0.32],
 /// a holding flag, actions in [−1, 1] with one component at the boundary,
 /// one success (reward 1, terminated).
-pub(crate) fn fixed_batch(
-    seed: u64,
-    b: usize,
-    h: usize,
-    device: &Device,
-) -> (TensorBatch, RawBatch) {
+pub fn fixed_batch(seed: u64, b: usize, h: usize, device: &Device) -> (TensorBatch, RawBatch) {
     let mut rng = AgentRng::seed_from_u64(seed);
     let image = |rng: &mut AgentRng| {
         let mut v = Vec::with_capacity(b * 2 * h * h);
@@ -107,13 +104,13 @@ pub(crate) fn fixed_batch(
 }
 
 /// A `[rows, 5]` tensor from row-major values.
-pub(crate) fn tensor2(values: &[f64], rows: usize, device: &Device) -> Tensor<2> {
+pub fn tensor2(values: &[f64], rows: usize, device: &Device) -> Tensor<2> {
     let v: Vec<f32> = values.iter().map(|&x| x as f32).collect();
     Tensor::from_data(TensorData::new(v, [rows, values.len() / rows]), device)
 }
 
 /// A tensor's values as f64.
-pub(crate) fn values<const D: usize>(t: Tensor<D>) -> Vec<f64> {
+pub fn values<const D: usize>(t: Tensor<D>) -> Vec<f64> {
     t.into_data()
         .try_to_vec::<f32>()
         .unwrap()
@@ -124,7 +121,7 @@ pub(crate) fn values<const D: usize>(t: Tensor<D>) -> Vec<f64> {
 
 /// log N(u; μ, σ) − Σ log(1 − tanh² u + 1e-6) for one state (the capped
 /// log-det of sampled actions), log σ clamped to [−20, 2].
-pub(crate) fn tanh_gaussian_log_prob(mean: &[f64], log_std: &[f64], u: &[f64]) -> f64 {
+pub fn tanh_gaussian_log_prob(mean: &[f64], log_std: &[f64], u: &[f64]) -> f64 {
     (0..mean.len())
         .map(|i| {
             let ls = log_std[i].clamp(-20.0, 2.0);
@@ -139,7 +136,7 @@ pub(crate) fn tanh_gaussian_log_prob(mean: &[f64], log_std: &[f64], u: &[f64]) -
 
 /// Σ log N(a_i; tanh μ_i, σ_i) for one state, log σ clamped to [−20, 2]: the
 /// likelihood IQL and BC's `nll` give a dataset action.
-pub(crate) fn squashed_mean_log_likelihood(mean: &[f64], log_std: &[f64], action: &[f64]) -> f64 {
+pub fn squashed_mean_log_likelihood(mean: &[f64], log_std: &[f64], action: &[f64]) -> f64 {
     (0..mean.len())
         .map(|i| {
             let ls = log_std[i].clamp(-20.0, 2.0);
@@ -150,7 +147,7 @@ pub(crate) fn squashed_mean_log_likelihood(mean: &[f64], log_std: &[f64], action
 }
 
 /// Asserts |got − expected| ≤ tol · max(1, |expected|).
-pub(crate) fn assert_close(got: f64, expected: f64, tol: f64, what: &str) {
+pub fn assert_close(got: f64, expected: f64, tol: f64, what: &str) {
     assert!(
         (got - expected).abs() <= tol * expected.abs().max(1.0),
         "{what}: got {got}, expected {expected}"
@@ -158,7 +155,7 @@ pub(crate) fn assert_close(got: f64, expected: f64, tol: f64, what: &str) {
 }
 
 /// The value of metric `name`.
-pub(crate) fn metric(m: &[(&'static str, f64)], name: &str) -> f64 {
+pub fn metric(m: &[(&'static str, f64)], name: &str) -> f64 {
     m.iter()
         .find(|(n, _)| *n == name)
         .unwrap_or_else(|| panic!("no metric {name} in {m:?}"))
@@ -169,7 +166,7 @@ pub(crate) fn metric(m: &[(&'static str, f64)], name: &str) -> f64 {
 /// (file/tensor name → dtype, shape, raw bytes). Parsed by hand from the
 /// format (u64 header length, JSON header, data): the header's key order
 /// is not stable, the tensors are.
-pub(crate) fn weight_tensors(dir: &Path) -> BTreeMap<String, (String, Vec<u64>, Vec<u8>)> {
+pub fn weight_tensors(dir: &Path) -> BTreeMap<String, (String, Vec<u64>, Vec<u8>)> {
     let mut out = BTreeMap::new();
     for path in std::fs::read_dir(dir).unwrap().map(|e| e.unwrap().path()) {
         if path.extension().is_none_or(|e| e != "safetensors") {
@@ -199,13 +196,13 @@ pub(crate) fn weight_tensors(dir: &Path) -> BTreeMap<String, (String, Vec<u64>, 
 }
 
 /// A text file's contents; panics naming the file.
-pub(crate) fn read(path: &Path) -> String {
+pub fn read(path: &Path) -> String {
     std::fs::read_to_string(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()))
 }
 
 /// A run's metrics.csv without the wall-clock columns (the only ones a
 /// resumed run may differ in).
-pub(crate) fn csv_without_time(dir: &Path) -> Vec<Vec<String>> {
+pub fn csv_without_time(dir: &Path) -> Vec<Vec<String>> {
     let text = read(&dir.join("metrics.csv"));
     let mut rows = text
         .lines()
@@ -221,7 +218,7 @@ pub(crate) fn csv_without_time(dir: &Path) -> Vec<Vec<String>> {
 }
 
 /// A run's metrics.jsonl without the wall-clock values.
-pub(crate) fn jsonl_without_time(dir: &Path) -> Vec<serde_json::Value> {
+pub fn jsonl_without_time(dir: &Path) -> Vec<serde_json::Value> {
     read(&dir.join("metrics.jsonl"))
         .lines()
         .map(|l| {
@@ -232,4 +229,49 @@ pub(crate) fn jsonl_without_time(dir: &Path) -> Vec<serde_json::Value> {
             v
         })
         .collect()
+}
+
+/// Fixtures of the online (SACfD) loop's tests, shared with the sub-optimal
+/// protocol's tests in `equirl-experiments`.
+pub mod online {
+    use std::path::{Path, PathBuf};
+
+    use burn::tensor::Device;
+
+    use super::cnn_overrides;
+    use crate::config::AlgoKind;
+    use crate::online::{OnlinePlan, OnlineProgress, OnlineSpec};
+    use crate::train::StartMode;
+
+    /// A fresh temporary run directory for the test `tag`.
+    pub fn run_dir(tag: &str) -> PathBuf {
+        let dir = std::env::temp_dir().join(format!("equirl-online-{tag}-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        dir
+    }
+
+    /// The tiny preset's SACfD with CNN networks and `extra` overrides.
+    pub fn spec(
+        dir: &Path,
+        extra: &[&str],
+        start: StartMode,
+        threshold: Option<f64>,
+    ) -> OnlineSpec {
+        OnlineSpec {
+            source: "tiny".into(),
+            overrides: cnn_overrides(AlgoKind::Sacfd, extra),
+            run_dir: dir.to_path_buf(),
+            start,
+            threads: 1,
+            threshold,
+        }
+    }
+
+    /// The plan of `spec` on the default device.
+    pub fn plan(spec: OnlineSpec) -> OnlinePlan {
+        OnlinePlan::new(spec, Device::default()).unwrap()
+    }
+
+    /// A progress callback that prints nothing.
+    pub fn quiet(_: &OnlineProgress) {}
 }

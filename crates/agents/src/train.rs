@@ -388,7 +388,7 @@ pub fn resolve_config(
 }
 
 /// The serde (snake_case) name of a unit enum value.
-pub(crate) fn name_of<T: Serialize>(value: &T) -> String {
+pub fn name_of<T: Serialize>(value: &T) -> String {
     serde_json::to_value(value)
         .ok()
         .and_then(|v| v.as_str().map(str::to_string))

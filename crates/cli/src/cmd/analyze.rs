@@ -2,7 +2,7 @@
 //! paper's appendix) for one or more checkpoints — ΔQ = Q(g·s, g·a) − Q(s, a)
 //! per rotation angle, mean ± std over the dataset's transitions — as a CSV
 //! and a PNG/SVG plot with one band per checkpoint. The computation is
-//! `equirl_agents::analysis`. `equirl analyze actor` prints how closely a
+//! `equirl_experiments::analysis`. `equirl analyze actor` prints how closely a
 //! greedy policy reproduces its dataset's actions, per action component.
 
 use std::fmt::Write as _;
@@ -11,14 +11,14 @@ use std::path::{Path, PathBuf};
 use anyhow::{Context, Result, bail};
 use burn::tensor::Device;
 use clap::{Args, Subcommand};
-use equirl_agents::analysis::{
-    ACTION_NAMES, AnalysisSettings, CriticAnalysis, actor_fit, critic_rotation_analysis,
-};
 use equirl_agents::io::write_atomic;
 use equirl_agents::load_checkpoint;
 use equirl_agents::run::{RUN_FILE, RunOrigin};
-use equirl_agents::sweep::infer_variant;
 use equirl_data::minari::{Expect, read_dataset};
+use equirl_experiments::analysis::{
+    ACTION_NAMES, AnalysisSettings, CriticAnalysis, actor_fit, critic_rotation_analysis,
+};
+use equirl_experiments::sweep::infer_variant;
 
 use super::eval::checkpoint_dir;
 use crate::report::csv_field;

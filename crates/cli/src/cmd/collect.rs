@@ -9,14 +9,14 @@ use equirl_agents::online::{
     OnlinePhase, OnlinePlan, OnlineProgress, OnlineSpec, OnlineStatus, branch_run, train_online,
 };
 use equirl_agents::run::RunError;
-use equirl_agents::suboptimal::{Level, RecordSpec, record_suboptimal};
 use equirl_agents::train::StartMode;
 use equirl_data::collect::{AUTHORS_ENVS, CollectConfig, Limit, Protocol, collect_expert};
 use equirl_data::lock::{FileLock, lock_dataset_output};
 use equirl_data::minari::write_dataset;
+use equirl_experiments::suboptimal::{Level, RecordSpec, record_suboptimal};
 
 use super::sim::EnvArgs;
-use super::train::interrupt;
+use equirl_experiments::stop::stop_flag;
 
 /// Dataset collection commands.
 #[derive(Debug, Subcommand)]
@@ -289,7 +289,7 @@ fn suboptimal(args: &SuboptimalArgs) -> Result<()> {
     }
     let plan = OnlinePlan::new(spec, device.clone())
         .context("preparing the online run")?
-        .with_stop(interrupt::stop_flag());
+        .with_stop(stop_flag());
     for note in &plan.notes {
         eprintln!("note: {note}");
     }

@@ -6,8 +6,8 @@ use anyhow::{Context, Result};
 use burn::tensor::Device;
 use clap::Args;
 use equirl_agents::eval::{EvalSettings, evaluate, record_episode, sim_env_config, task_name};
-use equirl_agents::gif::{default_scale, write_gif};
 use equirl_agents::load_checkpoint;
+use equirl_experiments::gif::{default_scale, write_gif};
 use equirl_sim::TaskKind;
 
 /// Arguments of `eval`.

@@ -15,7 +15,7 @@ use anyhow::{Context, Result, bail};
 use clap::Args;
 use equirl_agents::config::{AlgoKind, NetKind, TaskName};
 use equirl_agents::run::RunSummary;
-use equirl_agents::sweep::{
+use equirl_experiments::sweep::{
     CellStatus, DatasetKind, DatasetSpec, Grid, MANIFEST_FILE, SweepSpec, VariantSpec, cell_status,
     task_label, task_str,
 };

@@ -2,7 +2,7 @@
 //! variants × seeds) on a local worker pool, resumable, or as a Slurm array.
 //!
 //! The grid, its layout and the resume rules are the library's
-//! (`equirl_agents::sweep`); this module schedules and displays.
+//! (`equirl_experiments::sweep`); this module schedules and displays.
 //!
 //! # How a cell runs
 //!
@@ -33,7 +33,7 @@ use clap::Args;
 use equirl_agents::RunStatus;
 use equirl_agents::io::write_atomic;
 use equirl_agents::run::RunSummary;
-use equirl_agents::sweep::{
+use equirl_experiments::sweep::{
     CellProgress, CellStatus, Grid, PoolEvent, SweepSpec, cell_status, pool_size, run_cell,
     run_pool,
 };
@@ -215,9 +215,9 @@ fn pool_for(grid: &Grid, exec: &Execution, runnable: usize) -> (usize, usize) {
 }
 
 /// What an expert dataset holds and how it is collected, for `--dry-run`.
-fn dataset_what(source: &equirl_agents::sweep::DatasetSource) -> String {
-    use equirl_agents::sweep::DatasetSource;
+fn dataset_what(source: &equirl_experiments::sweep::DatasetSource) -> String {
     use equirl_data::collect::{AUTHORS_ENVS, Protocol};
+    use equirl_experiments::sweep::DatasetSource;
     let s = |n: usize| if n == 1 { "" } else { "s" };
     match *source {
         DatasetSource::ExpertEpisodes {
@@ -264,7 +264,10 @@ fn dataset_what(source: &equirl_agents::sweep::DatasetSource) -> String {
 
 /// For `--dry-run`: where the SACfD run of a sub-optimal dataset stands and
 /// what it may still cost.
-fn suboptimal_cost(grid: &Grid, needed: &equirl_agents::sweep::NeededDataset) -> Option<String> {
+fn suboptimal_cost(
+    grid: &Grid,
+    needed: &equirl_experiments::sweep::NeededDataset,
+) -> Option<String> {
     let run_dir = needed.source.suboptimal_run_dir(&needed.path)?;
     let budget = equirl_agents::config::load_config(&grid.spec.preset, &[])
         .map(|c| c.online.max_env_steps)
@@ -303,7 +306,10 @@ fn dry_run(grid: &Grid, exec: &Execution) -> Result<()> {
     for needed in grid.needed_datasets() {
         let state = if needed.path.exists() {
             "present"
-        } else if matches!(needed.source, equirl_agents::sweep::DatasetSource::Given) {
+        } else if matches!(
+            needed.source,
+            equirl_experiments::sweep::DatasetSource::Given
+        ) {
             "MISSING (must be made first)"
         } else {
             "to collect"
@@ -352,7 +358,7 @@ fn write_slurm(
     let threads = exec.threads.or(grid.spec.threads).unwrap_or(1);
     let cwd = std::env::current_dir().context("reading the current directory")?;
     let exe = std::env::current_exe().context("locating the equirl binary")?;
-    let logs = absolute(&cwd, &grid.root.join(equirl_agents::sweep::LOGS_DIR));
+    let logs = absolute(&cwd, &grid.root.join(equirl_experiments::sweep::LOGS_DIR));
     std::fs::create_dir_all(&logs).with_context(|| format!("creating {}", logs.display()))?;
     let mut text = String::new();
     text.push_str("#!/bin/bash\n");
@@ -430,7 +436,7 @@ fn run_one(grid: &Grid, index: usize, exec: &Execution, worker: bool) -> Result<
         grid.write_manifest()?;
     }
     let threads = exec.threads.or(grid.spec.threads).unwrap_or(1);
-    let stop = super::train::interrupt::stop_flag();
+    let stop = equirl_experiments::stop::stop_flag();
     if let Some(needed) = grid
         .needed_datasets()
         .into_iter()
@@ -595,7 +601,7 @@ pub fn execute(grid: &Grid, exec: &Execution) -> Result<SweepOutcome> {
             bar.set_style(style);
         }
         bar.set_message(format!("dataset {}", d.path.display()));
-        let stop = super::train::interrupt::stop_flag();
+        let stop = equirl_experiments::stop::stop_flag();
         let collected = grid.ensure_dataset(d, cores(), Some(stop), |done, total| {
             bar.set_length(total as u64);
             bar.set_position(done as u64);
@@ -632,7 +638,7 @@ pub fn execute(grid: &Grid, exec: &Execution) -> Result<SweepOutcome> {
     let bars: Vec<ProgressBar> = (0..workers)
         .map(|_| multi.add(cell_bar(ProgressBar::new(1))))
         .collect();
-    let stop = super::train::interrupt::stop_flag();
+    let stop = equirl_experiments::stop::stop_flag();
     let children = !exec.in_process && can_spawn_children();
     let device = Device::default();
     let execute_cell = |_: usize, index: usize, report: &mut (dyn FnMut(CellProgress) + Send)| {

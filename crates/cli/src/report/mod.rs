@@ -13,7 +13,7 @@
 //! A sweep root is laid out by its `sweep.json` (row and column order and
 //! labels); any other folder is searched for run directories, grouped by the
 //! task and the variant their configuration implies
-//! (`equirl_agents::sweep::infer_variant`) and by their dataset folder's name.
+//! (`equirl_experiments::sweep::infer_variant`) and by their dataset folder's name.
 
 pub mod plot;
 
@@ -23,11 +23,11 @@ use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result, bail};
 use equirl_agents::RunStatus;
-use equirl_agents::analysis::mean_std;
 use equirl_agents::config::TaskName;
 use equirl_agents::io::write_atomic;
 use equirl_agents::run::{RunOrigin, RunSummary, SUMMARY_FILE};
-use equirl_agents::sweep::{Label, Manifest, infer_variant, task_label, task_str};
+use equirl_experiments::analysis::mean_std;
+use equirl_experiments::sweep::{Label, Manifest, infer_variant, task_label, task_str};
 
 use plot::{Band, Figure};
 

@@ -1,7 +1,7 @@
 use clap::Parser;
 use std::path::{Path, PathBuf};
 
-use equirl_agents::sweep::{CellStatus, Grid, cell_status};
+use equirl_experiments::sweep::{CellStatus, Grid, cell_status};
 
 use crate::report::{Metric, collect, write_report};
 
@@ -278,8 +278,8 @@ fn command_line_overrides_reach_every_cell() {
 /// `--dry-run` names how each expert dataset is collected.
 #[test]
 fn dry_run_names_the_collection_protocol() {
-    use equirl_agents::sweep::DatasetSource;
     use equirl_data::collect::Protocol;
+    use equirl_experiments::sweep::DatasetSource;
     let what = |protocol| {
         super::dataset_what(&DatasetSource::ExpertEpisodes {
             episodes: 1,
@@ -324,7 +324,10 @@ fn only_index_runs_leave_the_manifest_for_the_report() {
     let spec = write_spec(&dir);
     sweep(&spec, &["--only-index", "2", "--threads", "1"]).unwrap();
     let root = dir.join("out");
-    assert!(root.join(equirl_agents::sweep::MANIFEST_FILE).is_file());
+    assert!(
+        root.join(equirl_experiments::sweep::MANIFEST_FILE)
+            .is_file()
+    );
     crate::run(["equirl", "report", root.to_str().unwrap()]).unwrap();
     let md = std::fs::read_to_string(root.join("report.md")).unwrap();
     assert!(md.contains("(1/2)"), "{md}");

@@ -26,10 +26,10 @@ use burn::tensor::{Device, Tensor, TensorData};
 use equirl_data::{Dataset, ReplayBuffer, rotate_batch};
 use serde::{Deserialize, Serialize};
 
-use crate::error::AgentError;
-use crate::nets::{ACTION_DIM, Critic, CriticFeatures, OBS_CHANNELS};
-use crate::policy::GreedyPolicy;
-use crate::run::RunError;
+use equirl_agents::error::AgentError;
+use equirl_agents::nets::{ACTION_DIM, Critic, CriticFeatures, OBS_CHANNELS};
+use equirl_agents::policy::GreedyPolicy;
+use equirl_agents::run::RunError;
 
 /// How the analysis is run.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -367,11 +367,11 @@ pub fn actor_fit(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::config::AlgoKind;
-    use crate::config::NetKind;
-    use crate::nets::{NetShape, build_critic};
-    use crate::rng::AgentRng;
-    use crate::testutil::{bowl_expert_dataset, tiny_config};
+    use equirl_agents::config::AlgoKind;
+    use equirl_agents::config::NetKind;
+    use equirl_agents::nets::{NetShape, build_critic};
+    use equirl_agents::rng::AgentRng;
+    use equirl_agents::testutil::{bowl_expert_dataset, tiny_config};
 
     fn dataset() -> Dataset {
         bowl_expert_dataset(1, 3, "critic analysis tests")
@@ -486,7 +486,7 @@ mod tests {
     /// the data and greedy actions with p set to ±the expert's p.
     #[test]
     fn the_gripper_preference_counts_single_row_critic_comparisons() {
-        use crate::algos::Agent;
+        use equirl_agents::algos::Agent;
         let dataset = bowl_expert_dataset(2, 0, "gripper preference test");
         let cfg = tiny_config(AlgoKind::Cql, &[]);
         let agent = Agent::new(&cfg, &Device::default()).unwrap();
@@ -551,8 +551,8 @@ mod tests {
     /// BC-trained actor fits better than its initial self.
     #[test]
     fn actor_fit_matches_the_bc_loss_and_improves_with_training() {
-        use crate::algos::Agent;
-        use crate::batch::TensorBatch;
+        use equirl_agents::algos::Agent;
+        use equirl_agents::batch::TensorBatch;
         let dataset = bowl_expert_dataset(2, 0, "actor fit test");
         let cfg = tiny_config(
             AlgoKind::Bc,
@@ -570,7 +570,7 @@ mod tests {
             unreachable!("a BC config builds a BC agent")
         };
         let m = bc.update(&batch).unwrap();
-        let bc_mse = crate::testutil::metric(&m, "bc/mse");
+        let bc_mse = equirl_agents::testutil::metric(&m, "bc/mse");
         assert!(
             (fit.mean_mse() - bc_mse).abs() < 1e-5,
             "{fit:?} vs {bc_mse}"

@@ -19,7 +19,7 @@
 //!   datasets/<task>/expert-authors-<n>/  n demos by the authors' protocol (SPEC §5),
 //!   datasets/<task>/expert-<m>t/     or m transitions
 //!   <task>/<dataset>/<variant>/seed-<s>/   one run directory per cell
-//!                                    (layout: `crate::run`)
+//!                                    (layout: `equirl_agents::run`)
 //!   logs/                            worker logs, one file per cell
 //! ```
 //!
@@ -60,17 +60,19 @@ use equirl_data::lock::lock_dataset_output;
 use equirl_data::minari::{Expect, read_dataset, write_dataset};
 use serde::{Deserialize, Serialize};
 
-use crate::checkpoint::Checkpoints;
-use crate::config::{AlgoKind, NetKind, RunConfig, TaskName, load_config};
-use crate::error::{AgentError, ConfigError};
-use crate::eval::{sim_env_config, sim_task};
-use crate::lock::DirLock;
-use crate::online::{
+use crate::suboptimal::{Level, RecordSpec, record_suboptimal};
+use equirl_agents::checkpoint::Checkpoints;
+use equirl_agents::config::{AlgoKind, NetKind, RunConfig, TaskName, load_config};
+use equirl_agents::error::{AgentError, ConfigError};
+use equirl_agents::eval::{sim_env_config, sim_task};
+use equirl_agents::lock::DirLock;
+use equirl_agents::online::{
     OnlinePlan, OnlineProgress, OnlineSpec, OnlineStatus, branch_run, train_online,
 };
-use crate::run::{RunError, RunStatus, RunSummary, read_json};
-use crate::suboptimal::{Level, RecordSpec, record_suboptimal};
-use crate::train::{KEEP_CHECKPOINTS, Phase, RunSpec, StartMode, TrainPlan, TrainProgress, train};
+use equirl_agents::run::{RunError, RunStatus, RunSummary, read_json};
+use equirl_agents::train::{
+    KEEP_CHECKPOINTS, Phase, RunSpec, StartMode, TrainPlan, TrainProgress, train,
+};
 
 /// The grid file a sweep writes into its root.
 pub const MANIFEST_FILE: &str = "sweep.json";
@@ -438,7 +440,7 @@ fn lower_reached_run(run_dir: &Path, seed: u64, threshold: f64) -> Option<PathBu
                 .strip_prefix(&prefix)?
                 .parse()
                 .ok()?;
-            let reached = crate::online::OnlineSummary::read(&e.path())
+            let reached = equirl_agents::online::OnlineSummary::read(&e.path())
                 .is_ok_and(|s| s.status == OnlineStatus::Reached && s.threshold == Some(t));
             (t < threshold && reached).then(|| (t, e.path()))
         })
@@ -1502,7 +1504,7 @@ pub fn cell_status(cell: &Cell) -> Result<CellStatus, SweepError> {
     };
     let summary = match RunSummary::read(&cell.run_dir) {
         Ok(s) => Some(s),
-        Err(_) if !cell.run_dir.join(crate::run::SUMMARY_FILE).exists() => None,
+        Err(_) if !cell.run_dir.join(equirl_agents::run::SUMMARY_FILE).exists() => None,
         Err(e) => return Err(e.into()),
     };
     if DirLock::is_held(&cell.run_dir) {
@@ -1543,8 +1545,10 @@ pub fn start_mode(cell: &Cell, status: &CellStatus) -> StartMode {
 }
 
 fn dir_has_entries(dir: &Path) -> bool {
-    std::fs::read_dir(dir)
-        .is_ok_and(|d| d.flatten().any(|e| e.file_name() != crate::lock::LOCK_FILE))
+    std::fs::read_dir(dir).is_ok_and(|d| {
+        d.flatten()
+            .any(|e| e.file_name() != equirl_agents::lock::LOCK_FILE)
+    })
 }
 
 /// The training request of a cell.

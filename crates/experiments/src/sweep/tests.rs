@@ -168,7 +168,7 @@ fn spec_errors_name_the_key_and_value() {
     let base = tiny_spec(Path::new("x"));
     let err = |from: &str, to: &str| {
         assert!(base.contains(from), "{from}");
-        crate::error::error_chain(&grid_of(&base.replacen(from, to, 1)).unwrap_err())
+        equirl_agents::error::error_chain(&grid_of(&base.replacen(from, to, 1)).unwrap_err())
     };
     let e = err("updates = 6", "updatez = 6");
     assert!(e.contains("updatez") && e.contains("test.toml"), "{e}");
@@ -660,7 +660,7 @@ critic = "cnn"
     }
     // The higher threshold's run is a continued copy of the lower one's,
     // which keeps its own threshold.
-    let summary = |d: &Path| crate::online::OnlineSummary::read(d).unwrap();
+    let summary = |d: &Path| equirl_agents::online::OnlineSummary::read(d).unwrap();
     assert_eq!(summary(&run_dir).threshold, Some(-1.0));
     assert_eq!(summary(&higher).threshold, Some(-0.5));
     assert_eq!(
@@ -669,7 +669,7 @@ critic = "cnn"
     );
 
     let err = |text: &str| {
-        crate::error::error_chain(
+        equirl_agents::error::error_chain(
             &grid_of(&spec.replacen("threshold = -0.5", text, 1)).unwrap_err(),
         )
     };
@@ -677,7 +677,7 @@ critic = "cnn"
     assert!(err("").contains("needs one of `level"));
     let e = err("level = \"medium\"\nthreshold = 0.4");
     assert!(e.contains("needs one of `level"), "{e}");
-    let e = crate::error::error_chain(
+    let e = equirl_agents::error::error_chain(
         &grid_of(&tiny_spec(&root).replacen(
             "episodes = [2]",
             "episodes = [2]\nlevel = \"medium\"",
@@ -706,9 +706,9 @@ fn every_committed_experiment_spec_expands() {
                 let origin = path.display().to_string();
                 let text = std::fs::read_to_string(&path).unwrap();
                 let spec = SweepSpec::from_toml_str(&text, &origin)
-                    .unwrap_or_else(|e| panic!("{}", crate::error::error_chain(&e)));
+                    .unwrap_or_else(|e| panic!("{}", equirl_agents::error::error_chain(&e)));
                 let grid = Grid::new(spec, &origin)
-                    .unwrap_or_else(|e| panic!("{}", crate::error::error_chain(&e)));
+                    .unwrap_or_else(|e| panic!("{}", equirl_agents::error::error_chain(&e)));
                 assert!(!grid.cells.is_empty(), "{origin}");
                 checked += 1;
             }

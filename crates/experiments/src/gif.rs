@@ -12,9 +12,9 @@ use std::path::Path;
 use equirl_sim::Observation;
 use gif::{Encoder, Frame, Repeat};
 
-use crate::error::AgentError;
-use crate::io::write_atomic;
-use crate::run::RunError;
+use equirl_agents::error::AgentError;
+use equirl_agents::io::write_atomic;
+use equirl_agents::run::RunError;
 
 /// Frame delay in hundredths of a second (5 frames per second).
 pub const FRAME_DELAY_CS: u16 = 20;

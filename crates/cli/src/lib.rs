@@ -1,5 +1,6 @@
 //! Command-line front end of equirl: clap definitions and glue that turns
 //! arguments into library calls. No algorithm lives here.
+//! The top of the workspace: may use every crate, and no crate uses it.
 #![warn(missing_docs)]
 
 use std::ffi::OsString;

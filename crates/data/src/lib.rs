@@ -1,7 +1,8 @@
 //! Offline datasets for equirl: episodes and their metadata, Minari-compatible
 //! storage on disk, expert collection from the simulator, a replay buffer with
 //! seeded uniform sampling, and the SO(2) augmentation that matches the
-//! networks' symmetry (SPEC §4–5).
+//! networks' symmetry (SPEC §4–5). Depends on `sim` only: no tensors, no
+//! burn, so it can feed any learner.
 //!
 //! Data flow: the simulator's episodes become [`Episode`]s, grouped in a
 //! [`Dataset`] that [`minari::write_dataset`] stores and

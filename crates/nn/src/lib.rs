@@ -1,5 +1,6 @@
 //! Steerable equivariant CNN layers for the groups C_N and D_N on burn, in the
 //! style and function space of e2cnn (Weiler & Cesa, 2019).
+//! Depends on no other equirl crate: it knows nothing of tasks or RL.
 //!
 //! - [`group`], [`repr`]: C_N, D_N, their irreps, regular representations,
 //!   direct sums and changes of basis.

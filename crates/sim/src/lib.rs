@@ -2,6 +2,8 @@
 //! in bowl, block stacking) as a fast, deterministic rapier3d simulator with the reference
 //! benchmark's observation and action interface.
 //!
+//! The bottom of the workspace: depends on no other equirl crate.
+//!
 //! # What downstream crates use
 //! - [`TaskKind`]: `FromStr` (the error lists the valid names) and `Display` (snake_case).
 //! - [`EnvConfig`]: serde, `deny_unknown_fields`, defaults = the paper (H 128, drot π/8,

@@ -94,27 +94,9 @@ pub enum NetKind {
     Cnn,
 }
 
-/// The three tabletop tasks (SPEC §2).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum TaskName {
-    /// Pull a drawer open by its handle.
-    DrawerOpening,
-    /// Put a cube into a bowl.
-    BlockInBowl,
-    /// Stack one cube on another.
-    BlockStacking,
-}
-
-/// How the simulated fingers grasp (SPEC §2, "Finger models").
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum FingerModel {
-    /// Dynamic fingers on force-based prismatic motors, friction grasp (faithful).
-    Dynamic,
-    /// Kinematic fingers with a fixed-joint grasp constraint (fast).
-    Kinematic,
-}
+// The task and finger model are the simulator's own types (same serde
+// names), so a config needs no conversion to make an environment.
+pub use equirl_sim::{FingerModel, TaskKind};
 
 /// How each sampled transition is rotated.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
@@ -131,7 +113,7 @@ pub enum RotationKind {
 #[serde(deny_unknown_fields)]
 pub struct EnvSection {
     /// Task (default: `block_in_bowl`; the dataset's task should match).
-    pub task: TaskName,
+    pub task: TaskKind,
     /// Observation side H in pixels, 8·2^s for s ≤ 4 (paper: 128).
     pub obs_size: usize,
     /// Rotation step scale in radians: dθ ∈ [−1, 1] maps to ±drot (paper text: π/8;

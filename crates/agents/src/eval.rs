@@ -11,13 +11,10 @@
 //! does not depend on the thread count at all, and the actor's forward pass
 //! is deterministic for a given thread count.
 
-use equirl_sim::{
-    Action, EnvConfig, Episode, FingerModel as SimFinger, PolicyInput, SimError, TaskKind, VecEnv,
-    run_episodes,
-};
+use equirl_sim::{Action, EnvConfig, Episode, PolicyInput, SimError, VecEnv, run_episodes};
 use serde::{Deserialize, Serialize};
 
-use crate::config::{EnvSection, FingerModel, RunConfig, TaskName};
+use crate::config::{EnvSection, RunConfig};
 use crate::nets::OBS_CHANNELS;
 use crate::policy::GreedyPolicy;
 use crate::run::RunError;
@@ -216,37 +213,16 @@ pub fn batched(
     }
 }
 
-/// The simulator's task for a config task name.
-pub fn sim_task(task: TaskName) -> TaskKind {
-    match task {
-        TaskName::DrawerOpening => TaskKind::DrawerOpening,
-        TaskName::BlockInBowl => TaskKind::BlockInBowl,
-        TaskName::BlockStacking => TaskKind::BlockStacking,
-    }
-}
-
-/// The config task name of a simulator task.
-pub fn task_name(task: TaskKind) -> TaskName {
-    match task {
-        TaskKind::DrawerOpening => TaskName::DrawerOpening,
-        TaskKind::BlockInBowl => TaskName::BlockInBowl,
-        TaskKind::BlockStacking => TaskName::BlockStacking,
-    }
-}
-
 /// The simulator configuration of a run's `[env]` section (the simulator's
 /// defaults for what the section does not set: sub-steps, solver iterations).
 pub fn sim_env_config(env: &EnvSection) -> EnvConfig {
     EnvConfig {
-        task: sim_task(env.task),
+        task: env.task,
         obs_size: env.obs_size,
         drot: env.drot as f32,
         max_steps: env.max_steps.min(u32::MAX as usize) as u32,
-        finger_model: match env.finger_model {
-            FingerModel::Dynamic => SimFinger::Dynamic,
-            FingerModel::Kinematic => SimFinger::Kinematic,
-        },
-        ..EnvConfig::for_task(sim_task(env.task))
+        finger_model: env.finger_model,
+        ..EnvConfig::for_task(env.task)
     }
 }
 
@@ -257,6 +233,7 @@ mod tests {
     use crate::config::AlgoKind;
     use crate::testutil::tiny_config;
     use burn::tensor::Device;
+    use equirl_sim::{FingerModel, TaskKind};
 
     fn tiny_policy(seed: u64) -> (RunConfig, GreedyPolicy) {
         let cfg = tiny_config(AlgoKind::Cql, &[&format!("seed={seed}")]);
@@ -319,11 +296,8 @@ mod tests {
         assert_eq!(env.task, TaskKind::DrawerOpening);
         assert_eq!(env.obs_size, 32);
         assert_eq!(env.max_steps, 50);
-        assert_eq!(env.finger_model, SimFinger::Kinematic);
+        assert_eq!(env.finger_model, FingerModel::Kinematic);
         assert!((f64::from(env.drot) - std::f64::consts::FRAC_PI_8).abs() < 1e-7);
-        for task in TaskKind::ALL {
-            assert_eq!(sim_task(task_name(task)), task);
-        }
         let e = Evaluator::new(
             env,
             EvalSettings {

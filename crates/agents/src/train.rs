@@ -63,7 +63,7 @@ use crate::batch::TensorBatch;
 use crate::checkpoint::{Checkpoints, load_checkpoint};
 use crate::config::{RotationKind, RunConfig, load_config};
 use crate::error::AgentError;
-use crate::eval::{EvalSettings, Evaluator, sim_env_config, task_name};
+use crate::eval::{EvalSettings, Evaluator, sim_env_config};
 use crate::lock::DirLock;
 use crate::metrics::{
     EVAL_BEST_RETURN, EVAL_LENGTH, EVAL_RETURN, EVAL_SUCCESS, MetricsWriter, RUN_COLUMNS,
@@ -338,7 +338,7 @@ pub fn resolve_config(
             Ok(true)
         }
     };
-    let dataset_task = task_name(meta.task);
+    let dataset_task = meta.task;
     if reconcile(
         "env.task",
         name_of(&config.env.task),

@@ -62,9 +62,9 @@ use serde::{Deserialize, Serialize};
 
 use crate::suboptimal::{Level, RecordSpec, record_suboptimal};
 use equirl_agents::checkpoint::Checkpoints;
-use equirl_agents::config::{AlgoKind, NetKind, RunConfig, TaskName, load_config};
+use equirl_agents::config::{AlgoKind, NetKind, RunConfig, TaskKind, load_config};
 use equirl_agents::error::{AgentError, ConfigError};
-use equirl_agents::eval::{sim_env_config, sim_task};
+use equirl_agents::eval::sim_env_config;
 use equirl_agents::lock::DirLock;
 use equirl_agents::online::{
     OnlinePlan, OnlineProgress, OnlineSpec, OnlineStatus, branch_run, train_online,
@@ -263,7 +263,7 @@ pub struct SweepSpec {
     /// Where expert datasets are collected (default: `ROOT/datasets`).
     pub datasets_dir: Option<PathBuf>,
     /// Tasks (rows, outer).
-    pub tasks: Vec<TaskName>,
+    pub tasks: Vec<TaskKind>,
     /// Training seeds of every cell.
     pub seeds: Vec<u64>,
     /// Gradient updates of every run (default: the preset's).
@@ -348,16 +348,16 @@ pub fn infer_variant(config: &RunConfig) -> (String, String) {
 }
 
 /// The snake_case name of a task (directory names, `{task}` in paths).
-pub fn task_str(task: TaskName) -> &'static str {
-    sim_task(task).name()
+pub fn task_str(task: TaskKind) -> &'static str {
+    task.name()
 }
 
 /// The paper's row label of a task.
-pub fn task_label(task: TaskName) -> &'static str {
+pub fn task_label(task: TaskKind) -> &'static str {
     match task {
-        TaskName::DrawerOpening => "Drawer-Opening",
-        TaskName::BlockInBowl => "Block-in-Bowl",
-        TaskName::BlockStacking => "Block-Stacking",
+        TaskKind::DrawerOpening => "Drawer-Opening",
+        TaskKind::BlockInBowl => "Block-in-Bowl",
+        TaskKind::BlockStacking => "Block-Stacking",
     }
 }
 
@@ -476,7 +476,7 @@ pub struct Cell {
     /// Position in the grid (task, dataset, variant, seed nesting).
     pub index: usize,
     /// Task.
-    pub task: TaskName,
+    pub task: TaskKind,
     /// Dataset row name.
     pub dataset: String,
     /// Variant column name.
@@ -532,7 +532,7 @@ pub struct Grid {
     pub cells: Vec<Cell>,
     /// The resolved configuration of the first cell of each task (its
     /// environment is what expert datasets are collected with).
-    env_configs: Vec<(TaskName, RunConfig)>,
+    env_configs: Vec<(TaskKind, RunConfig)>,
 }
 
 /// A directory-safe name: ASCII letters, digits, `-`, `_`, `.`, not starting with `.`.
@@ -632,7 +632,7 @@ impl Grid {
             .clone()
             .unwrap_or_else(|| spec.root.join(DATASETS_DIR));
         let mut cells = Vec::new();
-        let mut env_configs: Vec<(TaskName, RunConfig)> = Vec::new();
+        let mut env_configs: Vec<(TaskKind, RunConfig)> = Vec::new();
         for &task in &spec.tasks {
             for row in &datasets {
                 let dataset_path = match &row.path {
@@ -1148,7 +1148,7 @@ impl Grid {
 #[derive(Debug, Clone, PartialEq)]
 pub struct NeededDataset {
     /// Task.
-    pub task: TaskName,
+    pub task: TaskKind,
     /// Row name.
     pub name: String,
     /// Where it comes from.
@@ -1343,7 +1343,7 @@ fn dataset_rows(spec: &SweepSpec, origin: &str) -> Result<Vec<DatasetRow>, Sweep
 /// The overrides of one cell, in the order applied: the spec's `set`, then
 /// task, algorithm, network kinds, updates, evaluation, seed, and the
 /// variant's own `set` last.
-fn cell_overrides(spec: &SweepSpec, task: TaskName, v: &VariantSpec, seed: u64) -> Vec<String> {
+fn cell_overrides(spec: &SweepSpec, task: TaskKind, v: &VariantSpec, seed: u64) -> Vec<String> {
     let mut o = spec.set.clone();
     o.push(format!("env.task={}", task_str(task)));
     o.push(format!("algo={}", v.algo.name()));
@@ -1382,7 +1382,7 @@ pub struct ManifestCell {
     /// Grid index.
     pub index: usize,
     /// Task.
-    pub task: TaskName,
+    pub task: TaskKind,
     /// Dataset row name.
     pub dataset: String,
     /// Variant column name.
@@ -1408,7 +1408,7 @@ pub struct Manifest {
     /// Preset.
     pub preset: String,
     /// Tasks, in row order.
-    pub tasks: Vec<TaskName>,
+    pub tasks: Vec<TaskKind>,
     /// Dataset rows, in order.
     pub datasets: Vec<Label>,
     /// Variant columns, in order.

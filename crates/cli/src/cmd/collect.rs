@@ -403,7 +403,7 @@ fn suboptimal(args: &SuboptimalArgs) -> Result<()> {
 }
 
 /// The config task of a `--task` name.
-fn task_of(name: &str) -> Result<equirl_agents::config::TaskName> {
+fn task_of(name: &str) -> Result<equirl_agents::config::TaskKind> {
     serde_json::from_value(serde_json::Value::String(name.to_string())).map_err(|_| {
         anyhow::anyhow!("--task {name}: expected drawer_opening, block_in_bowl or block_stacking")
     })

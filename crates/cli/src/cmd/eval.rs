@@ -5,7 +5,7 @@ use std::path::{Path, PathBuf};
 use anyhow::{Context, Result};
 use burn::tensor::Device;
 use clap::Args;
-use equirl_agents::eval::{EvalSettings, evaluate, record_episode, sim_env_config, task_name};
+use equirl_agents::eval::{EvalSettings, evaluate, record_episode, sim_env_config};
 use equirl_agents::load_checkpoint;
 use equirl_experiments::gif::{default_scale, write_gif};
 use equirl_sim::TaskKind;
@@ -61,7 +61,6 @@ pub fn run(args: &EvalArgs) -> Result<()> {
     let mut config = loaded.config.clone();
     if let Some(task) = &args.task {
         let task: TaskKind = task.parse().context("--task")?;
-        let task = task_name(task);
         if task != config.env.task {
             eprintln!(
                 "warning: the policy was trained on {:?} and is evaluated on {task:?}",

@@ -13,13 +13,12 @@ use std::time::Instant;
 
 use anyhow::{Context, Result, bail};
 use clap::Args;
-use equirl_agents::config::{AlgoKind, NetKind, TaskName};
+use equirl_agents::config::{AlgoKind, NetKind, TaskKind};
 use equirl_agents::run::RunSummary;
 use equirl_experiments::sweep::{
     CellStatus, DatasetKind, DatasetSpec, Grid, MANIFEST_FILE, SweepSpec, VariantSpec, cell_status,
     task_label, task_str,
 };
-use equirl_sim::TaskKind;
 
 use super::sweep::{Execution, execute};
 use crate::report::{collect, write_report};
@@ -87,7 +86,7 @@ fn variant(name: &str, label: &str, kind: NetKind) -> VariantSpec {
 }
 
 /// The two-run sweep of a quickstart.
-pub fn quickstart_spec(args: &QuickstartArgs, task: TaskName) -> SweepSpec {
+pub fn quickstart_spec(args: &QuickstartArgs, task: TaskKind) -> SweepSpec {
     SweepSpec {
         name: Some("quickstart".into()),
         title: Some(format!(
@@ -146,7 +145,6 @@ fn clear(out: &Path) -> Result<()> {
 pub fn run(args: &QuickstartArgs) -> Result<()> {
     let start = Instant::now();
     let task: TaskKind = args.task.parse().context("--task")?;
-    let task = equirl_agents::eval::task_name(task);
     if args.force {
         clear(&args.out)?;
     }

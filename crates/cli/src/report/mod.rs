@@ -23,7 +23,7 @@ use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result, bail};
 use equirl_agents::RunStatus;
-use equirl_agents::config::TaskName;
+use equirl_agents::config::TaskKind;
 use equirl_agents::io::write_atomic;
 use equirl_agents::run::{RunOrigin, RunSummary, SUMMARY_FILE};
 use equirl_experiments::analysis::mean_std;
@@ -35,7 +35,7 @@ use plot::{Band, Figure};
 #[derive(Debug, Clone, PartialEq)]
 pub struct RunRecord {
     /// Task.
-    pub task: TaskName,
+    pub task: TaskKind,
     /// Dataset row name.
     pub dataset: String,
     /// Variant column name.
@@ -60,7 +60,7 @@ pub struct Layout {
     /// Header of the dataset column (`Num. Demos`, `Dataset`).
     pub dataset_column: String,
     /// Tasks, in row order.
-    pub tasks: Vec<TaskName>,
+    pub tasks: Vec<TaskKind>,
     /// Dataset rows within a task.
     pub datasets: Vec<Label>,
     /// Variant columns.
@@ -116,7 +116,7 @@ pub struct Entry {
 #[derive(Debug, Clone, PartialEq)]
 pub struct Row {
     /// Task.
-    pub task: TaskName,
+    pub task: TaskKind,
     /// Dataset row.
     pub dataset: Label,
     /// One entry per layout variant.
@@ -297,11 +297,11 @@ fn variant_rank(name: &str) -> (usize, String) {
     (rank, name.to_string())
 }
 
-fn task_rank(t: TaskName) -> usize {
+fn task_rank(t: TaskKind) -> usize {
     match t {
-        TaskName::DrawerOpening => 0,
-        TaskName::BlockInBowl => 1,
-        TaskName::BlockStacking => 2,
+        TaskKind::DrawerOpening => 0,
+        TaskKind::BlockInBowl => 1,
+        TaskKind::BlockStacking => 2,
     }
 }
 
@@ -384,7 +384,7 @@ fn discover(dir: &Path) -> Result<(Layout, Vec<RunRecord>)> {
             run_dir,
         });
     }
-    let mut tasks: Vec<TaskName> = Vec::new();
+    let mut tasks: Vec<TaskKind> = Vec::new();
     let mut datasets: Vec<String> = Vec::new();
     for r in &runs {
         if !tasks.contains(&r.task) {
@@ -771,7 +771,7 @@ impl Report {
     /// Learning-curve figures, one per table row: evaluation return vs
     /// updates, one line per variant (mean ± std over the seeds evaluated at
     /// each update).
-    pub fn curve_figures(&self) -> Vec<(TaskName, Label, Figure)> {
+    pub fn curve_figures(&self) -> Vec<(TaskKind, Label, Figure)> {
         let mut out = Vec::new();
         for row in &self.rows {
             let mut bands = Vec::new();
@@ -849,7 +849,7 @@ pub fn csv_field(f: &str) -> String {
 #[derive(Debug, Clone, PartialEq)]
 pub struct CurveFiles {
     /// Task.
-    pub task: TaskName,
+    pub task: TaskKind,
     /// Dataset label.
     pub dataset_label: String,
     /// PNG path.

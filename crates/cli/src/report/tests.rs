@@ -186,7 +186,7 @@ fn a_folder_of_runs_gives_the_paper_tables() {
 
     let report = collect(&dir).unwrap();
     let l = &report.layout;
-    assert_eq!(l.tasks, [TaskName::DrawerOpening, TaskName::BlockInBowl]);
+    assert_eq!(l.tasks, [TaskKind::DrawerOpening, TaskKind::BlockInBowl]);
     let names = |v: &[Label]| v.iter().map(|x| x.name.clone()).collect::<Vec<_>>();
     assert_eq!(names(&l.datasets), ["expert-1", "expert-10"]);
     assert_eq!(

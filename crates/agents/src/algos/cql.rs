@@ -32,14 +32,16 @@ use serde::{Deserialize, Serialize};
 use super::sac::{actor_loss, alpha_loss, td_target};
 use super::{
     CriticPair, LazyMetrics, LogScalar, Trained, UpdateMetrics, check_finite, constant,
-    greedy_data_mse, mean_of, min_q, read_metrics,
+    greedy_data_mse, in_metric_order, mean_of, min_q, read_metrics,
 };
 use crate::batch::TensorBatch;
 use crate::checkpoint::{PartReader, PartWriter};
 use crate::config::RunConfig;
 use crate::dist::TanhGaussian;
 use crate::error::{AgentError, ConfigError};
-use crate::nets::{ACTION_DIM, Actor, ActorStd, NetShape, build_actor, build_critic};
+use crate::nets::{
+    ACTION_DIM, Actor, ActorStd, CriticFeatures, NetShape, build_actor, build_critic,
+};
 use crate::rng::AgentRng;
 
 /// CQL hyper-parameters (`[cql]` in the presets).
@@ -346,7 +348,6 @@ impl Cql {
         let rng_before = self.rng.clone();
         let cfg = self.cfg.clone();
         let b = batch.len();
-        let (kr, kp) = (cfg.n_random, cfg.n_policy);
         let device = batch.obs.device();
         let alpha = self.alpha();
         let obs = batch.obs.clone();
@@ -389,44 +390,9 @@ impl Cql {
             cfg.backup_entropy,
         ));
 
-        // The 30 sampled actions, untracked, state-major next to the data action.
-        let random = self
-            .rng
-            .uniform([b, kr, ACTION_DIM], -1.0, 1.0, &self.inner_device);
-        let (cur, cur_log_pi) = dist_s.inner().repeat(kp).rsample(self.inner_normal(b * kp));
-        let (nxt, nxt_log_pi) = dist_next.repeat(kp).rsample(self.inner_normal(b * kp));
-        let k = 1 + kr + 2 * kp;
-        let all_actions = Tensor::cat(
-            vec![
-                batch.actions.clone().inner().unsqueeze_dim::<3>(1),
-                random,
-                cur.reshape([b, kp, ACTION_DIM]),
-                nxt.reshape([b, kp, ACTION_DIM]),
-            ],
-            1,
-        )
-        .reshape([b * k, ACTION_DIM]);
-        let (q1_all, q2_all) = self
-            .critic
-            .online
-            .net
-            .q_from_features(&features, constant(all_actions));
-        let cur_log_pi = constant(cur_log_pi.reshape([b, kp]));
-        let nxt_log_pi = constant(nxt_log_pi.reshape([b, kp]));
-        let split = |q: Tensor<1>| {
-            let q = q.reshape([b, k]);
-            let data = q.clone().slice([0..b, 0..1]).squeeze_dim::<1>(1);
-            let sampled = SampledQ {
-                random: q.clone().slice([0..b, 1..1 + kr]),
-                current: q.clone().slice([0..b, 1 + kr..1 + kr + kp]),
-                current_log_pi: cur_log_pi.clone(),
-                next: q.slice([0..b, 1 + kr + kp..k]),
-                next_log_pi: nxt_log_pi.clone(),
-            };
-            (data, sampled)
-        };
-        let (q1, s1) = split(q1_all);
-        let (q2, s2) = split(q2_all);
+        // Q at the data action and at the 30 sampled ones, per head.
+        let [(q1, s1), (q2, s2)] =
+            self.score_sampled_actions(&features, &dist_s, &dist_next, batch.actions.clone());
         metrics.push(("q/mean", mean_of(&q1)));
         metrics.push(("q/target_mean", mean_of(&y)));
         metrics.push(("q/random_mean", mean_of(&s1.random)));
@@ -494,9 +460,62 @@ impl Cql {
         if let Some(ap) = alpha_prime {
             out.push(("lagrange/alpha_prime", ap));
         }
-        let names = self.metric_names();
-        out.sort_by_key(|(name, _)| names.iter().position(|m| m == name).unwrap_or(usize::MAX));
-        Ok(out)
+        Ok(in_metric_order(out, self.metric_names()))
+    }
+
+    /// The conservative term's action block: each state's data action, then
+    /// `n_random` uniform actions and `n_policy` draws from π(·|s) and from
+    /// π(·|s'), all scored by both online heads at s in one pass over the
+    /// shared features (state-major, `1 + n_random + 2·n_policy` per state).
+    /// The sampled actions carry no gradient; the Q values do. Returns, per
+    /// head, Q(s, a_data) `[B]` and the [`SampledQ`] of the others. Draws, in
+    /// order: the uniform actions, then the two policies' noise.
+    fn score_sampled_actions(
+        &mut self,
+        features: &CriticFeatures,
+        dist_s: &TanhGaussian,
+        dist_next: &TanhGaussian,
+        data_actions: Tensor<2>,
+    ) -> [(Tensor<1>, SampledQ); 2] {
+        let cfg = &self.cfg;
+        let b = data_actions.dims()[0];
+        let (kr, kp) = (cfg.n_random, cfg.n_policy);
+        let random = self
+            .rng
+            .uniform([b, kr, ACTION_DIM], -1.0, 1.0, &self.inner_device);
+        let (cur, cur_log_pi) = dist_s.inner().repeat(kp).rsample(self.inner_normal(b * kp));
+        let (nxt, nxt_log_pi) = dist_next.repeat(kp).rsample(self.inner_normal(b * kp));
+        let k = 1 + kr + 2 * kp;
+        let all_actions = Tensor::cat(
+            vec![
+                data_actions.inner().unsqueeze_dim::<3>(1),
+                random,
+                cur.reshape([b, kp, ACTION_DIM]),
+                nxt.reshape([b, kp, ACTION_DIM]),
+            ],
+            1,
+        )
+        .reshape([b * k, ACTION_DIM]);
+        let (q1_all, q2_all) = self
+            .critic
+            .online
+            .net
+            .q_from_features(features, constant(all_actions));
+        let cur_log_pi = constant(cur_log_pi.reshape([b, kp]));
+        let nxt_log_pi = constant(nxt_log_pi.reshape([b, kp]));
+        let split = |q: Tensor<1>| {
+            let q = q.reshape([b, k]);
+            let data = q.clone().slice([0..b, 0..1]).squeeze_dim::<1>(1);
+            let sampled = SampledQ {
+                random: q.clone().slice([0..b, 1..1 + kr]),
+                current: q.clone().slice([0..b, 1 + kr..1 + kr + kp]),
+                current_log_pi: cur_log_pi.clone(),
+                next: q.slice([0..b, 1 + kr + kp..k]),
+                next_log_pi: nxt_log_pi.clone(),
+            };
+            (data, sampled)
+        };
+        [split(q1_all), split(q2_all)]
     }
 
     /// Standard-normal noise `[rows, 5]` without autodiff.

@@ -31,7 +31,7 @@ use serde::{Deserialize, Serialize};
 
 use super::{
     CriticPair, LazyMetrics, Trained, UpdateMetrics, check_finite, constant, greedy_data_mse,
-    mean_of, min_q, read_metrics,
+    in_metric_order, mean_of, min_q, read_metrics,
 };
 use crate::batch::TensorBatch;
 use crate::checkpoint::{PartReader, PartWriter};
@@ -323,7 +323,7 @@ impl Iql {
 
         let mut out = losses;
         out.extend(read_metrics(metrics));
-        Ok(order(out))
+        Ok(in_metric_order(out, METRICS))
     }
 
     pub(crate) fn save_parts(&self, w: &mut PartWriter) -> Result<(), AgentError> {
@@ -345,12 +345,6 @@ impl Iql {
         }
         Ok(self)
     }
-}
-
-/// Puts the scalars in [`METRICS`] order.
-fn order(mut values: UpdateMetrics) -> UpdateMetrics {
-    values.sort_by_key(|(name, _)| METRICS.iter().position(|m| m == name).unwrap_or(usize::MAX));
-    values
 }
 
 #[cfg(test)]

@@ -48,6 +48,13 @@ pub fn read_metrics(metrics: LazyMetrics) -> UpdateMetrics {
         .collect()
 }
 
+/// `values` in the order of `names` (an algorithm's `metrics.csv` columns),
+/// names it does not list last.
+pub(crate) fn in_metric_order(mut values: UpdateMetrics, names: &[&str]) -> UpdateMetrics {
+    values.sort_by_key(|(name, _)| names.iter().position(|m| m == name).unwrap_or(usize::MAX));
+    values
+}
+
 /// Fails with [`AgentError::NonFiniteLoss`] naming the first non-finite loss.
 pub(crate) fn check_finite(losses: &UpdateMetrics, step: u64) -> Result<(), AgentError> {
     match losses.iter().find(|(_, v)| !v.is_finite()) {

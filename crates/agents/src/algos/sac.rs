@@ -28,8 +28,8 @@ use burn::tensor::{Device, Tensor};
 use serde::{Deserialize, Serialize};
 
 use super::{
-    CriticPair, LazyMetrics, LogScalar, Trained, UpdateMetrics, check_finite, constant, mean_of,
-    min_q, read_metrics,
+    CriticPair, LazyMetrics, LogScalar, Trained, UpdateMetrics, check_finite, constant,
+    in_metric_order, mean_of, min_q, read_metrics,
 };
 use crate::batch::TensorBatch;
 use crate::checkpoint::{PartReader, PartWriter};
@@ -334,9 +334,7 @@ impl Sac {
         let mut out = losses;
         out.extend(read_metrics(metrics));
         out.push(("alpha", alpha));
-        let names = self.metric_names();
-        out.sort_by_key(|(name, _)| names.iter().position(|m| m == name).unwrap_or(usize::MAX));
-        Ok(out)
+        Ok(in_metric_order(out, self.metric_names()))
     }
 
     pub(crate) fn save_parts(&self, w: &mut PartWriter) -> Result<(), AgentError> {

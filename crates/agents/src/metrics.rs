@@ -41,7 +41,10 @@ pub const RUN_COLUMNS: &[&str] = &[
 ];
 
 const JSONL_FILE: &str = "metrics.jsonl";
-const CSV_FILE: &str = "metrics.csv";
+/// The run directory's CSV of scalars, one row per record.
+pub const CSV_FILE: &str = "metrics.csv";
+/// The CSV's first column: the update (or environment step) of the record.
+pub const STEP_COLUMN: &str = "step";
 
 /// Appends records to a run's `metrics.jsonl` and `metrics.csv`.
 #[derive(Debug)]
@@ -165,8 +168,57 @@ impl MetricsWriter {
     }
 }
 
+/// The `(step, eval/return)` pairs of a run's `metrics.csv`, by step: the
+/// reading side of [`MetricsWriter`], through the same names. The last value
+/// per step wins, so a resumed run (which rewrites the records after its
+/// checkpoint) counts once; rows without an evaluation are skipped. A run
+/// with no `metrics.csv` yet has an empty curve.
+pub fn read_eval_curve(run_dir: &Path) -> Result<Vec<(u64, f64)>, AgentError> {
+    let path = run_dir.join(CSV_FILE);
+    let text = match std::fs::read_to_string(&path) {
+        Ok(t) => t,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(Vec::new()),
+        Err(e) => return Err(AgentError::io("read", &path, e)),
+    };
+    let corrupt = |message: String| AgentError::Corrupt {
+        path: path.clone(),
+        message,
+    };
+    let mut lines = text.lines();
+    let header: Vec<&str> = lines.next().unwrap_or_default().split(',').collect();
+    let col = |name: &str| {
+        header.iter().position(|h| *h == name).ok_or_else(|| {
+            corrupt(format!(
+                "no `{name}` column in the header `{}`",
+                header.join(",")
+            ))
+        })
+    };
+    let (step_col, ret_col) = (col(STEP_COLUMN)?, col(EVAL_RETURN)?);
+    let mut points = BTreeMap::new();
+    for (i, line) in lines.enumerate() {
+        let fields: Vec<&str> = line.split(',').collect();
+        let Some(ret) = fields.get(ret_col).filter(|f| !f.is_empty()) else {
+            continue;
+        };
+        let parse_err = || {
+            corrupt(format!(
+                "line {}: expected numbers in `{STEP_COLUMN}` and `{EVAL_RETURN}`, got `{line}`",
+                i + 2
+            ))
+        };
+        let step: u64 = fields
+            .get(step_col)
+            .and_then(|s| s.parse().ok())
+            .ok_or_else(parse_err)?;
+        let ret: f64 = ret.parse().map_err(|_| parse_err())?;
+        points.insert(step, ret);
+    }
+    Ok(points.into_iter().collect())
+}
+
 fn csv_header(columns: &[String]) -> String {
-    let mut header = String::from("step");
+    let mut header = String::from(STEP_COLUMN);
     for c in columns {
         header.push(',');
         header.push_str(c);
@@ -196,6 +248,32 @@ fn leading_step(field: Option<&str>, path: &Path) -> Result<u64, AgentError> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_eval_curve_reads_back_what_the_writer_wrote() {
+        let dir = std::env::temp_dir().join(format!("equirl-curve-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir_all(&dir).unwrap();
+        assert_eq!(read_eval_curve(&dir).unwrap(), [], "no metrics.csv yet");
+        let mut w = MetricsWriter::create(&dir, &["losses/actor", EVAL_RETURN]).unwrap();
+        w.record(100, &[("losses/actor", 1.5)]).unwrap();
+        w.record(200, &[("losses/actor", 1.0), (EVAL_RETURN, 0.25)])
+            .unwrap();
+        w.record(200, &[(EVAL_RETURN, 0.5)]).unwrap();
+        drop(w);
+        assert_eq!(
+            read_eval_curve(&dir).unwrap(),
+            [(200, 0.5)],
+            "last value per step"
+        );
+        std::fs::write(dir.join(CSV_FILE), "step,eval/return\n1000,0.5\nabc,0.1\n").unwrap();
+        let e = read_eval_curve(&dir).unwrap_err().to_string();
+        assert!(e.contains("line 3") && e.contains("abc"), "{e}");
+        std::fs::write(dir.join(CSV_FILE), "step,losses/actor\n").unwrap();
+        let e = read_eval_curve(&dir).unwrap_err().to_string();
+        assert!(e.contains("no `eval/return` column"), "{e}");
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
 
     fn temp_dir(tag: &str) -> PathBuf {
         let dir = std::env::temp_dir().join(format!("equirl-metrics-{tag}-{}", std::process::id()));

@@ -25,6 +25,7 @@ use anyhow::{Context, Result, bail};
 use equirl_agents::RunStatus;
 use equirl_agents::config::TaskKind;
 use equirl_agents::io::write_atomic;
+use equirl_agents::metrics::read_eval_curve;
 use equirl_agents::run::{RunOrigin, RunSummary, SUMMARY_FILE};
 use equirl_experiments::analysis::mean_std;
 use equirl_experiments::sweep::{Label, Manifest, infer_variant, task_label, task_str};
@@ -159,50 +160,6 @@ pub struct Report {
     pub rows: Vec<Row>,
 }
 
-/// Reads `(update, eval/return)` pairs from a run's `metrics.csv` (the last
-/// value per update wins, so a resumed run counts once).
-pub fn read_curve(run_dir: &Path) -> Result<Vec<(u64, f64)>> {
-    let path = run_dir.join("metrics.csv");
-    let text = match std::fs::read_to_string(&path) {
-        Ok(t) => t,
-        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(Vec::new()),
-        Err(e) => return Err(e).with_context(|| format!("reading {}", path.display())),
-    };
-    let mut lines = text.lines();
-    let header: Vec<&str> = lines.next().unwrap_or_default().split(',').collect();
-    let col = |name: &str| {
-        header.iter().position(|h| *h == name).with_context(|| {
-            format!(
-                "{}: no `{name}` column in the header `{}`",
-                path.display(),
-                header.join(",")
-            )
-        })
-    };
-    let (step_col, ret_col) = (col("step")?, col("eval/return")?);
-    let mut points = BTreeMap::new();
-    for (i, line) in lines.enumerate() {
-        let fields: Vec<&str> = line.split(',').collect();
-        let Some(ret) = fields.get(ret_col).filter(|f| !f.is_empty()) else {
-            continue;
-        };
-        let parse_err = || {
-            format!(
-                "{} line {}: expected numbers in `step` and `eval/return`, got `{line}`",
-                path.display(),
-                i + 2
-            )
-        };
-        let step: u64 = fields
-            .get(step_col)
-            .and_then(|s| s.parse().ok())
-            .with_context(parse_err)?;
-        let ret: f64 = ret.parse().ok().with_context(parse_err)?;
-        points.insert(step, ret);
-    }
-    Ok(points.into_iter().collect())
-}
-
 /// Whether `dir` is a run directory (has a summary).
 fn is_run_dir(dir: &Path) -> bool {
     dir.join(SUMMARY_FILE).is_file()
@@ -332,7 +289,7 @@ fn from_manifest(root: &Path, m: Manifest) -> Result<(Layout, Vec<RunRecord>)> {
             dataset: cell.dataset.clone(),
             variant: cell.variant.clone(),
             seed: cell.seed,
-            curve: read_curve(&run_dir)?,
+            curve: read_eval_curve(&run_dir)?,
             run_dir,
             summary,
         });
@@ -380,7 +337,7 @@ fn discover(dir: &Path) -> Result<(Layout, Vec<RunRecord>)> {
             variant,
             seed: config.seed,
             summary: Some(RunSummary::read(&run_dir)?),
-            curve: read_curve(&run_dir)?,
+            curve: read_eval_curve(&run_dir)?,
             run_dir,
         });
     }

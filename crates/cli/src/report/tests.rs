@@ -364,13 +364,5 @@ fn labels_order_and_errors() {
     assert!(e.contains("no run directories"), "{e}");
     let e = format!("{:#}", collect(&dir.join("absent")).unwrap_err());
     assert!(e.contains("not a folder of runs"), "{e}");
-    std::fs::create_dir_all(dir.join("r")).unwrap();
-    std::fs::write(
-        dir.join("r/metrics.csv"),
-        "step,eval/return\n1000,0.5\nabc,0.1\n",
-    )
-    .unwrap();
-    let e = format!("{:#}", read_curve(&dir.join("r")).unwrap_err());
-    assert!(e.contains("line 3") && e.contains("abc"), "{e}");
     let _ = std::fs::remove_dir_all(&dir);
 }

@@ -159,7 +159,7 @@ fn sweep_lists_scripts_resumes_and_reports() {
         done_before
     );
     // The resumed cell's metrics carry on from its checkpoint at 4 (one row per record, no repeats).
-    let curve = crate::report::read_curve(&original.cells[0].run_dir).unwrap();
+    let curve = equirl_agents::metrics::read_eval_curve(&original.cells[0].run_dir).unwrap();
     assert_eq!(curve.iter().map(|p| p.0).collect::<Vec<_>>(), [3, 6]);
 
     // The report of the sweep root: layout from sweep.json, 2 seeds each.

@@ -29,7 +29,7 @@ use burn::module::Module;
 use burn::tensor::{Device, Tensor};
 use serde::{Deserialize, Serialize};
 
-use super::sac::{actor_loss, alpha_loss, td_target};
+use super::sac::{actor_loss, alpha_loss, soft_actor_critic, td_target};
 use super::{
     CriticPair, LazyMetrics, LogScalar, Trained, UpdateMetrics, check_finite, constant,
     greedy_data_mse, in_metric_order, mean_of, min_q, read_metrics,
@@ -39,9 +39,7 @@ use crate::checkpoint::{PartReader, PartWriter};
 use crate::config::RunConfig;
 use crate::dist::TanhGaussian;
 use crate::error::{AgentError, ConfigError};
-use crate::nets::{
-    ACTION_DIM, Actor, ActorStd, CriticFeatures, NetShape, build_actor, build_critic,
-};
+use crate::nets::{ACTION_DIM, Actor, CriticFeatures, NetShape};
 use crate::rng::AgentRng;
 
 /// CQL hyper-parameters (`[cql]` in the presets).
@@ -301,24 +299,22 @@ impl Cql {
         device: &Device,
     ) -> Result<Self, AgentError> {
         let cfg = config.cql.clone();
-        let lr = config.train.lr;
-        let actor = build_actor(
-            config.nets.actor,
+        let (actor, critic, log_alpha) = soft_actor_critic(
+            config,
             shape,
-            ActorStd::StateDependent,
             &mut rng,
             device,
+            cfg.alpha_init,
+            cfg.alpha_lr,
         )?;
-        let critic = build_critic(config.nets.critic, shape, &mut rng, device)?;
-        let log_alpha = Trained::new(LogScalar::new(cfg.alpha_init, device), cfg.alpha_lr);
         let log_alpha_prime = cfg
             .lagrange
             .then(|| Trained::new(LogScalar::new(cfg.lagrange_init, device), cfg.lagrange_lr));
         Ok(Self {
             gamma: config.train.gamma,
             tau: config.train.tau,
-            actor: Trained::new(actor, config.train.actor_lr()),
-            critic: CriticPair::new(critic, lr),
+            actor,
+            critic,
             log_alpha,
             log_alpha_prime,
             inner_device: device.clone().inner(),

@@ -173,6 +173,33 @@ pub fn bc_loss(sampled: Tensor<2>, actions: Tensor<2>, expert: Tensor<1>) -> Ten
     (per_row * expert).sum() / count
 }
 
+/// The networks every soft actor-critic here starts from (SAC, SACfD, CQL):
+/// an actor with state-dependent σ, the twin critic with its target, and
+/// log α, each with its optimizer. Draws from `rng` in this order: the
+/// actor's weights, then the critic's.
+pub(crate) fn soft_actor_critic(
+    config: &RunConfig,
+    shape: NetShape,
+    rng: &mut AgentRng,
+    device: &Device,
+    alpha_init: f64,
+    alpha_lr: f64,
+) -> Result<(Trained<Actor>, CriticPair, Trained<LogScalar>), AgentError> {
+    let actor = build_actor(
+        config.nets.actor,
+        shape,
+        ActorStd::StateDependent,
+        rng,
+        device,
+    )?;
+    let critic = build_critic(config.nets.critic, shape, rng, device)?;
+    Ok((
+        Trained::new(actor, config.train.actor_lr()),
+        CriticPair::new(critic, config.train.lr),
+        Trained::new(LogScalar::new(alpha_init, device), alpha_lr),
+    ))
+}
+
 /// A SAC / SACfD agent: SAC actor, twin critic + target, α.
 #[derive(Clone)]
 pub struct Sac {
@@ -199,22 +226,20 @@ impl Sac {
         device: &Device,
     ) -> Result<Self, AgentError> {
         let cfg = config.sac.clone();
-        let lr = config.train.lr;
-        let actor = build_actor(
-            config.nets.actor,
+        let (actor, critic, log_alpha) = soft_actor_critic(
+            config,
             shape,
-            ActorStd::StateDependent,
             &mut rng,
             device,
+            cfg.alpha_init,
+            cfg.alpha_lr,
         )?;
-        let critic = build_critic(config.nets.critic, shape, &mut rng, device)?;
-        let log_alpha = Trained::new(LogScalar::new(cfg.alpha_init, device), cfg.alpha_lr);
         Ok(Self {
             bc_weight: (config.algo == AlgoKind::Sacfd).then_some(cfg.bc_weight),
             gamma: config.train.gamma,
             tau: config.train.tau,
-            actor: Trained::new(actor, config.train.actor_lr()),
-            critic: CriticPair::new(critic, lr),
+            actor,
+            critic,
             log_alpha,
             inner_device: device.clone().inner(),
             rng,

@@ -40,7 +40,8 @@ pub const RUN_COLUMNS: &[&str] = &[
     TIME_UPDATES_PER_S,
 ];
 
-const JSONL_FILE: &str = "metrics.jsonl";
+/// The run directory's JSON-lines log of scalars, one object per record.
+pub const JSONL_FILE: &str = "metrics.jsonl";
 /// The run directory's CSV of scalars, one row per record.
 pub const CSV_FILE: &str = "metrics.csv";
 /// The CSV's first column: the update (or environment step) of the record.

@@ -34,6 +34,7 @@ use serde::{Deserialize, Serialize};
 use crate::error::{AgentError, ConfigError};
 use crate::io::write_atomic;
 use crate::lock::{DirLock, LOCK_FILE};
+use crate::metrics;
 
 /// `run.json`: how the run was asked for.
 pub const RUN_FILE: &str = "run.json";
@@ -56,8 +57,8 @@ pub const RUN_DIR_ENTRIES: &[&str] = &[
     RUN_FILE,
     CONFIG_FILE,
     SUMMARY_FILE,
-    "metrics.jsonl",
-    "metrics.csv",
+    metrics::JSONL_FILE,
+    metrics::CSV_FILE,
     CHECKPOINTS_DIR,
     BEST_DIR,
     BUFFER_FILE,

@@ -22,8 +22,6 @@ use burn::module::{
 };
 use burn::nn::PaddingConfig2d;
 use burn::nn::conv::Conv2d;
-use burn::tensor::module::conv2d;
-use burn::tensor::ops::ConvOptions;
 use burn::tensor::{Device, Distribution, Int, Tensor, TensorData};
 
 use crate::basis::{BasisElement, RingParams, block_basis};
@@ -300,12 +298,14 @@ impl R2Conv {
         }
         let (filter, bias) = self.filter_and_bias();
         let s = self.layout.stride;
-        let out = conv2d(
-            input.into_tensor(),
-            filter,
-            bias,
-            ConvOptions::new([s, s], [p, p], [1, 1], 1),
-        );
+        let out = crate::kernels::conv2d(input.into_tensor(), filter, s, p);
+        let out = match bias {
+            Some(bias) => {
+                let c = bias.dims()[0];
+                out + bias.reshape([1, c, 1, 1])
+            }
+            None => out,
+        };
         GeometricTensor::new(out, self.layout.out_type.clone())
     }
 

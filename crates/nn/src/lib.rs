@@ -10,6 +10,8 @@
 //!   `R2Conv`, with export to plain convolutions.
 //! - [`pointwise`], [`sequential`]: ReLU, max pooling, group pooling, stacks.
 //! - [`check`]: `check_equivariance` for any crate's tests.
+//! - [`kernels`]: our own im2col + GEMM convolution and max-pooling on Flex
+//!   (burn backend extensions, burn's own ops elsewhere and as reference).
 //! - [`bench`]: the paper's reference encoder/actor and their timings.
 //!
 //! Nothing here depends on a particular backend: tensors are `Tensor<D>` on
@@ -43,6 +45,7 @@ pub mod error;
 pub mod field;
 pub mod group;
 pub mod gspace;
+pub mod kernels;
 pub mod pointwise;
 pub mod repr;
 mod rng;

@@ -127,6 +127,9 @@ impl PointwiseMaxPool {
 
     /// The pooling on a plain tensor (shared with the exported form).
     pub(crate) fn pool(&self, x: Tensor<4>) -> Tensor<4> {
+        if self.padding == 0 {
+            return crate::kernels::max_pool2d(x, self.kernel_size, self.stride);
+        }
         max_pool2d(
             x,
             MaxPoolOptions::new([self.kernel_size; 2])

@@ -1,0 +1,440 @@
+//! The 2-D convolution and its two gradients on contiguous `f32` slices
+//! (NCHW data, `[C_out, C_in, k, k]` filters), as im2col + one GEMM per
+//! batch element on the `gemm` crate.
+//!
+//! Why not Flex's own: Flex runs every convolution as a 3-D one through an
+//! NHWC copy, writes each GEMM tile back transposed, and gets its weight
+//! gradient from a convolution whose "kernel" is the output gradient — GEMMs
+//! with 9 rows at batch 8. Here the filter is already the `[C_out, C_in·k²]`
+//! matrix im2col's row order needs, the GEMM writes the output in place, and
+//! the weight gradient is one `[C_out, HW] × [HW, C_in·k²]` product per batch
+//! element. Results agree with Flex's to float rounding (the tests in
+//! `kernels` hold them to it), not bitwise: the sums run in another order.
+//!
+//! Work is split over the batch with rayon; a batch element's numbers never
+//! depend on the thread count, and the weight gradient sums its per-chunk
+//! parts in chunk order, so a given thread count gives the same bits.
+
+use rayon::prelude::*;
+
+/// The sizes of one convolution (square filter, same stride and padding on
+/// both axes, no dilation, no groups: what `R2Conv` runs).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct ConvGeometry {
+    /// Batch size.
+    pub batch: usize,
+    /// Input channels.
+    pub c_in: usize,
+    /// Input height.
+    pub h: usize,
+    /// Input width.
+    pub w: usize,
+    /// Output channels.
+    pub c_out: usize,
+    /// Filter side.
+    pub k: usize,
+    /// Stride.
+    pub stride: usize,
+    /// Zero padding on every side.
+    pub pad: usize,
+}
+
+impl ConvGeometry {
+    /// Output height.
+    pub fn h_out(&self) -> usize {
+        (self.h + 2 * self.pad - self.k) / self.stride + 1
+    }
+
+    /// Output width.
+    pub fn w_out(&self) -> usize {
+        (self.w + 2 * self.pad - self.k) / self.stride + 1
+    }
+
+    /// Rows of the im2col matrix: `C_in·k²`.
+    fn col_rows(&self) -> usize {
+        self.c_in * self.k * self.k
+    }
+
+    fn hw_in(&self) -> usize {
+        self.h * self.w
+    }
+
+    fn hw_out(&self) -> usize {
+        self.h_out() * self.w_out()
+    }
+
+    /// A 1 × 1, stride-1, unpadded filter: the input is its own im2col.
+    fn is_pointwise(&self) -> bool {
+        self.k == 1 && self.stride == 1 && self.pad == 0
+    }
+
+    /// The output columns `[lo, hi)` whose tap at filter column `kx` lands
+    /// inside the input (the same rule serves rows).
+    fn valid_range(&self, kx: usize, size_in: usize, size_out: usize) -> (usize, usize) {
+        let (s, p) = (self.stride, self.pad);
+        // o·s + kx − p ≥ 0  ⇔  o ≥ ⌈(p − kx)/s⌉
+        let lo = if kx >= p { 0 } else { (p - kx).div_ceil(s) };
+        // o·s + kx − p ≤ size_in − 1  ⇔  o ≤ ⌊(size_in − 1 + p − kx)/s⌋
+        let hi = if size_in + p > kx {
+            ((size_in - 1 + p - kx) / s + 1).min(size_out)
+        } else {
+            0
+        };
+        (lo.min(hi), hi)
+    }
+}
+
+/// `dst[m×n] (+)= a[m×k] · b[k×n]`, each operand given by its row and column
+/// strides; `accumulate` adds to what `dst` holds.
+///
+/// # Safety
+/// The pointers must address the whole operands under those strides, and
+/// `dst` must not overlap `a` or `b`.
+#[allow(clippy::too_many_arguments)]
+unsafe fn matmul(
+    (m, n, k): (usize, usize, usize),
+    dst: *mut f32,
+    dst_rs: usize,
+    accumulate: bool,
+    a: *const f32,
+    (a_rs, a_cs): (usize, usize),
+    b: *const f32,
+    (b_rs, b_cs): (usize, usize),
+) {
+    // Flex's own threshold: below it a parallel GEMM costs more than it saves.
+    let parallelism = if m * n * k >= 192 * 192 * 192 {
+        gemm::Parallelism::Rayon(0)
+    } else {
+        gemm::Parallelism::None
+    };
+    // SAFETY: the caller's contract.
+    unsafe {
+        gemm::gemm(
+            m,
+            n,
+            k,
+            dst,
+            1,
+            dst_rs as isize,
+            accumulate,
+            a,
+            a_cs as isize,
+            a_rs as isize,
+            b,
+            b_cs as isize,
+            b_rs as isize,
+            1.0,
+            1.0,
+            false,
+            false,
+            false,
+            parallelism,
+        );
+    }
+}
+
+/// Fills `col` `[C_in·k², H_out·W_out]` from one batch element `x` `[C_in, H, W]`:
+/// row `(c·k + ky)·k + kx` holds the input under filter tap (c, ky, kx) at
+/// every output position, zero where the tap falls in the padding.
+fn im2col(x: &[f32], g: &ConvGeometry, col: &mut [f32]) {
+    let (h_out, w_out, k, s) = (g.h_out(), g.w_out(), g.k, g.stride);
+    let hw_out = g.hw_out();
+    let (oy_range, ox_range): (Vec<_>, Vec<_>) = (0..k)
+        .map(|t| (g.valid_range(t, g.h, h_out), g.valid_range(t, g.w, w_out)))
+        .unzip();
+    for (c, plane) in x.chunks_exact(g.hw_in()).enumerate() {
+        for ky in 0..k {
+            let (oy0, oy1) = oy_range[ky];
+            for kx in 0..k {
+                let (ox0, ox1) = ox_range[kx];
+                let row = &mut col[((c * k + ky) * k + kx) * hw_out..][..hw_out];
+                row[..oy0 * w_out].fill(0.0);
+                row[oy1 * w_out..].fill(0.0);
+                for oy in oy0..oy1 {
+                    let dst = &mut row[oy * w_out..][..w_out];
+                    let src = &plane[(oy * s + ky - g.pad) * g.w..][..g.w];
+                    dst[..ox0].fill(0.0);
+                    dst[ox1..].fill(0.0);
+                    if s == 1 {
+                        let ix0 = ox0 + kx - g.pad;
+                        dst[ox0..ox1].copy_from_slice(&src[ix0..ix0 + (ox1 - ox0)]);
+                    } else {
+                        for (ox, d) in dst.iter_mut().enumerate().take(ox1).skip(ox0) {
+                            *d = src[ox * s + kx - g.pad];
+                        }
+                    }
+                }
+            }
+        }
+    }
+}
+
+/// The adjoint of [`im2col`]: adds every entry of `col` back onto the input
+/// position it was read from (`dx` must start zeroed).
+fn col2im(col: &[f32], g: &ConvGeometry, dx: &mut [f32]) {
+    let (h_out, w_out, k, s) = (g.h_out(), g.w_out(), g.k, g.stride);
+    let hw_out = g.hw_out();
+    let (oy_range, ox_range): (Vec<_>, Vec<_>) = (0..k)
+        .map(|t| (g.valid_range(t, g.h, h_out), g.valid_range(t, g.w, w_out)))
+        .unzip();
+    for (c, plane) in dx.chunks_exact_mut(g.hw_in()).enumerate() {
+        for ky in 0..k {
+            let (oy0, oy1) = oy_range[ky];
+            for kx in 0..k {
+                let (ox0, ox1) = ox_range[kx];
+                let row = &col[((c * k + ky) * k + kx) * hw_out..][..hw_out];
+                for oy in oy0..oy1 {
+                    let src = &row[oy * w_out..][..w_out];
+                    let dst = &mut plane[(oy * s + ky - g.pad) * g.w..][..g.w];
+                    if s == 1 {
+                        let ix0 = ox0 + kx - g.pad;
+                        for (d, v) in dst[ix0..ix0 + (ox1 - ox0)].iter_mut().zip(&src[ox0..ox1]) {
+                            *d += v;
+                        }
+                    } else {
+                        for (ox, v) in src.iter().enumerate().take(ox1).skip(ox0) {
+                            dst[ox * s + kx - g.pad] += v;
+                        }
+                    }
+                }
+            }
+        }
+    }
+}
+
+/// `y = conv2d(x, weight)` without bias: `x` `[B, C_in, H, W]`, `weight`
+/// `[C_out, C_in, k, k]`, returns `[B, C_out, H_out, W_out]`.
+pub fn conv2d(x: &[f32], weight: &[f32], g: &ConvGeometry) -> Vec<f32> {
+    check_lengths(g, x.len(), weight.len(), None);
+    let (rows, hw_out) = (g.col_rows(), g.hw_out());
+    let mut y = vec![0.0; g.batch * g.c_out * hw_out];
+    y.par_chunks_mut(g.c_out * hw_out)
+        .zip(x.par_chunks(g.c_in * g.hw_in()))
+        .for_each_init(Vec::new, |col, (y_b, x_b)| {
+            let col = im2col_or_input(x_b, g, col);
+            // SAFETY: y_b is [C_out, HW_out], weight [C_out, rows], col [rows, HW_out].
+            unsafe {
+                matmul(
+                    (g.c_out, hw_out, rows),
+                    y_b.as_mut_ptr(),
+                    hw_out,
+                    false,
+                    weight.as_ptr(),
+                    (rows, 1),
+                    col.as_ptr(),
+                    (hw_out, 1),
+                );
+            }
+        });
+    y
+}
+
+/// The gradient of [`conv2d`] with respect to `x`, from the output gradient
+/// `dy` `[B, C_out, H_out, W_out]`: `[B, C_in, H, W]`.
+pub fn conv2d_input_grad(weight: &[f32], dy: &[f32], g: &ConvGeometry) -> Vec<f32> {
+    check_lengths(
+        g,
+        g.batch * g.c_in * g.hw_in(),
+        weight.len(),
+        Some(dy.len()),
+    );
+    let (rows, hw_out) = (g.col_rows(), g.hw_out());
+    let mut dx = vec![0.0; g.batch * g.c_in * g.hw_in()];
+    dx.par_chunks_mut(g.c_in * g.hw_in())
+        .zip(dy.par_chunks(g.c_out * hw_out))
+        .for_each_init(Vec::new, |col: &mut Vec<f32>, (dx_b, dy_b)| {
+            let pointwise = g.is_pointwise();
+            if !pointwise {
+                col.resize(rows * hw_out, 0.0);
+            }
+            let dst = if pointwise {
+                dx_b.as_mut_ptr()
+            } else {
+                col.as_mut_ptr()
+            };
+            // SAFETY: dst is [rows, HW_out] (dx_b itself when pointwise),
+            // weightᵀ [rows, C_out] read through strides, dy_b [C_out, HW_out].
+            unsafe {
+                matmul(
+                    (rows, hw_out, g.c_out),
+                    dst,
+                    hw_out,
+                    false,
+                    weight.as_ptr(),
+                    (1, rows),
+                    dy_b.as_ptr(),
+                    (hw_out, 1),
+                );
+            }
+            if !pointwise {
+                col2im(col, g, dx_b);
+            }
+        });
+    dx
+}
+
+/// The gradient of [`conv2d`] with respect to `weight`, from the input `x`
+/// and the output gradient `dy`: `[C_out, C_in, k, k]`.
+pub fn conv2d_weight_grad(x: &[f32], dy: &[f32], g: &ConvGeometry) -> Vec<f32> {
+    check_lengths(g, x.len(), g.c_out * g.col_rows(), Some(dy.len()));
+    let (rows, hw_out) = (g.col_rows(), g.hw_out());
+    let size = g.c_out * rows;
+    // One partial sum per chunk of the batch, then the chunks in order: the
+    // same thread count gives the same chunks, hence the same bits.
+    let chunks = rayon::current_num_threads().clamp(1, g.batch.max(1));
+    let per_chunk = g.batch.div_ceil(chunks);
+    let partials: Vec<Vec<f32>> = (0..g.batch.div_ceil(per_chunk))
+        .into_par_iter()
+        .map(|chunk| {
+            let mut dw = vec![0.0; size];
+            let mut col = Vec::new();
+            let end = ((chunk + 1) * per_chunk).min(g.batch);
+            for b in chunk * per_chunk..end {
+                let x_b = &x[b * g.c_in * g.hw_in()..][..g.c_in * g.hw_in()];
+                let dy_b = &dy[b * g.c_out * hw_out..][..g.c_out * hw_out];
+                let col = im2col_or_input(x_b, g, &mut col);
+                // SAFETY: dw [C_out, rows], dy_b [C_out, HW_out], colᵀ
+                // [HW_out, rows] read through strides.
+                unsafe {
+                    matmul(
+                        (g.c_out, rows, hw_out),
+                        dw.as_mut_ptr(),
+                        rows,
+                        b > chunk * per_chunk,
+                        dy_b.as_ptr(),
+                        (hw_out, 1),
+                        col.as_ptr(),
+                        (1, hw_out),
+                    );
+                }
+            }
+            dw
+        })
+        .collect();
+    let mut parts = partials.into_iter();
+    let mut dw = parts.next().unwrap_or_else(|| vec![0.0; size]);
+    for part in parts {
+        for (d, p) in dw.iter_mut().zip(&part) {
+            *d += p;
+        }
+    }
+    dw
+}
+
+/// The im2col matrix of one batch element, built in `col`, or the element
+/// itself for a pointwise filter.
+fn im2col_or_input<'a>(x_b: &'a [f32], g: &ConvGeometry, col: &'a mut Vec<f32>) -> &'a [f32] {
+    if g.is_pointwise() {
+        x_b
+    } else {
+        col.resize(g.col_rows() * g.hw_out(), 0.0);
+        im2col(x_b, g, col);
+        col
+    }
+}
+
+/// Panics on slices that do not match `g` (the callers checked shapes; a
+/// mismatch here is a bug, and unchecked lengths would be unsound).
+fn check_lengths(g: &ConvGeometry, x: usize, weight: usize, dy: Option<usize>) {
+    assert!(
+        g.k >= 1 && g.stride >= 1 && g.h + 2 * g.pad >= g.k && g.w + 2 * g.pad >= g.k,
+        "impossible convolution {g:?}"
+    );
+    assert_eq!(x, g.batch * g.c_in * g.hw_in(), "input length for {g:?}");
+    assert_eq!(weight, g.c_out * g.col_rows(), "filter length for {g:?}");
+    if let Some(dy) = dy {
+        assert_eq!(
+            dy,
+            g.batch * g.c_out * g.hw_out(),
+            "output-gradient length for {g:?}"
+        );
+    }
+}
+
+/// The sizes of one max-pooling (square window, same stride on both axes,
+/// no padding: what `PointwiseMaxPool` runs by default).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct PoolGeometry {
+    /// Batch size × channels: the planes pooled independently.
+    pub planes: usize,
+    /// Input height.
+    pub h: usize,
+    /// Input width.
+    pub w: usize,
+    /// Window side.
+    pub k: usize,
+    /// Stride.
+    pub stride: usize,
+}
+
+impl PoolGeometry {
+    /// Output height (floor, as burn's `ceil_mode = false`).
+    pub fn h_out(&self) -> usize {
+        (self.h - self.k) / self.stride + 1
+    }
+
+    /// Output width.
+    pub fn w_out(&self) -> usize {
+        (self.w - self.k) / self.stride + 1
+    }
+}
+
+/// Max over each window and, beside it, the position of that maximum in its
+/// plane (`y·W + x`). Ties and NaN go as in Flex: the first of equal values
+/// in row-major window order wins, a NaN always wins, so the gradients route
+/// to the same inputs as Flex's.
+pub fn max_pool2d(x: &[f32], g: &PoolGeometry) -> (Vec<f32>, Vec<i64>) {
+    assert!(
+        g.k >= 1 && g.stride >= 1 && g.h >= g.k && g.w >= g.k,
+        "impossible pooling {g:?}"
+    );
+    assert_eq!(x.len(), g.planes * g.h * g.w, "input length for {g:?}");
+    let (h_out, w_out) = (g.h_out(), g.w_out());
+    let n_out = h_out * w_out;
+    let mut y = vec![0.0f32; g.planes * n_out];
+    let mut idx = vec![0i64; g.planes * n_out];
+    y.par_chunks_mut(n_out)
+        .zip(idx.par_chunks_mut(n_out))
+        .zip(x.par_chunks(g.h * g.w))
+        .for_each(|((y_p, idx_p), x_p)| {
+            for oy in 0..h_out {
+                for ox in 0..w_out {
+                    let (mut best, mut at) = (f32::NEG_INFINITY, usize::MAX);
+                    for ky in 0..g.k {
+                        let row = (oy * g.stride + ky) * g.w;
+                        for kx in 0..g.k {
+                            let i = row + ox * g.stride + kx;
+                            let v = x_p[i];
+                            if at == usize::MAX || v > best || v.is_nan() {
+                                (best, at) = (v, i);
+                            }
+                        }
+                    }
+                    y_p[oy * w_out + ox] = best;
+                    idx_p[oy * w_out + ox] = at as i64;
+                }
+            }
+        });
+    (y, idx)
+}
+
+/// The gradient of [`max_pool2d`]: each output gradient added to the input
+/// position its maximum came from.
+pub fn max_pool2d_grad(dy: &[f32], idx: &[i64], g: &PoolGeometry) -> Vec<f32> {
+    let n_out = g.h_out() * g.w_out();
+    assert_eq!(
+        dy.len(),
+        g.planes * n_out,
+        "output-gradient length for {g:?}"
+    );
+    assert_eq!(idx.len(), dy.len(), "index length for {g:?}");
+    let mut dx = vec![0.0f32; g.planes * g.h * g.w];
+    dx.par_chunks_mut(g.h * g.w)
+        .zip(dy.par_chunks(n_out).zip(idx.par_chunks(n_out)))
+        .for_each(|(dx_p, (dy_p, idx_p))| {
+            for (d, &i) in dy_p.iter().zip(idx_p) {
+                dx_p[i as usize] += d;
+            }
+        });
+    dx
+}

@@ -1,0 +1,622 @@
+//! Compute kernels of our own behind burn's backend-extension mechanism:
+//! the 2-D convolution the steerable layers run.
+//!
+//! [`conv2d`] is a drop-in for `burn::tensor::module::conv2d` (no bias, no
+//! dilation, no groups, square filter). On Flex with `f32` it runs
+//! [`cpu`]'s im2col + GEMM kernels and, on an autodiff device, records one
+//! node whose backward pass calls their two gradients; every other backend
+//! and dtype runs burn's own convolution, which also stays the reference the
+//! tests hold these kernels to.
+
+pub mod cpu;
+
+use burn::backend::autodiff::checkpoint::base::Checkpointer;
+use burn::backend::autodiff::checkpoint::strategy::CheckpointStrategy;
+use burn::backend::autodiff::grads::Gradients;
+use burn::backend::autodiff::ops::{Backward, Ops, OpsKind};
+use burn::backend::flex::FlexTensor;
+use burn::backend::ops::ModuleOps;
+use burn::backend::tensor::{FloatTensor, IntTensor};
+use burn::backend::{
+    Autodiff, AutodiffBackend, Backend, Dispatch, Flex, IntDType, backend_extension,
+};
+use burn::tensor::ops::ConvOptions;
+use burn::tensor::{DType, Shape, Tensor};
+
+use cpu::{ConvGeometry, PoolGeometry};
+
+/// The convolution of [`conv2d`] and its two gradients as backend operations.
+/// The default bodies are burn's own convolution and its backward passes.
+#[backend_extension(Flex, Autodiff)]
+pub trait ConvKernels: Backend {
+    /// `conv2d(x, weight)` with `stride` and zero `padding` on both axes.
+    fn steerable_conv2d(
+        x: FloatTensor<Self>,
+        weight: FloatTensor<Self>,
+        stride: usize,
+        padding: usize,
+    ) -> FloatTensor<Self> {
+        Self::conv2d(x, weight, None, options(stride, padding))
+    }
+
+    /// The gradient with respect to `x` given the output gradient `grad`.
+    fn steerable_conv2d_input_grad(
+        x: FloatTensor<Self>,
+        weight: FloatTensor<Self>,
+        grad: FloatTensor<Self>,
+        stride: usize,
+        padding: usize,
+    ) -> FloatTensor<Self> {
+        Self::conv2d_x_backward(x, weight, grad, options(stride, padding))
+    }
+
+    /// The gradient with respect to `weight` given the output gradient `grad`.
+    fn steerable_conv2d_weight_grad(
+        x: FloatTensor<Self>,
+        weight: FloatTensor<Self>,
+        grad: FloatTensor<Self>,
+        stride: usize,
+        padding: usize,
+    ) -> FloatTensor<Self> {
+        Self::conv2d_weight_backward(x, weight, grad, options(stride, padding))
+    }
+
+    /// Max-pooling with a `k × k` window, `stride`, no padding.
+    fn steerable_max_pool2d(x: FloatTensor<Self>, k: usize, stride: usize) -> FloatTensor<Self> {
+        Self::max_pool2d(x, [k; 2], [stride; 2], [0; 2], [1; 2], false)
+    }
+
+    /// [`steerable_max_pool2d`](Self::steerable_max_pool2d) and the plane
+    /// index (`y·W + x`) of each maximum, as `i64`.
+    fn steerable_max_pool2d_with_indices(
+        x: FloatTensor<Self>,
+        k: usize,
+        stride: usize,
+    ) -> (FloatTensor<Self>, IntTensor<Self>) {
+        let out = Self::max_pool2d_with_indices(
+            x,
+            [k; 2],
+            [stride; 2],
+            [0; 2],
+            [1; 2],
+            false,
+            IntDType::I64,
+        );
+        (out.output, out.indices)
+    }
+
+    /// The gradient of the max-pooling with respect to `x`, from the output
+    /// gradient `grad` and the forward's `indices`.
+    fn steerable_max_pool2d_grad(
+        x: FloatTensor<Self>,
+        grad: FloatTensor<Self>,
+        indices: IntTensor<Self>,
+        k: usize,
+        stride: usize,
+    ) -> FloatTensor<Self> {
+        Self::max_pool2d_with_indices_backward(
+            x,
+            [k; 2],
+            [stride; 2],
+            [0; 2],
+            [1; 2],
+            false,
+            grad,
+            indices,
+        )
+        .x_grad
+    }
+}
+
+fn options(stride: usize, padding: usize) -> ConvOptions<2> {
+    ConvOptions::new([stride; 2], [padding; 2], [1, 1], 1)
+}
+
+/// The geometry of `x` `[B, C_in, H, W]` under `weight` `[C_out, C_in, k, k]`,
+/// or `None` where the f32 kernels do not apply (another dtype, a
+/// non-square or grouped filter).
+fn geometry(
+    x: &FlexTensor,
+    weight: &FlexTensor,
+    stride: usize,
+    padding: usize,
+) -> Option<ConvGeometry> {
+    if x.dtype() != DType::F32 || weight.dtype() != DType::F32 {
+        return None;
+    }
+    let (xs, ws) = (x.layout().shape(), weight.layout().shape());
+    let [batch, c_in, h, w] = <[usize; 4]>::try_from(&xs[..]).ok()?;
+    let [c_out, wc_in, k, k2] = <[usize; 4]>::try_from(&ws[..]).ok()?;
+    (wc_in == c_in
+        && k == k2
+        && k >= 1
+        && stride >= 1
+        && h + 2 * padding >= k
+        && w + 2 * padding >= k)
+        .then_some(ConvGeometry {
+            batch,
+            c_in,
+            h,
+            w,
+            c_out,
+            k,
+            stride,
+            pad: padding,
+        })
+}
+
+/// A contiguous copy's `f32` data (no copy when already contiguous).
+fn contiguous(t: FlexTensor) -> FlexTensor {
+    if t.is_contiguous() {
+        t
+    } else {
+        t.to_contiguous()
+    }
+}
+
+fn flex_f32(data: Vec<f32>, shape: [usize; 4]) -> FlexTensor {
+    FlexTensor::new(
+        burn::tensor::Bytes::from_elems(data),
+        burn::backend::flex::Layout::contiguous(Shape::from(shape.to_vec())),
+        DType::F32,
+    )
+}
+
+impl ConvKernels for Flex {
+    fn steerable_conv2d(
+        x: FlexTensor,
+        weight: FlexTensor,
+        stride: usize,
+        padding: usize,
+    ) -> FlexTensor {
+        let Some(g) = geometry(&x, &weight, stride, padding) else {
+            return Self::conv2d(x, weight, None, options(stride, padding));
+        };
+        let (x, weight) = (contiguous(x), contiguous(weight));
+        let y = cpu::conv2d(x.storage(), weight.storage(), &g);
+        flex_f32(y, [g.batch, g.c_out, g.h_out(), g.w_out()])
+    }
+
+    fn steerable_conv2d_input_grad(
+        x: FlexTensor,
+        weight: FlexTensor,
+        grad: FlexTensor,
+        stride: usize,
+        padding: usize,
+    ) -> FlexTensor {
+        let Some(g) = geometry(&x, &weight, stride, padding) else {
+            return Self::conv2d_x_backward(x, weight, grad, options(stride, padding));
+        };
+        let (weight, grad) = (contiguous(weight), contiguous(grad));
+        let dx = cpu::conv2d_input_grad(weight.storage(), grad.storage(), &g);
+        flex_f32(dx, [g.batch, g.c_in, g.h, g.w])
+    }
+
+    fn steerable_conv2d_weight_grad(
+        x: FlexTensor,
+        weight: FlexTensor,
+        grad: FlexTensor,
+        stride: usize,
+        padding: usize,
+    ) -> FlexTensor {
+        let Some(g) = geometry(&x, &weight, stride, padding) else {
+            return Self::conv2d_weight_backward(x, weight, grad, options(stride, padding));
+        };
+        let (x, grad) = (contiguous(x), contiguous(grad));
+        let dw = cpu::conv2d_weight_grad(x.storage(), grad.storage(), &g);
+        flex_f32(dw, [g.c_out, g.c_in, g.k, g.k])
+    }
+
+    fn steerable_max_pool2d(x: FlexTensor, k: usize, stride: usize) -> FlexTensor {
+        Self::steerable_max_pool2d_with_indices(x, k, stride).0
+    }
+
+    fn steerable_max_pool2d_with_indices(
+        x: FlexTensor,
+        k: usize,
+        stride: usize,
+    ) -> (FlexTensor, FlexTensor) {
+        let Some((g, [b, c])) = pool_geometry(&x, k, stride) else {
+            let out = Self::max_pool2d_with_indices(
+                x,
+                [k; 2],
+                [stride; 2],
+                [0; 2],
+                [1; 2],
+                false,
+                IntDType::I64,
+            );
+            return (out.output, out.indices);
+        };
+        let x = contiguous(x);
+        let (y, idx) = cpu::max_pool2d(x.storage(), &g);
+        let shape = [b, c, g.h_out(), g.w_out()];
+        let idx = FlexTensor::new(
+            burn::tensor::Bytes::from_elems(idx),
+            burn::backend::flex::Layout::contiguous(Shape::from(shape.to_vec())),
+            DType::I64,
+        );
+        (flex_f32(y, shape), idx)
+    }
+
+    fn steerable_max_pool2d_grad(
+        x: FlexTensor,
+        grad: FlexTensor,
+        indices: FlexTensor,
+        k: usize,
+        stride: usize,
+    ) -> FlexTensor {
+        let g = pool_geometry(&x, k, stride).filter(|_| indices.dtype() == DType::I64);
+        let Some((g, [b, c])) = g else {
+            return Self::max_pool2d_with_indices_backward(
+                x,
+                [k; 2],
+                [stride; 2],
+                [0; 2],
+                [1; 2],
+                false,
+                grad,
+                indices,
+            )
+            .x_grad;
+        };
+        let (grad, indices) = (contiguous(grad), contiguous(indices));
+        let dx = cpu::max_pool2d_grad(grad.storage(), indices.storage(), &g);
+        flex_f32(dx, [b, c, g.h, g.w])
+    }
+}
+
+/// The geometry of pooling `x` `[B, C, H, W]` and its `[B, C]`, or `None`
+/// where the f32 kernel does not apply.
+fn pool_geometry(x: &FlexTensor, k: usize, stride: usize) -> Option<(PoolGeometry, [usize; 2])> {
+    let [b, c, h, w] = <[usize; 4]>::try_from(&x.layout().shape()[..]).ok()?;
+    (x.dtype() == DType::F32 && k >= 1 && stride >= 1 && h >= k && w >= k).then_some((
+        PoolGeometry {
+            planes: b * c,
+            h,
+            w,
+            k,
+            stride,
+        },
+        [b, c],
+    ))
+}
+
+/// The node an autodiff device records for [`conv2d`].
+#[derive(Debug)]
+struct ConvNode;
+
+impl<B: Backend + ConvKernels> Backward<B, 2> for ConvNode {
+    /// The input, the filter, the stride and the padding.
+    type State = (FloatTensor<B>, FloatTensor<B>, usize, usize);
+
+    fn backward(self, ops: Ops<Self::State, 2>, grads: &mut Gradients, _: &mut Checkpointer) {
+        let [x_node, weight_node] = ops.parents;
+        let grad = grads.consume::<B>(&ops.node);
+        let (x, weight, stride, padding) = ops.state;
+        if let Some(node) = x_node {
+            let dx = B::steerable_conv2d_input_grad(
+                x.clone(),
+                weight.clone(),
+                grad.clone(),
+                stride,
+                padding,
+            );
+            grads.register::<B>(node.id, dx);
+        }
+        if let Some(node) = weight_node {
+            let dw = B::steerable_conv2d_weight_grad(x, weight, grad, stride, padding);
+            grads.register::<B>(node.id, dw);
+        }
+    }
+}
+
+/// The node an autodiff device records for [`max_pool2d`].
+#[derive(Debug)]
+struct PoolNode;
+
+impl<B: Backend + ConvKernels> Backward<B, 1> for PoolNode {
+    /// The input, the indices of the maxima, the window and the stride.
+    type State = (FloatTensor<B>, IntTensor<B>, usize, usize);
+
+    fn backward(self, ops: Ops<Self::State, 1>, grads: &mut Gradients, _: &mut Checkpointer) {
+        let [x_node] = ops.parents;
+        let grad = grads.consume::<B>(&ops.node);
+        let (x, indices, k, stride) = ops.state;
+        if let Some(node) = x_node {
+            grads.register::<B>(
+                node.id,
+                B::steerable_max_pool2d_grad(x, grad, indices, k, stride),
+            );
+        }
+    }
+}
+
+impl<B: Backend + ConvKernels, C: CheckpointStrategy> ConvKernels for Autodiff<B, C> {
+    fn steerable_max_pool2d(x: FloatTensor<Self>, k: usize, stride: usize) -> FloatTensor<Self> {
+        let nodes = [x.node()];
+        let x = x.into_primitive();
+        match PoolNode.prepare::<C>(nodes).compute_bound().stateful() {
+            OpsKind::Tracked(prep) => {
+                let (y, indices) = B::steerable_max_pool2d_with_indices(x.clone(), k, stride);
+                prep.finish((x, indices, k, stride), y)
+            }
+            OpsKind::UnTracked(prep) => prep.finish(B::steerable_max_pool2d(x, k, stride)),
+        }
+    }
+
+    fn steerable_max_pool2d_with_indices(
+        x: FloatTensor<Self>,
+        k: usize,
+        stride: usize,
+    ) -> (FloatTensor<Self>, IntTensor<Self>) {
+        let (y, indices) = B::steerable_max_pool2d_with_indices(x.into_primitive(), k, stride);
+        (<Self as AutodiffBackend>::from_inner(y), indices)
+    }
+
+    fn steerable_max_pool2d_grad(
+        x: FloatTensor<Self>,
+        grad: FloatTensor<Self>,
+        indices: IntTensor<Self>,
+        k: usize,
+        stride: usize,
+    ) -> FloatTensor<Self> {
+        <Self as AutodiffBackend>::from_inner(B::steerable_max_pool2d_grad(
+            x.into_primitive(),
+            grad.into_primitive(),
+            indices,
+            k,
+            stride,
+        ))
+    }
+
+    fn steerable_conv2d(
+        x: FloatTensor<Self>,
+        weight: FloatTensor<Self>,
+        stride: usize,
+        padding: usize,
+    ) -> FloatTensor<Self> {
+        let nodes = [x.node(), weight.node()];
+        let (x, weight) = (x.into_primitive(), weight.into_primitive());
+        match ConvNode.prepare::<C>(nodes).compute_bound().stateful() {
+            OpsKind::Tracked(prep) => {
+                let y = B::steerable_conv2d(x.clone(), weight.clone(), stride, padding);
+                prep.finish((x, weight, stride, padding), y)
+            }
+            OpsKind::UnTracked(prep) => {
+                prep.finish(B::steerable_conv2d(x, weight, stride, padding))
+            }
+        }
+    }
+
+    fn steerable_conv2d_input_grad(
+        x: FloatTensor<Self>,
+        weight: FloatTensor<Self>,
+        grad: FloatTensor<Self>,
+        stride: usize,
+        padding: usize,
+    ) -> FloatTensor<Self> {
+        <Self as AutodiffBackend>::from_inner(B::steerable_conv2d_input_grad(
+            x.into_primitive(),
+            weight.into_primitive(),
+            grad.into_primitive(),
+            stride,
+            padding,
+        ))
+    }
+
+    fn steerable_conv2d_weight_grad(
+        x: FloatTensor<Self>,
+        weight: FloatTensor<Self>,
+        grad: FloatTensor<Self>,
+        stride: usize,
+        padding: usize,
+    ) -> FloatTensor<Self> {
+        <Self as AutodiffBackend>::from_inner(B::steerable_conv2d_weight_grad(
+            x.into_primitive(),
+            weight.into_primitive(),
+            grad.into_primitive(),
+            stride,
+            padding,
+        ))
+    }
+}
+
+/// Max-pooling `x` `[B, C, H, W]` with a `k × k` window and `stride`, no
+/// padding: `[B, C, (H − k)/s + 1, (W − k)/s + 1]`. Differentiable on an
+/// autodiff device; the gradient goes to the first maximum of each window.
+pub fn max_pool2d(x: Tensor<4>, k: usize, stride: usize) -> Tensor<4> {
+    Tensor::from_dispatch(<Dispatch as ConvKernels>::steerable_max_pool2d(
+        x.into_dispatch(),
+        k,
+        stride,
+    ))
+}
+
+/// `conv2d(x, weight)` without bias: `x` `[B, C_in, H, W]`, `weight`
+/// `[C_out, C_in, k, k]`, `stride` and zero `padding` on both axes; returns
+/// `[B, C_out, (H + 2p − k)/s + 1, (W + 2p − k)/s + 1]`. Differentiable on an
+/// autodiff device.
+pub fn conv2d(x: Tensor<4>, weight: Tensor<4>, stride: usize, padding: usize) -> Tensor<4> {
+    Tensor::from_dispatch(<Dispatch as ConvKernels>::steerable_conv2d(
+        x.into_dispatch(),
+        weight.into_dispatch(),
+        stride,
+        padding,
+    ))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use burn::tensor::module::conv2d as flex_conv2d;
+    use burn::tensor::{Device, Distribution, TensorData};
+
+    /// Largest |a − b| over max(1, max |b|): a relative error on the tensor's scale.
+    fn rel_err(a: TensorData, b: TensorData) -> f32 {
+        let (a, b) = (
+            a.try_to_vec::<f32>().unwrap(),
+            b.try_to_vec::<f32>().unwrap(),
+        );
+        assert_eq!(a.len(), b.len());
+        let scale = b.iter().fold(1.0f32, |m, v| m.max(v.abs()));
+        a.iter()
+            .zip(&b)
+            .fold(0.0f32, |m, (x, y)| m.max((x - y).abs()))
+            / scale
+    }
+
+    /// The encoder's 3 × 3 layers with and without padding, the heads' 1 × 1
+    /// maps, strides, odd sizes, a 5 × 5 filter.
+    fn cases() -> Vec<ConvGeometry> {
+        [
+            (2, 2, 9, 9, 8, 3, 1, 1),
+            (3, 8, 6, 6, 16, 3, 1, 0),
+            (1, 4, 7, 5, 3, 3, 2, 1),
+            (2, 3, 8, 8, 5, 3, 2, 0),
+            (5, 24, 1, 1, 16, 1, 1, 0),
+            (2, 4, 5, 6, 6, 1, 2, 1),
+            (1, 2, 3, 3, 4, 3, 1, 0),
+            (2, 3, 4, 4, 2, 5, 1, 2),
+        ]
+        .map(|(batch, c_in, h, w, c_out, k, stride, pad)| ConvGeometry {
+            batch,
+            c_in,
+            h,
+            w,
+            c_out,
+            k,
+            stride,
+            pad,
+        })
+        .to_vec()
+    }
+
+    /// Forward and both gradients against burn's own convolution on Flex, for
+    /// each case, through the autodiff device the agents train on.
+    #[test]
+    fn matches_flex_convolution_and_its_gradients() {
+        let device = Device::default().autodiff();
+        for (i, g) in cases().into_iter().enumerate() {
+            let (b, ci, h, w, co, k, s, p) =
+                (g.batch, g.c_in, g.h, g.w, g.c_out, g.k, g.stride, g.pad);
+            let normal = Distribution::Normal(0.0, 1.0);
+            let x = Tensor::<4>::random([b, ci, h, w], normal, &device);
+            let wt = Tensor::<4>::random([co, ci, k, k], normal, &device);
+            let (ho, wo) = ((h + 2 * p - k) / s + 1, (w + 2 * p - k) / s + 1);
+            // A fixed, non-uniform output gradient, so every position counts.
+            let probe = Tensor::<4>::random([b, co, ho, wo], normal, &device);
+            let run = |ours: bool| {
+                let (x, wt) = (x.clone().require_grad(), wt.clone().require_grad());
+                let y = if ours {
+                    conv2d(x.clone(), wt.clone(), s, p)
+                } else {
+                    flex_conv2d(x.clone(), wt.clone(), None, options(s, p))
+                };
+                let grads = (y.clone() * probe.clone()).sum().backward();
+                (
+                    y.into_data(),
+                    x.grad(&grads).unwrap().into_data(),
+                    wt.grad(&grads).unwrap().into_data(),
+                )
+            };
+            let (ours, flex) = (run(true), run(false));
+            assert_eq!(ours.0.shape(), flex.0.shape(), "case {i}: output shape");
+            for (what, a, r) in [
+                ("output", ours.0, flex.0),
+                ("dx", ours.1, flex.1),
+                ("dw", ours.2, flex.2),
+            ] {
+                let e = rel_err(a, r);
+                assert!(e < 1e-5, "case {i} {g:?}: {what} differs by {e:e}");
+            }
+        }
+    }
+
+    /// Pooling and its gradient against burn's own on Flex: windows that
+    /// tile the input, overlap, or leave a border; ties (ReLU's zeros) included.
+    #[test]
+    fn max_pool_matches_flex() {
+        use burn::tensor::module::max_pool2d as flex_max_pool2d;
+        use burn::tensor::ops::MaxPoolOptions;
+        let device = Device::default().autodiff();
+        for (i, &(b, c, h, w, k, s)) in [
+            (2, 3, 8, 8, 2, 2),
+            (1, 2, 7, 5, 2, 2),
+            (2, 2, 6, 7, 3, 2),
+            (1, 4, 5, 5, 2, 1),
+        ]
+        .iter()
+        .enumerate()
+        {
+            // Rounded, clipped values: many ties and zeros, as after a ReLU.
+            let x = (Tensor::<4>::random([b, c, h, w], Distribution::Normal(0.0, 1.0), &device)
+                * 2.0)
+                .round()
+                .clamp_min(0.0);
+            let (ho, wo) = ((h - k) / s + 1, (w - k) / s + 1);
+            let probe =
+                Tensor::<4>::random([b, c, ho, wo], Distribution::Normal(0.0, 1.0), &device);
+            let run = |ours: bool| {
+                let x = x.clone().require_grad();
+                let y = if ours {
+                    max_pool2d(x.clone(), k, s)
+                } else {
+                    flex_max_pool2d(x.clone(), MaxPoolOptions::new([k; 2]).with_stride([s; 2]))
+                };
+                let grads = (y.clone() * probe.clone()).sum().backward();
+                (y.into_data(), x.grad(&grads).unwrap().into_data())
+            };
+            let (ours, flex) = (run(true), run(false));
+            assert_eq!(ours.0, flex.0, "case {i}: output");
+            assert_eq!(ours.1, flex.1, "case {i}: gradient");
+        }
+    }
+
+    /// The weight gradient sums its batch chunks in a fixed order: repeated
+    /// calls give the same bits, and a one-thread pool gives the sequential sum.
+    #[test]
+    fn gradients_are_reproducible() {
+        let g = ConvGeometry {
+            batch: 6,
+            c_in: 3,
+            h: 7,
+            w: 7,
+            c_out: 4,
+            k: 3,
+            stride: 1,
+            pad: 1,
+        };
+        let x: Vec<f32> = (0..6 * 3 * 49)
+            .map(|i| ((i * 37 % 101) as f32 - 50.0) / 25.0)
+            .collect();
+        let dy: Vec<f32> = (0..6 * 4 * 49)
+            .map(|i| ((i * 53 % 97) as f32 - 48.0) / 24.0)
+            .collect();
+        let a = cpu::conv2d_weight_grad(&x, &dy, &g);
+        assert_eq!(a, cpu::conv2d_weight_grad(&x, &dy, &g));
+        let one = rayon::ThreadPoolBuilder::new()
+            .num_threads(1)
+            .build()
+            .unwrap();
+        let seq = one.install(|| cpu::conv2d_weight_grad(&x, &dy, &g));
+        let err = a
+            .iter()
+            .zip(&seq)
+            .fold(0.0f32, |m, (p, q)| m.max((p - q).abs()));
+        assert!(err < 1e-4, "thread counts differ by {err}");
+    }
+
+    /// Shapes the kernels do not take (f64 here) fall back to burn's own.
+    #[test]
+    fn other_dtypes_fall_back_to_burn() {
+        let device = Device::default();
+        let x = Tensor::<4>::ones([1, 2, 4, 4], &device).cast(DType::F64);
+        let wt = Tensor::<4>::ones([3, 2, 3, 3], &device).cast(DType::F64);
+        let y = conv2d(x, wt, 1, 1);
+        assert_eq!(y.dims(), [1, 3, 4, 4]);
+        // The centre sees all 2·9 ones, a corner 2·4.
+        let v = y.cast(DType::F32).into_data().try_to_vec::<f32>().unwrap();
+        assert_eq!((v[5], v[0]), (18.0, 8.0));
+    }
+}

@@ -398,20 +398,39 @@ pub fn max_pool2d(x: &[f32], g: &PoolGeometry) -> (Vec<f32>, Vec<i64>) {
         .zip(x.par_chunks(g.h * g.w))
         .for_each(|((y_p, idx_p), x_p)| {
             for oy in 0..h_out {
-                for ox in 0..w_out {
-                    let (mut best, mut at) = (f32::NEG_INFINITY, usize::MAX);
+                let y_row = &mut y_p[oy * w_out..][..w_out];
+                let idx_row = &mut idx_p[oy * w_out..][..w_out];
+                if g.k == 2 && g.stride == 2 {
+                    // The encoders' pooling: two input rows, pairs of columns.
+                    let top = 2 * oy * g.w;
+                    let (r0, r1) = (&x_p[top..][..2 * w_out], &x_p[top + g.w..][..2 * w_out]);
+                    let pairs = r0.chunks_exact(2).zip(r1.chunks_exact(2));
+                    for (ox, ((y, at), (a, b))) in
+                        y_row.iter_mut().zip(idx_row).zip(pairs).enumerate()
+                    {
+                        let i = top + 2 * ox;
+                        let (mut best, mut arg) = (a[0], i);
+                        for (v, j) in [(a[1], i + 1), (b[0], i + g.w), (b[1], i + g.w + 1)] {
+                            if v > best || v.is_nan() {
+                                (best, arg) = (v, j);
+                            }
+                        }
+                        (*y, *at) = (best, arg as i64);
+                    }
+                    continue;
+                }
+                for (ox, (y, at)) in y_row.iter_mut().zip(idx_row).enumerate() {
+                    let mut arg = (oy * g.stride) * g.w + ox * g.stride;
+                    let mut best = x_p[arg];
                     for ky in 0..g.k {
-                        let row = (oy * g.stride + ky) * g.w;
-                        for kx in 0..g.k {
-                            let i = row + ox * g.stride + kx;
-                            let v = x_p[i];
-                            if at == usize::MAX || v > best || v.is_nan() {
-                                (best, at) = (v, i);
+                        let row = (oy * g.stride + ky) * g.w + ox * g.stride;
+                        for (kx, &v) in x_p[row..row + g.k].iter().enumerate() {
+                            if v > best || v.is_nan() {
+                                (best, arg) = (v, row + kx);
                             }
                         }
                     }
-                    y_p[oy * w_out + ox] = best;
-                    idx_p[oy * w_out + ox] = at as i64;
+                    (*y, *at) = (best, arg as i64);
                 }
             }
         });

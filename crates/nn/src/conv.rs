@@ -298,14 +298,7 @@ impl R2Conv {
         }
         let (filter, bias) = self.filter_and_bias();
         let s = self.layout.stride;
-        let out = crate::kernels::conv2d(input.into_tensor(), filter, s, p);
-        let out = match bias {
-            Some(bias) => {
-                let c = bias.dims()[0];
-                out + bias.reshape([1, c, 1, 1])
-            }
-            None => out,
-        };
+        let out = crate::kernels::conv2d(input.into_tensor(), filter, bias, s, p);
         GeometricTensor::new(out, self.layout.out_type.clone())
     }
 

@@ -8,9 +8,9 @@
 //! is Linear(128 → 10) (means and log-stds).
 
 use burn::module::{Module, Param};
-use burn::nn::Linear;
 use burn::nn::conv::Conv2d;
 use burn::nn::pool::{MaxPool2d, MaxPool2dConfig};
+use burn::nn::{Linear, PaddingConfig2d};
 use burn::tensor::activation::relu;
 use burn::tensor::{Device, Tensor};
 
@@ -60,14 +60,38 @@ impl CnnEncoder {
     pub fn forward(&self, obs: Tensor<4>) -> Tensor<2> {
         let mut x = obs;
         for (conv, &pool) in self.convs.iter().zip(&self.pool_after) {
-            x = relu(conv.forward(x));
+            x = relu(conv_forward(conv, x));
             if pool {
-                x = self.pool.forward(x);
+                x = equirl_nn::kernels::max_pool2d(
+                    x,
+                    self.pool.kernel_size[0],
+                    self.pool.stride[0],
+                );
             }
         }
         let [b, c, h, w] = x.dims();
         debug_assert_eq!((h, w), (1, 1), "encoder must end at 1 × 1");
         x.reshape([b, c * h * w])
+    }
+}
+
+/// `conv.forward(x)` through `equirl-nn`'s convolution kernel (the same
+/// function to float rounding, faster on Flex) where the layer is one it takes:
+/// a square filter, symmetric padding, no dilation or groups.
+fn conv_forward(conv: &Conv2d, x: Tensor<4>) -> Tensor<4> {
+    let padding = match conv.padding {
+        PaddingConfig2d::Valid => Some(0),
+        PaddingConfig2d::Explicit(t, l, b, r) if t == l && l == b && b == r => Some(t),
+        _ => None,
+    };
+    let [k0, k1] = conv.kernel_size;
+    let [s0, s1] = conv.stride;
+    match padding {
+        Some(p) if k0 == k1 && s0 == s1 && conv.dilation == [1, 1] && conv.groups == 1 => {
+            let bias = conv.bias.as_ref().map(|b| b.val());
+            equirl_nn::kernels::conv2d(x, conv.weight.val(), bias, s0, p)
+        }
+        _ => conv.forward(x),
     }
 }
 

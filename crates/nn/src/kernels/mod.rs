@@ -433,17 +433,30 @@ pub fn max_pool2d(x: Tensor<4>, k: usize, stride: usize) -> Tensor<4> {
     ))
 }
 
-/// `conv2d(x, weight)` without bias: `x` `[B, C_in, H, W]`, `weight`
-/// `[C_out, C_in, k, k]`, `stride` and zero `padding` on both axes; returns
-/// `[B, C_out, (H + 2p − k)/s + 1, (W + 2p − k)/s + 1]`. Differentiable on an
-/// autodiff device.
-pub fn conv2d(x: Tensor<4>, weight: Tensor<4>, stride: usize, padding: usize) -> Tensor<4> {
-    Tensor::from_dispatch(<Dispatch as ConvKernels>::steerable_conv2d(
+/// `conv2d(x, weight) + bias`: `x` `[B, C_in, H, W]`, `weight`
+/// `[C_out, C_in, k, k]`, `bias` `[C_out]`, `stride` and zero `padding` on
+/// both axes; returns `[B, C_out, (H + 2p − k)/s + 1, (W + 2p − k)/s + 1]`.
+/// Differentiable on an autodiff device (the bias through burn's own add).
+pub fn conv2d(
+    x: Tensor<4>,
+    weight: Tensor<4>,
+    bias: Option<Tensor<1>>,
+    stride: usize,
+    padding: usize,
+) -> Tensor<4> {
+    let y = Tensor::from_dispatch(<Dispatch as ConvKernels>::steerable_conv2d(
         x.into_dispatch(),
         weight.into_dispatch(),
         stride,
         padding,
-    ))
+    ));
+    match bias {
+        Some(bias) => {
+            let c = bias.dims()[0];
+            y + bias.reshape([1, c, 1, 1])
+        }
+        None => y,
+    }
 }
 
 #[cfg(test)]
@@ -509,7 +522,7 @@ mod tests {
             let run = |ours: bool| {
                 let (x, wt) = (x.clone().require_grad(), wt.clone().require_grad());
                 let y = if ours {
-                    conv2d(x.clone(), wt.clone(), s, p)
+                    conv2d(x.clone(), wt.clone(), None, s, p)
                 } else {
                     flex_conv2d(x.clone(), wt.clone(), None, options(s, p))
                 };
@@ -613,7 +626,7 @@ mod tests {
         let device = Device::default();
         let x = Tensor::<4>::ones([1, 2, 4, 4], &device).cast(DType::F64);
         let wt = Tensor::<4>::ones([3, 2, 3, 3], &device).cast(DType::F64);
-        let y = conv2d(x, wt, 1, 1);
+        let y = conv2d(x, wt, None, 1, 1);
         assert_eq!(y.dims(), [1, 3, 4, 4]);
         // The centre sees all 2·9 ones, a corner 2·4.
         let v = y.cast(DType::F32).into_data().try_to_vec::<f32>().unwrap();

@@ -68,6 +68,12 @@ impl ConvGeometry {
         self.k == 1 && self.stride == 1 && self.pad == 0
     }
 
+    /// A pointwise filter on 1 × 1 maps (the heads' layers): a dense layer,
+    /// one GEMM over the whole batch instead of one per batch element.
+    fn is_dense(&self) -> bool {
+        self.is_pointwise() && self.h == 1 && self.w == 1
+    }
+
     /// The output columns `[lo, hi)` whose tap at filter column `kx` lands
     /// inside the input (the same rule serves rows).
     fn valid_range(&self, kx: usize, size_in: usize, size_out: usize) -> (usize, usize) {
@@ -207,6 +213,24 @@ fn col2im(col: &[f32], g: &ConvGeometry, dx: &mut [f32]) {
 pub fn conv2d(x: &[f32], weight: &[f32], g: &ConvGeometry) -> Vec<f32> {
     check_lengths(g, x.len(), weight.len(), None);
     let (rows, hw_out) = (g.col_rows(), g.hw_out());
+    if g.is_dense() {
+        // y [B, C_out] = x [B, C_in] · weightᵀ
+        let mut y = vec![0.0; g.batch * g.c_out];
+        // SAFETY: the shapes in the comment, row-major.
+        unsafe {
+            matmul(
+                (g.batch, g.c_out, g.c_in),
+                y.as_mut_ptr(),
+                g.c_out,
+                false,
+                x.as_ptr(),
+                (g.c_in, 1),
+                weight.as_ptr(),
+                (1, g.c_in),
+            );
+        }
+        return y;
+    }
     let mut y = vec![0.0; g.batch * g.c_out * hw_out];
     y.par_chunks_mut(g.c_out * hw_out)
         .zip(x.par_chunks(g.c_in * g.hw_in()))
@@ -239,6 +263,24 @@ pub fn conv2d_input_grad(weight: &[f32], dy: &[f32], g: &ConvGeometry) -> Vec<f3
         Some(dy.len()),
     );
     let (rows, hw_out) = (g.col_rows(), g.hw_out());
+    if g.is_dense() {
+        // dx [B, C_in] = dy [B, C_out] · weight
+        let mut dx = vec![0.0; g.batch * g.c_in];
+        // SAFETY: the shapes in the comment, row-major.
+        unsafe {
+            matmul(
+                (g.batch, g.c_in, g.c_out),
+                dx.as_mut_ptr(),
+                g.c_in,
+                false,
+                dy.as_ptr(),
+                (g.c_out, 1),
+                weight.as_ptr(),
+                (g.c_in, 1),
+            );
+        }
+        return dx;
+    }
     let mut dx = vec![0.0; g.batch * g.c_in * g.hw_in()];
     dx.par_chunks_mut(g.c_in * g.hw_in())
         .zip(dy.par_chunks(g.c_out * hw_out))
@@ -278,6 +320,24 @@ pub fn conv2d_input_grad(weight: &[f32], dy: &[f32], g: &ConvGeometry) -> Vec<f3
 pub fn conv2d_weight_grad(x: &[f32], dy: &[f32], g: &ConvGeometry) -> Vec<f32> {
     check_lengths(g, x.len(), g.c_out * g.col_rows(), Some(dy.len()));
     let (rows, hw_out) = (g.col_rows(), g.hw_out());
+    if g.is_dense() {
+        // dw [C_out, C_in] = dyᵀ [C_out, B] · x [B, C_in]
+        let mut dw = vec![0.0; g.c_out * g.c_in];
+        // SAFETY: the shapes in the comment, row-major.
+        unsafe {
+            matmul(
+                (g.c_out, g.c_in, g.batch),
+                dw.as_mut_ptr(),
+                g.c_in,
+                false,
+                dy.as_ptr(),
+                (1, g.c_out),
+                x.as_ptr(),
+                (g.c_in, 1),
+            );
+        }
+        return dw;
+    }
     let size = g.c_out * rows;
     // One partial sum per chunk of the batch, then the chunks in order: the
     // same thread count gives the same chunks, hence the same bits.

@@ -1,12 +1,22 @@
 //! Compute kernels of our own behind burn's backend-extension mechanism:
-//! the 2-D convolution the steerable layers run.
+//! the 2-D convolution and the max-pooling the encoders run.
 //!
-//! [`conv2d`] is a drop-in for `burn::tensor::module::conv2d` (no bias, no
-//! dilation, no groups, square filter). On Flex with `f32` it runs
-//! [`cpu`]'s im2col + GEMM kernels and, on an autodiff device, records one
-//! node whose backward pass calls their two gradients; every other backend
-//! and dtype runs burn's own convolution, which also stays the reference the
-//! tests hold these kernels to.
+//! [`conv2d`] is a drop-in for `burn::tensor::module::conv2d` (no dilation,
+//! no groups, square filter) and [`max_pool2d`] for burn's unpadded
+//! max-pooling. On Flex with `f32` they run [`cpu`]'s kernels and, on an
+//! autodiff device, record one node whose backward pass calls the kernels'
+//! gradients; other dtypes run burn's own ops, which also stay the reference
+//! the tests hold these kernels to (the convolution to float rounding, the
+//! pooling bit for bit).
+//!
+//! Why: burn-flex's convolution spends as long outside its matrix products
+//! as in them at the cpu preset's sizes, and its pooling ~40 ns per output;
+//! these kernels made the cpu-preset Equi-CQL / Equi-IQL update 1.5–1.7×
+//! faster on one thread and ~2× on two (`docs/performance.md`).
+//!
+//! The trait lists the backends it routes to (`Flex`, `Autodiff`); a GPU
+//! build must add its selector (`Cube: cfg(feature = ...)`, with the default
+//! bodies, i.e. burn's own ops), since an unlisted backend panics.
 
 pub mod cpu;
 

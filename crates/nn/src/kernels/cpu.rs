@@ -68,6 +68,16 @@ impl ConvGeometry {
         self.k == 1 && self.stride == 1 && self.pad == 0
     }
 
+    /// Batch elements one GEMM takes side by side: enough output columns
+    /// (≥ 256) that a GEMM on small maps runs near its rate and streams the
+    /// filter once for all of them, but no fewer groups than threads where
+    /// the batch allows, so that every thread has one.
+    fn group_size(&self) -> usize {
+        let wanted = 256usize.div_ceil(self.hw_out());
+        let per_thread = self.batch.div_ceil(rayon::current_num_threads().max(1));
+        wanted.min(per_thread).clamp(1, self.batch.max(1))
+    }
+
     /// A pointwise filter on 1 × 1 maps (the heads' layers): a dense layer,
     /// one GEMM over the whole batch instead of one per batch element.
     fn is_dense(&self) -> bool {
@@ -139,10 +149,11 @@ unsafe fn matmul(
     }
 }
 
-/// Fills `col` `[C_in·k², H_out·W_out]` from one batch element `x` `[C_in, H, W]`:
-/// row `(c·k + ky)·k + kx` holds the input under filter tap (c, ky, kx) at
-/// every output position, zero where the tap falls in the padding.
-fn im2col(x: &[f32], g: &ConvGeometry, col: &mut [f32]) {
+/// Fills the `H_out·W_out` columns of one batch element `x` `[C_in, H, W]`
+/// in `col`, whose rows are `ld` apart: row `(c·k + ky)·k + kx` holds the
+/// input under filter tap (c, ky, kx) at every output position, zero where
+/// the tap falls in the padding.
+fn im2col(x: &[f32], g: &ConvGeometry, col: &mut [f32], ld: usize) {
     let (h_out, w_out, k, s) = (g.h_out(), g.w_out(), g.k, g.stride);
     let hw_out = g.hw_out();
     let (oy_range, ox_range): (Vec<_>, Vec<_>) = (0..k)
@@ -153,7 +164,7 @@ fn im2col(x: &[f32], g: &ConvGeometry, col: &mut [f32]) {
             let (oy0, oy1) = oy_range[ky];
             for kx in 0..k {
                 let (ox0, ox1) = ox_range[kx];
-                let row = &mut col[((c * k + ky) * k + kx) * hw_out..][..hw_out];
+                let row = &mut col[((c * k + ky) * k + kx) * ld..][..hw_out];
                 row[..oy0 * w_out].fill(0.0);
                 row[oy1 * w_out..].fill(0.0);
                 for oy in oy0..oy1 {
@@ -175,9 +186,9 @@ fn im2col(x: &[f32], g: &ConvGeometry, col: &mut [f32]) {
     }
 }
 
-/// The adjoint of [`im2col`]: adds every entry of `col` back onto the input
-/// position it was read from (`dx` must start zeroed).
-fn col2im(col: &[f32], g: &ConvGeometry, dx: &mut [f32]) {
+/// The adjoint of [`im2col`]: adds every entry of `col` (rows `ld` apart)
+/// back onto the input position it was read from (`dx` must start zeroed).
+fn col2im(col: &[f32], g: &ConvGeometry, dx: &mut [f32], ld: usize) {
     let (h_out, w_out, k, s) = (g.h_out(), g.w_out(), g.k, g.stride);
     let hw_out = g.hw_out();
     let (oy_range, ox_range): (Vec<_>, Vec<_>) = (0..k)
@@ -188,7 +199,7 @@ fn col2im(col: &[f32], g: &ConvGeometry, dx: &mut [f32]) {
             let (oy0, oy1) = oy_range[ky];
             for kx in 0..k {
                 let (ox0, ox1) = ox_range[kx];
-                let row = &col[((c * k + ky) * k + kx) * hw_out..][..hw_out];
+                let row = &col[((c * k + ky) * k + kx) * ld..][..hw_out];
                 for oy in oy0..oy1 {
                     let src = &row[oy * w_out..][..w_out];
                     let dst = &mut plane[(oy * s + ky - g.pad) * g.w..][..g.w];
@@ -231,25 +242,43 @@ pub fn conv2d(x: &[f32], weight: &[f32], g: &ConvGeometry) -> Vec<f32> {
         }
         return y;
     }
+    let (group, plane_in) = (g.group_size(), g.c_in * g.hw_in());
     let mut y = vec![0.0; g.batch * g.c_out * hw_out];
-    y.par_chunks_mut(g.c_out * hw_out)
-        .zip(x.par_chunks(g.c_in * g.hw_in()))
-        .for_each_init(Vec::new, |col, (y_b, x_b)| {
-            let col = im2col_or_input(x_b, g, col);
-            // SAFETY: y_b is [C_out, HW_out], weight [C_out, rows], col [rows, HW_out].
-            unsafe {
-                matmul(
-                    (g.c_out, hw_out, rows),
-                    y_b.as_mut_ptr(),
-                    hw_out,
-                    false,
-                    weight.as_ptr(),
-                    (rows, 1),
-                    col.as_ptr(),
-                    (hw_out, 1),
-                );
-            }
-        });
+    y.par_chunks_mut(group * g.c_out * hw_out)
+        .zip(x.par_chunks(group * plane_in))
+        .for_each_init(
+            || (Vec::new(), Vec::new()),
+            |(col_buf, out_buf), (y_g, x_g)| {
+                let n = x_g.len() / plane_in * hw_out;
+                let col = columns(x_g, g, col_buf);
+                // One batch element: the GEMM writes the output in place.
+                let direct = n == hw_out;
+                if !direct {
+                    out_buf.resize(g.c_out * n, 0.0);
+                }
+                let dst = if direct {
+                    y_g.as_mut_ptr()
+                } else {
+                    out_buf.as_mut_ptr()
+                };
+                // SAFETY: dst is [C_out, n], weight [C_out, rows], col [rows, n].
+                unsafe {
+                    matmul(
+                        (g.c_out, n, rows),
+                        dst,
+                        n,
+                        false,
+                        weight.as_ptr(),
+                        (rows, 1),
+                        col.as_ptr(),
+                        (n, 1),
+                    );
+                }
+                if !direct {
+                    ungroup(out_buf, g.c_out, hw_out, y_g);
+                }
+            },
+        );
     y
 }
 
@@ -281,37 +310,46 @@ pub fn conv2d_input_grad(weight: &[f32], dy: &[f32], g: &ConvGeometry) -> Vec<f3
         }
         return dx;
     }
-    let mut dx = vec![0.0; g.batch * g.c_in * g.hw_in()];
-    dx.par_chunks_mut(g.c_in * g.hw_in())
-        .zip(dy.par_chunks(g.c_out * hw_out))
-        .for_each_init(Vec::new, |col: &mut Vec<f32>, (dx_b, dy_b)| {
-            let pointwise = g.is_pointwise();
-            if !pointwise {
-                col.resize(rows * hw_out, 0.0);
-            }
-            let dst = if pointwise {
-                dx_b.as_mut_ptr()
-            } else {
-                col.as_mut_ptr()
-            };
-            // SAFETY: dst is [rows, HW_out] (dx_b itself when pointwise),
-            // weightᵀ [rows, C_out] read through strides, dy_b [C_out, HW_out].
-            unsafe {
-                matmul(
-                    (rows, hw_out, g.c_out),
-                    dst,
-                    hw_out,
-                    false,
-                    weight.as_ptr(),
-                    (1, rows),
-                    dy_b.as_ptr(),
-                    (hw_out, 1),
-                );
-            }
-            if !pointwise {
-                col2im(col, g, dx_b);
-            }
-        });
+    let (group, plane_in) = (g.group_size(), g.c_in * g.hw_in());
+    let mut dx = vec![0.0; g.batch * plane_in];
+    dx.par_chunks_mut(group * plane_in)
+        .zip(dy.par_chunks(group * g.c_out * hw_out))
+        .for_each_init(
+            || (Vec::new(), Vec::new()),
+            |(dy_buf, col_buf), (dx_g, dy_g)| {
+                let n = dx_g.len() / plane_in * hw_out;
+                let dy_g = group_rows(dy_g, g.c_out, hw_out, dy_buf);
+                // One pointwise element: the GEMM writes the gradient in place.
+                let direct = g.is_pointwise() && n == hw_out;
+                if !direct {
+                    col_buf.resize(rows * n, 0.0);
+                }
+                let dst = if direct {
+                    dx_g.as_mut_ptr()
+                } else {
+                    col_buf.as_mut_ptr()
+                };
+                // SAFETY: dst is [rows, n], weightᵀ [rows, C_out] read through
+                // strides, dy_g [C_out, n].
+                unsafe {
+                    matmul(
+                        (rows, n, g.c_out),
+                        dst,
+                        n,
+                        false,
+                        weight.as_ptr(),
+                        (1, rows),
+                        dy_g.as_ptr(),
+                        (n, 1),
+                    );
+                }
+                if !direct {
+                    for (b, dx_b) in dx_g.chunks_exact_mut(plane_in).enumerate() {
+                        col2im(&col_buf[b * hw_out..], g, dx_b, n);
+                    }
+                }
+            },
+        );
     dx
 }
 
@@ -338,7 +376,7 @@ pub fn conv2d_weight_grad(x: &[f32], dy: &[f32], g: &ConvGeometry) -> Vec<f32> {
         }
         return dw;
     }
-    let size = g.c_out * rows;
+    let (size, group, plane_in) = (g.c_out * rows, g.group_size(), g.c_in * g.hw_in());
     // One partial sum per chunk of the batch, then the chunks in order: the
     // same thread count gives the same chunks, hence the same bits.
     let chunks = rayon::current_num_threads().clamp(1, g.batch.max(1));
@@ -347,24 +385,31 @@ pub fn conv2d_weight_grad(x: &[f32], dy: &[f32], g: &ConvGeometry) -> Vec<f32> {
         .into_par_iter()
         .map(|chunk| {
             let mut dw = vec![0.0; size];
-            let mut col = Vec::new();
-            let end = ((chunk + 1) * per_chunk).min(g.batch);
-            for b in chunk * per_chunk..end {
-                let x_b = &x[b * g.c_in * g.hw_in()..][..g.c_in * g.hw_in()];
-                let dy_b = &dy[b * g.c_out * hw_out..][..g.c_out * hw_out];
-                let col = im2col_or_input(x_b, g, &mut col);
-                // SAFETY: dw [C_out, rows], dy_b [C_out, HW_out], colᵀ
-                // [HW_out, rows] read through strides.
+            let (mut col_buf, mut dy_buf) = (Vec::new(), Vec::new());
+            let (first, end) = (chunk * per_chunk, ((chunk + 1) * per_chunk).min(g.batch));
+            for lo in (first..end).step_by(group) {
+                let hi = (lo + group).min(end);
+                let col = columns(&x[lo * plane_in..hi * plane_in], g, &mut col_buf);
+                let plane_out = g.c_out * hw_out;
+                let dy_g = group_rows(
+                    &dy[lo * plane_out..hi * plane_out],
+                    g.c_out,
+                    hw_out,
+                    &mut dy_buf,
+                );
+                let n = (hi - lo) * hw_out;
+                // SAFETY: dw [C_out, rows], dy_g [C_out, n], colᵀ [n, rows]
+                // read through strides.
                 unsafe {
                     matmul(
-                        (g.c_out, rows, hw_out),
+                        (g.c_out, rows, n),
                         dw.as_mut_ptr(),
                         rows,
-                        b > chunk * per_chunk,
-                        dy_b.as_ptr(),
-                        (hw_out, 1),
+                        lo > first,
+                        dy_g.as_ptr(),
+                        (n, 1),
                         col.as_ptr(),
-                        (1, hw_out),
+                        (1, n),
                     );
                 }
             }
@@ -381,15 +426,45 @@ pub fn conv2d_weight_grad(x: &[f32], dy: &[f32], g: &ConvGeometry) -> Vec<f32> {
     dw
 }
 
-/// The im2col matrix of one batch element, built in `col`, or the element
-/// itself for a pointwise filter.
-fn im2col_or_input<'a>(x_b: &'a [f32], g: &ConvGeometry, col: &'a mut Vec<f32>) -> &'a [f32] {
-    if g.is_pointwise() {
-        x_b
-    } else {
-        col.resize(g.col_rows() * g.hw_out(), 0.0);
-        im2col(x_b, g, col);
-        col
+/// The im2col matrix `[rows, n·H_out·W_out]` of the `n` batch elements in
+/// `x_g`, side by side, built in `buf`; a single element under a pointwise
+/// filter is its own.
+fn columns<'a>(x_g: &'a [f32], g: &ConvGeometry, buf: &'a mut Vec<f32>) -> &'a [f32] {
+    let plane_in = g.c_in * g.hw_in();
+    let n = x_g.len() / plane_in * g.hw_out();
+    if g.is_pointwise() && n == g.hw_out() {
+        return x_g;
+    }
+    buf.resize(g.col_rows() * n, 0.0);
+    for (b, x_b) in x_g.chunks_exact(plane_in).enumerate() {
+        im2col(x_b, g, &mut buf[b * g.hw_out()..], n);
+    }
+    buf
+}
+
+/// `[n, c, hw]` batch-major data as `[c, n·hw]` (the elements side by side),
+/// built in `buf`; a single element is already that.
+fn group_rows<'a>(src: &'a [f32], c: usize, hw: usize, buf: &'a mut Vec<f32>) -> &'a [f32] {
+    let n = src.len() / (c * hw);
+    if n == 1 {
+        return src;
+    }
+    buf.resize(src.len(), 0.0);
+    for (b, src_b) in src.chunks_exact(c * hw).enumerate() {
+        for (ch, row) in src_b.chunks_exact(hw).enumerate() {
+            buf[(ch * n + b) * hw..][..hw].copy_from_slice(row);
+        }
+    }
+    buf
+}
+
+/// The inverse of [`group_rows`]: `[c, n·hw]` into `[n, c, hw]`.
+fn ungroup(src: &[f32], c: usize, hw: usize, dst: &mut [f32]) {
+    let n = dst.len() / (c * hw);
+    for (b, dst_b) in dst.chunks_exact_mut(c * hw).enumerate() {
+        for (ch, row) in dst_b.chunks_exact_mut(hw).enumerate() {
+            row.copy_from_slice(&src[(ch * n + b) * hw..][..hw]);
+        }
     }
 }
 

@@ -501,6 +501,8 @@ mod tests {
             (2, 4, 5, 6, 6, 1, 2, 1),
             (1, 2, 3, 3, 4, 3, 1, 0),
             (2, 3, 4, 4, 2, 5, 1, 2),
+            (8, 16, 4, 4, 32, 3, 1, 1),
+            (7, 4, 3, 3, 8, 1, 1, 0),
         ]
         .map(|(batch, c_in, h, w, c_out, k, stride, pad)| ConvGeometry {
             batch,
@@ -516,9 +518,19 @@ mod tests {
     }
 
     /// Forward and both gradients against burn's own convolution on Flex, for
-    /// each case, through the autodiff device the agents train on.
+    /// each case, through the autodiff device the agents train on; on the
+    /// default pool and on one thread, which groups batch elements otherwise.
     #[test]
     fn matches_flex_convolution_and_its_gradients() {
+        check_against_flex();
+        let one = rayon::ThreadPoolBuilder::new()
+            .num_threads(1)
+            .build()
+            .unwrap();
+        one.install(check_against_flex);
+    }
+
+    fn check_against_flex() {
         let device = Device::default().autodiff();
         for (i, g) in cases().into_iter().enumerate() {
             let (b, ci, h, w, co, k, s, p) =

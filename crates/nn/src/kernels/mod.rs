@@ -49,26 +49,21 @@ pub trait ConvKernels: Backend {
         Self::conv2d(x, weight, None, options(stride, padding))
     }
 
-    /// The gradient with respect to `x` given the output gradient `grad`.
-    fn steerable_conv2d_input_grad(
+    /// The gradient `of` the input or of the filter, given the output
+    /// gradient `grad`.
+    fn steerable_conv2d_grad(
         x: FloatTensor<Self>,
         weight: FloatTensor<Self>,
         grad: FloatTensor<Self>,
         stride: usize,
         padding: usize,
+        of: ConvGrad,
     ) -> FloatTensor<Self> {
-        Self::conv2d_x_backward(x, weight, grad, options(stride, padding))
-    }
-
-    /// The gradient with respect to `weight` given the output gradient `grad`.
-    fn steerable_conv2d_weight_grad(
-        x: FloatTensor<Self>,
-        weight: FloatTensor<Self>,
-        grad: FloatTensor<Self>,
-        stride: usize,
-        padding: usize,
-    ) -> FloatTensor<Self> {
-        Self::conv2d_weight_backward(x, weight, grad, options(stride, padding))
+        let options = options(stride, padding);
+        match of {
+            ConvGrad::Input => Self::conv2d_x_backward(x, weight, grad, options),
+            ConvGrad::Weight => Self::conv2d_weight_backward(x, weight, grad, options),
+        }
     }
 
     /// Max-pooling with a `k × k` window, `stride`, no padding.
@@ -116,6 +111,15 @@ pub trait ConvKernels: Backend {
         )
         .x_grad
     }
+}
+
+/// Which gradient of the convolution [`ConvKernels::steerable_conv2d_grad`] computes.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum ConvGrad {
+    /// With respect to the input `x`.
+    Input,
+    /// With respect to the filter.
+    Weight,
 }
 
 fn options(stride: usize, padding: usize) -> ConvOptions<2> {
@@ -187,34 +191,32 @@ impl ConvKernels for Flex {
         flex_f32(y, [g.batch, g.c_out, g.h_out(), g.w_out()])
     }
 
-    fn steerable_conv2d_input_grad(
+    fn steerable_conv2d_grad(
         x: FlexTensor,
         weight: FlexTensor,
         grad: FlexTensor,
         stride: usize,
         padding: usize,
+        of: ConvGrad,
     ) -> FlexTensor {
         let Some(g) = geometry(&x, &weight, stride, padding) else {
-            return Self::conv2d_x_backward(x, weight, grad, options(stride, padding));
+            let options = options(stride, padding);
+            return match of {
+                ConvGrad::Input => Self::conv2d_x_backward(x, weight, grad, options),
+                ConvGrad::Weight => Self::conv2d_weight_backward(x, weight, grad, options),
+            };
         };
-        let (weight, grad) = (contiguous(weight), contiguous(grad));
-        let dx = cpu::conv2d_input_grad(weight.storage(), grad.storage(), &g);
-        flex_f32(dx, [g.batch, g.c_in, g.h, g.w])
-    }
-
-    fn steerable_conv2d_weight_grad(
-        x: FlexTensor,
-        weight: FlexTensor,
-        grad: FlexTensor,
-        stride: usize,
-        padding: usize,
-    ) -> FlexTensor {
-        let Some(g) = geometry(&x, &weight, stride, padding) else {
-            return Self::conv2d_weight_backward(x, weight, grad, options(stride, padding));
-        };
-        let (x, grad) = (contiguous(x), contiguous(grad));
-        let dw = cpu::conv2d_weight_grad(x.storage(), grad.storage(), &g);
-        flex_f32(dw, [g.c_out, g.c_in, g.k, g.k])
+        let grad = contiguous(grad);
+        match of {
+            ConvGrad::Input => {
+                let dx = cpu::conv2d_input_grad(contiguous(weight).storage(), grad.storage(), &g);
+                flex_f32(dx, [g.batch, g.c_in, g.h, g.w])
+            }
+            ConvGrad::Weight => {
+                let dw = cpu::conv2d_weight_grad(contiguous(x).storage(), grad.storage(), &g);
+                flex_f32(dw, [g.c_out, g.c_in, g.k, g.k])
+            }
+        }
     }
 
     fn steerable_max_pool2d(x: FlexTensor, k: usize, stride: usize) -> FlexTensor {
@@ -304,19 +306,18 @@ impl<B: Backend + ConvKernels> Backward<B, 2> for ConvNode {
         let [x_node, weight_node] = ops.parents;
         let grad = grads.consume::<B>(&ops.node);
         let (x, weight, stride, padding) = ops.state;
-        if let Some(node) = x_node {
-            let dx = B::steerable_conv2d_input_grad(
-                x.clone(),
-                weight.clone(),
-                grad.clone(),
-                stride,
-                padding,
-            );
-            grads.register::<B>(node.id, dx);
-        }
-        if let Some(node) = weight_node {
-            let dw = B::steerable_conv2d_weight_grad(x, weight, grad, stride, padding);
-            grads.register::<B>(node.id, dw);
+        for (node, of) in [(x_node, ConvGrad::Input), (weight_node, ConvGrad::Weight)] {
+            if let Some(node) = node {
+                let g = B::steerable_conv2d_grad(
+                    x.clone(),
+                    weight.clone(),
+                    grad.clone(),
+                    stride,
+                    padding,
+                    of,
+                );
+                grads.register::<B>(node.id, g);
+            }
         }
     }
 }
@@ -399,35 +400,21 @@ impl<B: Backend + ConvKernels, C: CheckpointStrategy> ConvKernels for Autodiff<B
         }
     }
 
-    fn steerable_conv2d_input_grad(
+    fn steerable_conv2d_grad(
         x: FloatTensor<Self>,
         weight: FloatTensor<Self>,
         grad: FloatTensor<Self>,
         stride: usize,
         padding: usize,
+        of: ConvGrad,
     ) -> FloatTensor<Self> {
-        <Self as AutodiffBackend>::from_inner(B::steerable_conv2d_input_grad(
+        <Self as AutodiffBackend>::from_inner(B::steerable_conv2d_grad(
             x.into_primitive(),
             weight.into_primitive(),
             grad.into_primitive(),
             stride,
             padding,
-        ))
-    }
-
-    fn steerable_conv2d_weight_grad(
-        x: FloatTensor<Self>,
-        weight: FloatTensor<Self>,
-        grad: FloatTensor<Self>,
-        stride: usize,
-        padding: usize,
-    ) -> FloatTensor<Self> {
-        <Self as AutodiffBackend>::from_inner(B::steerable_conv2d_weight_grad(
-            x.into_primitive(),
-            weight.into_primitive(),
-            grad.into_primitive(),
-            stride,
-            padding,
+            of,
         ))
     }
 }

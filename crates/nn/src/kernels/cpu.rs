@@ -17,6 +17,10 @@
 
 use rayon::prelude::*;
 
+/// Rows of one dense forward GEMM (see [`conv2d`]): a fixed shape, so a
+/// row's result does not depend on the batch size.
+const DENSE_ROWS: usize = 8;
+
 /// The sizes of one convolution (square filter, same stride and padding on
 /// both axes, no dilation, no groups: what `R2Conv` runs).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -68,7 +72,8 @@ impl ConvGeometry {
         self.k == 1 && self.stride == 1 && self.pad == 0
     }
 
-    /// Batch elements one GEMM takes side by side: enough output columns
+    /// Batch elements one GEMM of a backward pass takes side by side (the
+    /// forward pass keeps one per GEMM, see [`conv2d`]): enough output columns
     /// (≥ 256) that a GEMM on small maps runs near its rate and streams the
     /// filter once for all of them, but no fewer groups than threads where
     /// the batch allows, so that every thread has one.
@@ -223,62 +228,71 @@ fn col2im(col: &[f32], g: &ConvGeometry, dx: &mut [f32], ld: usize) {
 /// `[C_out, C_in, k, k]`, returns `[B, C_out, H_out, W_out]`.
 pub fn conv2d(x: &[f32], weight: &[f32], g: &ConvGeometry) -> Vec<f32> {
     check_lengths(g, x.len(), weight.len(), None);
-    let (rows, hw_out) = (g.col_rows(), g.hw_out());
+    let (rows, hw_out, plane_in) = (g.col_rows(), g.hw_out(), g.c_in * g.hw_in());
+    // The forward pass is batch-invariant: a batch element's output does not
+    // depend on how many others share the call (a policy acting on one
+    // observation gives the bits it gives in a batch), so every GEMM here has
+    // a shape fixed by the layer alone. The `gemm` crate picks its blocking,
+    // hence its summation order, from the shape.
     if g.is_dense() {
-        // y [B, C_out] = x [B, C_in] · weightᵀ
+        // y [B, C_out] = x [B, C_in] · weightᵀ, in blocks of DENSE_ROWS rows,
+        // the last one padded.
         let mut y = vec![0.0; g.batch * g.c_out];
-        // SAFETY: the shapes in the comment, row-major.
-        unsafe {
-            matmul(
-                (g.batch, g.c_out, g.c_in),
-                y.as_mut_ptr(),
-                g.c_out,
-                false,
-                x.as_ptr(),
-                (g.c_in, 1),
-                weight.as_ptr(),
-                (1, g.c_in),
-            );
+        let (mut x_pad, mut y_pad) = (Vec::new(), Vec::new());
+        for (x_blk, y_blk) in x
+            .chunks(DENSE_ROWS * g.c_in)
+            .zip(y.chunks_mut(DENSE_ROWS * g.c_out))
+        {
+            let full = x_blk.len() == DENSE_ROWS * g.c_in;
+            if !full {
+                x_pad.clear();
+                x_pad.extend_from_slice(x_blk);
+                x_pad.resize(DENSE_ROWS * g.c_in, 0.0);
+                y_pad.resize(DENSE_ROWS * g.c_out, 0.0);
+            }
+            let (src, dst) = if full {
+                (x_blk.as_ptr(), y_blk.as_mut_ptr())
+            } else {
+                (x_pad.as_ptr(), y_pad.as_mut_ptr())
+            };
+            // SAFETY: the shapes in the comment, row-major, DENSE_ROWS rows.
+            unsafe {
+                matmul(
+                    (DENSE_ROWS, g.c_out, g.c_in),
+                    dst,
+                    g.c_out,
+                    false,
+                    src,
+                    (g.c_in, 1),
+                    weight.as_ptr(),
+                    (1, g.c_in),
+                );
+            }
+            if !full {
+                y_blk.copy_from_slice(&y_pad[..y_blk.len()]);
+            }
         }
         return y;
     }
-    let (group, plane_in) = (g.group_size(), g.c_in * g.hw_in());
     let mut y = vec![0.0; g.batch * g.c_out * hw_out];
-    y.par_chunks_mut(group * g.c_out * hw_out)
-        .zip(x.par_chunks(group * plane_in))
-        .for_each_init(
-            || (Vec::new(), Vec::new()),
-            |(col_buf, out_buf), (y_g, x_g)| {
-                let n = x_g.len() / plane_in * hw_out;
-                let col = columns(x_g, g, col_buf);
-                // One batch element: the GEMM writes the output in place.
-                let direct = n == hw_out;
-                if !direct {
-                    out_buf.resize(g.c_out * n, 0.0);
-                }
-                let dst = if direct {
-                    y_g.as_mut_ptr()
-                } else {
-                    out_buf.as_mut_ptr()
-                };
-                // SAFETY: dst is [C_out, n], weight [C_out, rows], col [rows, n].
-                unsafe {
-                    matmul(
-                        (g.c_out, n, rows),
-                        dst,
-                        n,
-                        false,
-                        weight.as_ptr(),
-                        (rows, 1),
-                        col.as_ptr(),
-                        (n, 1),
-                    );
-                }
-                if !direct {
-                    ungroup(out_buf, g.c_out, hw_out, y_g);
-                }
-            },
-        );
+    y.par_chunks_mut(g.c_out * hw_out)
+        .zip(x.par_chunks(plane_in))
+        .for_each_init(Vec::new, |col_buf, (y_b, x_b)| {
+            let col = columns(x_b, g, col_buf);
+            // SAFETY: y_b is [C_out, HW_out], weight [C_out, rows], col [rows, HW_out].
+            unsafe {
+                matmul(
+                    (g.c_out, hw_out, rows),
+                    y_b.as_mut_ptr(),
+                    hw_out,
+                    false,
+                    weight.as_ptr(),
+                    (rows, 1),
+                    col.as_ptr(),
+                    (hw_out, 1),
+                );
+            }
+        });
     y
 }
 
@@ -456,16 +470,6 @@ fn group_rows<'a>(src: &'a [f32], c: usize, hw: usize, buf: &'a mut Vec<f32>) ->
         }
     }
     buf
-}
-
-/// The inverse of [`group_rows`]: `[c, n·hw]` into `[n, c, hw]`.
-fn ungroup(src: &[f32], c: usize, hw: usize, dst: &mut [f32]) {
-    let n = dst.len() / (c * hw);
-    for (b, dst_b) in dst.chunks_exact_mut(c * hw).enumerate() {
-        for (ch, row) in dst_b.chunks_exact_mut(hw).enumerate() {
-            row.copy_from_slice(&src[(ch * n + b) * hw..][..hw]);
-        }
-    }
 }
 
 /// Panics on slices that do not match `g` (the callers checked shapes; a

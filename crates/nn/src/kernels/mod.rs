@@ -595,6 +595,39 @@ mod tests {
         }
     }
 
+    /// The forward pass gives a batch element the same bits alone as in any
+    /// batch (a policy acting on one observation acts as in a batch), on the
+    /// default pool and on one thread.
+    #[test]
+    fn forward_is_batch_invariant() {
+        let check = || {
+            for g in cases() {
+                let batch = 11;
+                let g = ConvGeometry { batch, ..g };
+                let n_in = g.c_in * g.h * g.w;
+                let x: Vec<f32> = (0..batch * n_in)
+                    .map(|i| ((i * 31 % 113) as f32 - 56.0) / 40.0)
+                    .collect();
+                let w: Vec<f32> = (0..g.c_out * g.c_in * g.k * g.k)
+                    .map(|i| ((i * 17 % 89) as f32 - 44.0) / 60.0)
+                    .collect();
+                let all = cpu::conv2d(&x, &w, &g);
+                let n_out = g.c_out * g.h_out() * g.w_out();
+                for b in [0, 5, 10] {
+                    let one = ConvGeometry { batch: 1, ..g };
+                    let alone = cpu::conv2d(&x[b * n_in..][..n_in], &w, &one);
+                    assert_eq!(alone, all[b * n_out..][..n_out], "{g:?}, element {b}");
+                }
+            }
+        };
+        check();
+        let one = rayon::ThreadPoolBuilder::new()
+            .num_threads(1)
+            .build()
+            .unwrap();
+        one.install(check);
+    }
+
     /// The weight gradient sums its batch chunks in a fixed order: repeated
     /// calls give the same bits, and a one-thread pool gives the sequential sum.
     #[test]

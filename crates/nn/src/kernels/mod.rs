@@ -12,7 +12,7 @@
 //! Why: burn-flex's convolution spends as long outside its matrix products
 //! as in them at the cpu preset's sizes, and its pooling ~40 ns per output;
 //! these kernels made the cpu-preset Equi-CQL / Equi-IQL update 1.5–1.7×
-//! faster on one thread and ~2× on two (`docs/performance.md`).
+//! faster on one thread and 1.6–2× on two (`docs/performance.md`).
 //!
 //! The trait lists the backends it routes to (`Flex`, `Autodiff`); a GPU
 //! build must add its selector (`Cube: cfg(feature = ...)`, with the default

@@ -1,19 +1,21 @@
-//! The 2-D convolution and its two gradients on contiguous `f32` slices
-//! (NCHW data, `[C_out, C_in, k, k]` filters), as im2col + one GEMM per
-//! batch element on the `gemm` crate.
+//! The 2-D convolution and its two gradients, and max-pooling, on contiguous
+//! `f32` slices (NCHW data, `[C_out, C_in, k, k]` filters); the convolution
+//! as im2col + GEMM on the `gemm` crate.
 //!
 //! Why not Flex's own: Flex runs every convolution as a 3-D one through an
 //! NHWC copy, writes each GEMM tile back transposed, and gets its weight
 //! gradient from a convolution whose "kernel" is the output gradient — GEMMs
 //! with 9 rows at batch 8. Here the filter is already the `[C_out, C_in·k²]`
 //! matrix im2col's row order needs, the GEMM writes the output in place, and
-//! the weight gradient is one `[C_out, HW] × [HW, C_in·k²]` product per batch
-//! element. Results agree with Flex's to float rounding (the tests in
+//! the weight gradient is one `[C_out, HW] × [HW, C_in·k²]` product per group
+//! of batch elements. Results agree with Flex's to float rounding (the tests in
 //! `kernels` hold them to it), not bitwise: the sums run in another order.
 //!
-//! Work is split over the batch with rayon; a batch element's numbers never
-//! depend on the thread count, and the weight gradient sums its per-chunk
-//! parts in chunk order, so a given thread count gives the same bits.
+//! Work is split over the batch with rayon. The forward pass gives a batch
+//! element the same bits whatever the batch size or thread count (see
+//! [`conv2d`]); the backward passes group batch elements by thread count and
+//! the weight gradient sums its per-chunk parts in chunk order, so a given
+//! thread count gives the same bits.
 
 use rayon::prelude::*;
 
@@ -84,7 +86,7 @@ impl ConvGeometry {
     }
 
     /// A pointwise filter on 1 × 1 maps (the heads' layers): a dense layer,
-    /// one GEMM over the whole batch instead of one per batch element.
+    /// GEMMs over many batch rows at once instead of one per batch element.
     fn is_dense(&self) -> bool {
         self.is_pointwise() && self.h == 1 && self.w == 1
     }
@@ -102,6 +104,20 @@ impl ConvGeometry {
             0
         };
         (lo.min(hi), hi)
+    }
+
+    /// [`valid_range`](Self::valid_range) of the output rows and columns for
+    /// each filter row / column index `t`: `(rows, columns)` per `t`.
+    fn tap_ranges(&self) -> Vec<((usize, usize), (usize, usize))> {
+        let (h_out, w_out) = (self.h_out(), self.w_out());
+        (0..self.k)
+            .map(|t| {
+                (
+                    self.valid_range(t, self.h, h_out),
+                    self.valid_range(t, self.w, w_out),
+                )
+            })
+            .collect()
     }
 }
 
@@ -159,16 +175,13 @@ unsafe fn matmul(
 /// input under filter tap (c, ky, kx) at every output position, zero where
 /// the tap falls in the padding.
 fn im2col(x: &[f32], g: &ConvGeometry, col: &mut [f32], ld: usize) {
-    let (h_out, w_out, k, s) = (g.h_out(), g.w_out(), g.k, g.stride);
-    let hw_out = g.hw_out();
-    let (oy_range, ox_range): (Vec<_>, Vec<_>) = (0..k)
-        .map(|t| (g.valid_range(t, g.h, h_out), g.valid_range(t, g.w, w_out)))
-        .unzip();
+    let (w_out, hw_out, k, s) = (g.w_out(), g.hw_out(), g.k, g.stride);
+    let ranges = g.tap_ranges();
     for (c, plane) in x.chunks_exact(g.hw_in()).enumerate() {
         for ky in 0..k {
-            let (oy0, oy1) = oy_range[ky];
+            let (oy0, oy1) = ranges[ky].0;
             for kx in 0..k {
-                let (ox0, ox1) = ox_range[kx];
+                let (ox0, ox1) = ranges[kx].1;
                 let row = &mut col[((c * k + ky) * k + kx) * ld..][..hw_out];
                 row[..oy0 * w_out].fill(0.0);
                 row[oy1 * w_out..].fill(0.0);
@@ -194,16 +207,13 @@ fn im2col(x: &[f32], g: &ConvGeometry, col: &mut [f32], ld: usize) {
 /// The adjoint of [`im2col`]: adds every entry of `col` (rows `ld` apart)
 /// back onto the input position it was read from (`dx` must start zeroed).
 fn col2im(col: &[f32], g: &ConvGeometry, dx: &mut [f32], ld: usize) {
-    let (h_out, w_out, k, s) = (g.h_out(), g.w_out(), g.k, g.stride);
-    let hw_out = g.hw_out();
-    let (oy_range, ox_range): (Vec<_>, Vec<_>) = (0..k)
-        .map(|t| (g.valid_range(t, g.h, h_out), g.valid_range(t, g.w, w_out)))
-        .unzip();
+    let (w_out, hw_out, k, s) = (g.w_out(), g.hw_out(), g.k, g.stride);
+    let ranges = g.tap_ranges();
     for (c, plane) in dx.chunks_exact_mut(g.hw_in()).enumerate() {
         for ky in 0..k {
-            let (oy0, oy1) = oy_range[ky];
+            let (oy0, oy1) = ranges[ky].0;
             for kx in 0..k {
-                let (ox0, ox1) = ox_range[kx];
+                let (ox0, ox1) = ranges[kx].1;
                 let row = &col[((c * k + ky) * k + kx) * ld..][..hw_out];
                 for oy in oy0..oy1 {
                     let src = &row[oy * w_out..][..w_out];
@@ -390,7 +400,8 @@ pub fn conv2d_weight_grad(x: &[f32], dy: &[f32], g: &ConvGeometry) -> Vec<f32> {
         }
         return dw;
     }
-    let (size, group, plane_in) = (g.c_out * rows, g.group_size(), g.c_in * g.hw_in());
+    let (size, group) = (g.c_out * rows, g.group_size());
+    let (plane_in, plane_out) = (g.c_in * g.hw_in(), g.c_out * hw_out);
     // One partial sum per chunk of the batch, then the chunks in order: the
     // same thread count gives the same chunks, hence the same bits.
     let chunks = rayon::current_num_threads().clamp(1, g.batch.max(1));
@@ -404,7 +415,6 @@ pub fn conv2d_weight_grad(x: &[f32], dy: &[f32], g: &ConvGeometry) -> Vec<f32> {
             for lo in (first..end).step_by(group) {
                 let hi = (lo + group).min(end);
                 let col = columns(&x[lo * plane_in..hi * plane_in], g, &mut col_buf);
-                let plane_out = g.c_out * hw_out;
                 let dy_g = group_rows(
                     &dy[lo * plane_out..hi * plane_out],
                     g.c_out,

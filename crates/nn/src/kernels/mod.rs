@@ -31,12 +31,12 @@ use burn::backend::{
     Autodiff, AutodiffBackend, Backend, Dispatch, Flex, IntDType, backend_extension,
 };
 use burn::tensor::ops::ConvOptions;
-use burn::tensor::{DType, Shape, Tensor};
+use burn::tensor::{Bytes, DType, Element, Shape, Tensor};
 
 use cpu::{ConvGeometry, PoolGeometry};
 
-/// The convolution of [`conv2d`] and its two gradients as backend operations.
-/// The default bodies are burn's own convolution and its backward passes.
+/// The convolution of [`conv2d`], the max-pooling of [`max_pool2d`] and their
+/// gradients as backend operations. The default bodies are burn's own ops.
 #[backend_extension(Flex, Autodiff)]
 pub trait ConvKernels: Backend {
     /// `conv2d(x, weight)` with `stride` and zero `padding` on both axes.
@@ -59,11 +59,7 @@ pub trait ConvKernels: Backend {
         padding: usize,
         of: ConvGrad,
     ) -> FloatTensor<Self> {
-        let options = options(stride, padding);
-        match of {
-            ConvGrad::Input => Self::conv2d_x_backward(x, weight, grad, options),
-            ConvGrad::Weight => Self::conv2d_weight_backward(x, weight, grad, options),
-        }
+        burn_conv2d_grad::<Self>(x, weight, grad, stride, padding, of)
     }
 
     /// Max-pooling with a `k × k` window, `stride`, no padding.
@@ -78,16 +74,7 @@ pub trait ConvKernels: Backend {
         k: usize,
         stride: usize,
     ) -> (FloatTensor<Self>, IntTensor<Self>) {
-        let out = Self::max_pool2d_with_indices(
-            x,
-            [k; 2],
-            [stride; 2],
-            [0; 2],
-            [1; 2],
-            false,
-            IntDType::I64,
-        );
-        (out.output, out.indices)
+        burn_max_pool2d_with_indices::<Self>(x, k, stride)
     }
 
     /// The gradient of the max-pooling with respect to `x`, from the output
@@ -99,17 +86,7 @@ pub trait ConvKernels: Backend {
         k: usize,
         stride: usize,
     ) -> FloatTensor<Self> {
-        Self::max_pool2d_with_indices_backward(
-            x,
-            [k; 2],
-            [stride; 2],
-            [0; 2],
-            [1; 2],
-            false,
-            grad,
-            indices,
-        )
-        .x_grad
+        burn_max_pool2d_grad::<Self>(x, grad, indices, k, stride)
     }
 }
 
@@ -124,6 +101,55 @@ pub enum ConvGrad {
 
 fn options(stride: usize, padding: usize) -> ConvOptions<2> {
     ConvOptions::new([stride; 2], [padding; 2], [1, 1], 1)
+}
+
+/// burn's own gradient of the convolution: the trait's default body and
+/// Flex's fallback where the kernels do not apply.
+fn burn_conv2d_grad<B: Backend>(
+    x: FloatTensor<B>,
+    weight: FloatTensor<B>,
+    grad: FloatTensor<B>,
+    stride: usize,
+    padding: usize,
+    of: ConvGrad,
+) -> FloatTensor<B> {
+    let options = options(stride, padding);
+    match of {
+        ConvGrad::Input => B::conv2d_x_backward(x, weight, grad, options),
+        ConvGrad::Weight => B::conv2d_weight_backward(x, weight, grad, options),
+    }
+}
+
+/// burn's own unpadded max-pooling with `i64` indices (default and fallback).
+fn burn_max_pool2d_with_indices<B: Backend>(
+    x: FloatTensor<B>,
+    k: usize,
+    stride: usize,
+) -> (FloatTensor<B>, IntTensor<B>) {
+    let out =
+        B::max_pool2d_with_indices(x, [k; 2], [stride; 2], [0; 2], [1; 2], false, IntDType::I64);
+    (out.output, out.indices)
+}
+
+/// burn's own gradient of that pooling (default and fallback).
+fn burn_max_pool2d_grad<B: Backend>(
+    x: FloatTensor<B>,
+    grad: FloatTensor<B>,
+    indices: IntTensor<B>,
+    k: usize,
+    stride: usize,
+) -> FloatTensor<B> {
+    B::max_pool2d_with_indices_backward(
+        x,
+        [k; 2],
+        [stride; 2],
+        [0; 2],
+        [1; 2],
+        false,
+        grad,
+        indices,
+    )
+    .x_grad
 }
 
 /// The geometry of `x` `[B, C_in, H, W]` under `weight` `[C_out, C_in, k, k]`,
@@ -159,7 +185,7 @@ fn geometry(
         })
 }
 
-/// A contiguous copy's `f32` data (no copy when already contiguous).
+/// `t` with a contiguous layout (itself when it already has one).
 fn contiguous(t: FlexTensor) -> FlexTensor {
     if t.is_contiguous() {
         t
@@ -168,11 +194,13 @@ fn contiguous(t: FlexTensor) -> FlexTensor {
     }
 }
 
-fn flex_f32(data: Vec<f32>, shape: [usize; 4]) -> FlexTensor {
+/// A contiguous Flex tensor of `shape` holding `data` (`f32` values, `i64`
+/// indices).
+fn flex_tensor<E: Element>(data: Vec<E>, shape: [usize; 4]) -> FlexTensor {
     FlexTensor::new(
-        burn::tensor::Bytes::from_elems(data),
+        Bytes::from_elems(data),
         burn::backend::flex::Layout::contiguous(Shape::from(shape.to_vec())),
-        DType::F32,
+        E::dtype(),
     )
 }
 
@@ -188,7 +216,7 @@ impl ConvKernels for Flex {
         };
         let (x, weight) = (contiguous(x), contiguous(weight));
         let y = cpu::conv2d(x.storage(), weight.storage(), &g);
-        flex_f32(y, [g.batch, g.c_out, g.h_out(), g.w_out()])
+        flex_tensor(y, [g.batch, g.c_out, g.h_out(), g.w_out()])
     }
 
     fn steerable_conv2d_grad(
@@ -200,21 +228,17 @@ impl ConvKernels for Flex {
         of: ConvGrad,
     ) -> FlexTensor {
         let Some(g) = geometry(&x, &weight, stride, padding) else {
-            let options = options(stride, padding);
-            return match of {
-                ConvGrad::Input => Self::conv2d_x_backward(x, weight, grad, options),
-                ConvGrad::Weight => Self::conv2d_weight_backward(x, weight, grad, options),
-            };
+            return burn_conv2d_grad::<Self>(x, weight, grad, stride, padding, of);
         };
         let grad = contiguous(grad);
         match of {
             ConvGrad::Input => {
                 let dx = cpu::conv2d_input_grad(contiguous(weight).storage(), grad.storage(), &g);
-                flex_f32(dx, [g.batch, g.c_in, g.h, g.w])
+                flex_tensor(dx, [g.batch, g.c_in, g.h, g.w])
             }
             ConvGrad::Weight => {
                 let dw = cpu::conv2d_weight_grad(contiguous(x).storage(), grad.storage(), &g);
-                flex_f32(dw, [g.c_out, g.c_in, g.k, g.k])
+                flex_tensor(dw, [g.c_out, g.c_in, g.k, g.k])
             }
         }
     }
@@ -229,26 +253,12 @@ impl ConvKernels for Flex {
         stride: usize,
     ) -> (FlexTensor, FlexTensor) {
         let Some((g, [b, c])) = pool_geometry(&x, k, stride) else {
-            let out = Self::max_pool2d_with_indices(
-                x,
-                [k; 2],
-                [stride; 2],
-                [0; 2],
-                [1; 2],
-                false,
-                IntDType::I64,
-            );
-            return (out.output, out.indices);
+            return burn_max_pool2d_with_indices::<Self>(x, k, stride);
         };
         let x = contiguous(x);
         let (y, idx) = cpu::max_pool2d(x.storage(), &g);
         let shape = [b, c, g.h_out(), g.w_out()];
-        let idx = FlexTensor::new(
-            burn::tensor::Bytes::from_elems(idx),
-            burn::backend::flex::Layout::contiguous(Shape::from(shape.to_vec())),
-            DType::I64,
-        );
-        (flex_f32(y, shape), idx)
+        (flex_tensor(y, shape), flex_tensor(idx, shape))
     }
 
     fn steerable_max_pool2d_grad(
@@ -260,21 +270,11 @@ impl ConvKernels for Flex {
     ) -> FlexTensor {
         let g = pool_geometry(&x, k, stride).filter(|_| indices.dtype() == DType::I64);
         let Some((g, [b, c])) = g else {
-            return Self::max_pool2d_with_indices_backward(
-                x,
-                [k; 2],
-                [stride; 2],
-                [0; 2],
-                [1; 2],
-                false,
-                grad,
-                indices,
-            )
-            .x_grad;
+            return burn_max_pool2d_grad::<Self>(x, grad, indices, k, stride);
         };
         let (grad, indices) = (contiguous(grad), contiguous(indices));
         let dx = cpu::max_pool2d_grad(grad.storage(), indices.storage(), &g);
-        flex_f32(dx, [b, c, g.h, g.w])
+        flex_tensor(dx, [b, c, g.h, g.w])
     }
 }
 

@@ -62,11 +62,7 @@ impl CnnEncoder {
         for (conv, &pool) in self.convs.iter().zip(&self.pool_after) {
             x = relu(conv_forward(conv, x));
             if pool {
-                x = equirl_nn::kernels::max_pool2d(
-                    x,
-                    self.pool.kernel_size[0],
-                    self.pool.stride[0],
-                );
+                x = pool_forward(&self.pool, x);
             }
         }
         let [b, c, h, w] = x.dims();
@@ -92,6 +88,23 @@ fn conv_forward(conv: &Conv2d, x: Tensor<4>) -> Tensor<4> {
             equirl_nn::kernels::conv2d(x, conv.weight.val(), bias, s0, p)
         }
         _ => conv.forward(x),
+    }
+}
+
+/// `pool.forward(x)` through `equirl-nn`'s max-pooling kernel where the
+/// layer is one it takes: a square window, unpadded, no dilation, floor sizes.
+fn pool_forward(pool: &MaxPool2d, x: Tensor<4>) -> Tensor<4> {
+    let [k0, k1] = pool.kernel_size;
+    let [s0, s1] = pool.stride;
+    let plain = matches!(pool.padding, PaddingConfig2d::Valid)
+        && k0 == k1
+        && s0 == s1
+        && pool.dilation == [1, 1]
+        && !pool.ceil_mode;
+    if plain {
+        equirl_nn::kernels::max_pool2d(x, k0, s0)
+    } else {
+        pool.forward(x)
     }
 }
 

@@ -556,10 +556,7 @@ mod tests {
     use crate::testutil::{fixed_batch, tiny_config, weight_tensors};
 
     fn temp_run_dir(tag: &str) -> PathBuf {
-        let dir = std::env::temp_dir().join(format!("equirl-ckpt-{tag}-{}", std::process::id()));
-        let _ = std::fs::remove_dir_all(&dir);
-        std::fs::create_dir_all(&dir).unwrap();
-        dir
+        crate::testutil::empty_temp_dir(&format!("ckpt-{tag}"))
     }
 
     fn batches(cfg: &RunConfig, n: usize, device: &Device) -> Vec<TensorBatch> {

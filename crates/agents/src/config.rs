@@ -98,15 +98,9 @@ pub enum NetKind {
 // names), so a config needs no conversion to make an environment.
 pub use equirl_sim::{FingerModel, TaskKind};
 
-/// How each sampled transition is rotated.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum RotationKind {
-    /// A uniform angle in [0, 2π), bilinear resampling (the paper).
-    So2,
-    /// A uniform element of C_N (N = `nets.group_order`); exact on pixels for N = 4.
-    Cn,
-}
+// How each sampled transition is rotated: the data crate's type (same serde
+// names), as its batch draw applies it.
+pub use equirl_data::RotationKind;
 
 /// The environment a run evaluates in; plain values that `sim`'s `EnvConfig` is built from.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -317,6 +311,19 @@ pub fn preset_text(name: &str) -> Result<&'static str, ConfigError> {
 }
 
 impl RunConfig {
+    /// How every update of this run draws its batch of `batch_size`
+    /// transitions (the offline loop's `train.batch_size`, the online
+    /// loop's `online.batch_size`), augmented as `[augment]` says.
+    pub fn batch_draw(&self, batch_size: usize) -> equirl_data::BatchDraw {
+        equirl_data::BatchDraw {
+            seed: self.seed,
+            batch_size,
+            rotation: self.augment.enabled.then_some(self.augment.rotation),
+            group_order: self.nets.group_order,
+            expand_cn: self.augment.expand_cn,
+        }
+    }
+
     /// Parses and validates a complete TOML document; `origin` names it in errors.
     pub fn from_toml_str(text: &str, origin: &str) -> Result<Self, ConfigError> {
         let cfg: RunConfig = toml::from_str(text).map_err(|e| ConfigError::Parse {
@@ -584,6 +591,15 @@ fn set_dotted(root: &mut toml::Value, key: &str, value: toml::Value) -> Result<(
     }
     table.insert((*leaf).to_string(), value);
     Ok(())
+}
+
+/// The serde (snake_case) name of a unit enum value, as configs and
+/// summaries spell it.
+pub fn name_of<T: Serialize>(value: &T) -> String {
+    serde_json::to_value(value)
+        .ok()
+        .and_then(|v| v.as_str().map(str::to_string))
+        .unwrap_or_default()
 }
 
 #[cfg(test)]

@@ -14,13 +14,13 @@
 //! - [`policy`]: batched greedy inference for evaluation.
 //! - [`checkpoint`]: atomic, exactly-resumable checkpoints.
 //! - [`metrics`]: namespaced scalars to JSONL and CSV.
-//! - [`online`]: the online loop of SAC / SACfD (parallel environments,
-//!   expert-seeded replay buffer, return threshold, exact resume).
-//! - [`train`]: the offline training loop (sample, augment, update, evaluate,
-//!   checkpoint, exact resume) behind `equirl train`.
+//! - [`train`](mod@train): the two training loops — offline (sample, augment, update,
+//!   evaluate, checkpoint, exact resume; `equirl train`) and online SAC /
+//!   SACfD (parallel environments, expert-seeded replay buffer, return
+//!   threshold) — split into plan, resume, recorder and the loops.
 //! - [`eval`]: greedy evaluation on fixed seeds in parallel environments.
 //! - [`run`]: the run directory's layout, summary and errors.
-//! - [`bench`]: measured cost of one update (`equirl bench agents`).
+//! - [`bench`](mod@bench): measured cost of one update (`equirl bench agents`).
 //!
 //! Devices are chosen by the caller: pass a plain device (`Device::default()`
 //! is Flex on CPU); agents train on its autodiff form.
@@ -39,7 +39,6 @@ pub mod io;
 pub mod lock;
 pub mod metrics;
 pub mod nets;
-pub mod online;
 pub(crate) mod paths;
 pub mod policy;
 pub mod rng;

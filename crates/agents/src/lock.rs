@@ -92,9 +92,7 @@ mod tests {
     use super::*;
 
     fn scratch(name: &str) -> PathBuf {
-        let dir = std::env::temp_dir().join(format!("equirl-lock-{name}-{}", std::process::id()));
-        let _ = std::fs::remove_dir_all(&dir);
-        dir
+        crate::testutil::absent_temp_dir(&format!("lock-{name}"))
     }
 
     /// A second lock on a held directory fails naming this process's PID;

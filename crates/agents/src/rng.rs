@@ -66,6 +66,20 @@ impl AgentRng {
         Some(Self { inner })
     }
 
+    /// Puts the generator back to `before` if `result` is an error: an
+    /// update refused before its optimizer steps leaves the agent's random
+    /// stream as it was.
+    pub(crate) fn rewind_on_err<T, E>(
+        &mut self,
+        before: AgentRng,
+        result: Result<T, E>,
+    ) -> Result<T, E> {
+        if result.is_err() {
+            *self = before;
+        }
+        result
+    }
+
     /// `n` draws from U[lo, hi).
     pub fn uniform_vec(&mut self, n: usize, lo: f32, hi: f32) -> Vec<f32> {
         (0..n).map(|_| self.inner.random_range(lo..hi)).collect()

@@ -46,10 +46,10 @@ pub const SUMMARY_FILE: &str = "summary.json";
 pub const BEST_DIR: &str = "best";
 /// The folder of the regular checkpoints.
 pub const CHECKPOINTS_DIR: &str = "checkpoints";
-/// An online run's replay-buffer log (`crate::online`).
+/// An online run's replay-buffer log (`crate::train::online`).
 pub const BUFFER_FILE: &str = "buffer.bin";
 /// The folder of an online run's checkpoint that reached its return
-/// threshold (`crate::online`).
+/// threshold (`crate::train::online`).
 pub const REACHED_DIR: &str = "reached";
 /// Every name a run directory may hold; `--force` removes only these, so it
 /// cannot delete files a run did not write.
@@ -92,6 +92,9 @@ pub enum RunError {
     /// Sampling or augmenting a batch failed.
     #[error("building a training batch")]
     Batch(#[source] DataError),
+    /// An online run's replay log could not be written or read back.
+    #[error("the online run's replay log")]
+    ReplayLog(#[source] DataError),
     /// The simulator rejected a configuration or failed during evaluation.
     #[error(transparent)]
     Sim(#[from] SimError),
@@ -387,14 +390,17 @@ pub(crate) fn check_fresh_dir(dir: &Path, force: bool) -> Result<(), RunError> {
 /// planning may be stale if another writer came and went in between.
 /// The lock removes the directory on drop if it created it, until the
 /// caller calls `discard_on_drop(false)` once the run is set up.
-pub(crate) fn lock_run_dir(dir: &Path, start: crate::StartMode) -> Result<DirLock, RunError> {
+pub(crate) fn lock_run_dir(
+    dir: &Path,
+    start: crate::train::StartMode,
+) -> Result<DirLock, RunError> {
     let mut lock = DirLock::acquire(dir)?;
     // Until the caller has set the run up (it disarms this then).
     lock.discard_on_drop(lock.created());
     match start {
-        crate::StartMode::Fresh => check_fresh_dir(dir, false)?,
-        crate::StartMode::Replace => check_fresh_dir(dir, true)?,
-        crate::StartMode::Resume => {}
+        crate::train::StartMode::Fresh => check_fresh_dir(dir, false)?,
+        crate::train::StartMode::Replace => check_fresh_dir(dir, true)?,
+        crate::train::StartMode::Resume => {}
     }
     Ok(lock)
 }
@@ -460,6 +466,18 @@ fn shortlist(names: &[String]) -> String {
         s.push_str(&format!(", … ({} entries)", names.len()));
     }
     s
+}
+
+/// Reads a run directory's resolved configuration (`config.json`).
+pub fn read_run_config(run_dir: &Path) -> Result<crate::config::RunConfig, RunError> {
+    let path = run_dir.join(CONFIG_FILE);
+    let text = std::fs::read_to_string(&path).map_err(|e| AgentError::io("read", &path, e))?;
+    crate::config::RunConfig::from_json(&text).map_err(|e| {
+        RunError::Agent(AgentError::Corrupt {
+            path,
+            message: e.to_string(),
+        })
+    })
 }
 
 /// Reads and parses a JSON file.

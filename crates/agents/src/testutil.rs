@@ -4,7 +4,7 @@
 //! the tests of the crates above it; not part of the API.
 
 use std::collections::BTreeMap;
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
 use burn::tensor::{Device, Tensor, TensorData};
 use equirl_data::Dataset;
@@ -43,6 +43,21 @@ pub fn bowl_expert_dataset(episodes: usize, seed: u64, description: &str) -> Dat
         description: description.into(),
     };
     collect_expert(&config, |_, _| {}).unwrap()
+}
+
+/// `equirl-<tag>-<pid>` under the temporary directory, absent: anything an
+/// earlier run of the test left there is removed.
+pub fn absent_temp_dir(tag: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("equirl-{tag}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    dir
+}
+
+/// [`absent_temp_dir`], created empty.
+pub fn empty_temp_dir(tag: &str) -> PathBuf {
+    let dir = absent_temp_dir(tag);
+    std::fs::create_dir_all(&dir).unwrap();
+    dir
 }
 
 /// The `tiny` preset for `algo` with CNN networks and extra overrides.
@@ -87,20 +102,27 @@ pub fn fixed_batch(seed: u64, b: usize, h: usize, device: &Device) -> (TensorBat
         next_obs,
         terminated,
     };
-    let batch = TensorBatch::from_slices(
-        BatchSlices {
-            obs: &raw.obs,
-            actions: &raw.actions,
-            rewards: &raw.rewards,
-            next_obs: &raw.next_obs,
-            terminated: &raw.terminated,
-        },
-        b,
-        h,
-        device,
-    )
-    .unwrap();
-    (batch, raw)
+    (raw.tensors(b, h, device), raw)
+}
+
+impl RawBatch {
+    /// The tensor batch of these arrays (`b` transitions of side `h`), e.g.
+    /// after a test has poisoned one value.
+    pub fn tensors(&self, b: usize, h: usize, device: &Device) -> TensorBatch {
+        TensorBatch::from_slices(
+            BatchSlices {
+                obs: &self.obs,
+                actions: &self.actions,
+                rewards: &self.rewards,
+                next_obs: &self.next_obs,
+                terminated: &self.terminated,
+            },
+            b,
+            h,
+            device,
+        )
+        .unwrap()
+    }
 }
 
 /// A `[rows, 5]` tensor from row-major values.
@@ -240,14 +262,12 @@ pub mod online {
 
     use super::cnn_overrides;
     use crate::config::AlgoKind;
-    use crate::online::{OnlinePlan, OnlineProgress, OnlineSpec};
     use crate::train::StartMode;
+    use crate::train::online::{OnlinePlan, OnlineProgress, OnlineSpec};
 
     /// A fresh temporary run directory for the test `tag`.
     pub fn run_dir(tag: &str) -> PathBuf {
-        let dir = std::env::temp_dir().join(format!("equirl-online-{tag}-{}", std::process::id()));
-        let _ = std::fs::remove_dir_all(&dir);
-        dir
+        super::absent_temp_dir(&format!("online-{tag}"))
     }
 
     /// The tiny preset's SACfD with CNN networks and `extra` overrides.

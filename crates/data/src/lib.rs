@@ -9,7 +9,10 @@
 //! [`minari::read_dataset`] reads back with full validation. A
 //! [`ReplayBuffer`] flattens episodes into transitions; a [`Sampler`] draws
 //! uniform minibatches ([`Batch`], plain arrays) and an [`Augmenter`] rotates
-//! them. [`collect::collect_expert`] records datasets from the simulator.
+//! them. The training loops draw update `u`'s batch as a function of
+//! `(seed, u)` alone ([`BatchDraw`], [`update_seed`]), and an online run
+//! logs every transition it pushes ([`ReplayLog`]) to restore its buffer
+//! exactly. [`collect::collect_expert`] records datasets from the simulator.
 //!
 //! # Example
 //! ```
@@ -56,10 +59,12 @@ pub mod buffer;
 pub mod checksum;
 pub mod collect;
 pub mod dataset;
+pub mod draw;
 pub mod episode;
 pub mod error;
 pub mod lock;
 pub mod minari;
+pub mod replay_log;
 
 #[cfg(test)]
 mod testutil;
@@ -71,8 +76,10 @@ pub use collect::{
     collect_expert, lock_step_plan,
 };
 pub use dataset::{Dataset, DatasetMeta, Summary};
+pub use draw::{BatchDraw, RotationKind, update_seed};
 pub use episode::{
     ACTION_DIM, DEPTH_MAX, Episode, EpisodeBuilder, EpisodeParts, Frame, GAMMA, OBS_CHANNELS,
     Transition, Truncation,
 };
 pub use error::{DataError, Result};
+pub use replay_log::ReplayLog;

@@ -1,6 +1,6 @@
 //! The sub-optimal dataset protocol (SPEC §5): train SACfD online until its
 //! greedy evaluation's mean discounted return exceeds a threshold
-//! ([`equirl_agents::online`]), then record episodes or transitions with that policy
+//! ([`equirl_agents::train::online`]), then record episodes or transitions with that policy
 //! acting greedily (tanh of the mean) into a dataset of the data crate's
 //! format, the threshold, the return reached, the environment steps and the
 //! policy written into its metadata (`provenance`).
@@ -22,8 +22,8 @@ use serde::{Deserialize, Serialize};
 
 use equirl_agents::checkpoint::Checkpoints;
 use equirl_agents::eval::{batched, sim_env_config};
-use equirl_agents::online::{OnlineStatus, OnlineSummary};
 use equirl_agents::run::{REACHED_DIR, RunError};
+use equirl_agents::train::online::{OnlineStatus, OnlineSummary};
 
 /// The paper's named thresholds of the mean discounted evaluation return.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -224,7 +224,7 @@ pub fn record_suboptimal(
         path: spec.out.clone(),
         source: e,
     })?;
-    let kind = |k: equirl_agents::config::NetKind| equirl_agents::train::name_of(&k);
+    let kind = |k: equirl_agents::config::NetKind| equirl_agents::config::name_of(&k);
     let provenance = Provenance {
         protocol: "sub-optimal (SPEC §5)".into(),
         threshold,
@@ -270,9 +270,9 @@ pub fn record_suboptimal(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use equirl_agents::online::{OnlinePlan, train_online};
     use equirl_agents::testutil::online::{plan, quiet, run_dir, spec};
     use equirl_agents::train::StartMode;
+    use equirl_agents::train::online::{OnlinePlan, train_online};
     use equirl_data::minari::{Expect, read_dataset};
 
     #[test]
@@ -372,7 +372,7 @@ mod tests {
             ("sacfd", "cnn")
         );
         assert_eq!(p.expert_episodes, 2);
-        let config = equirl_agents::train::read_run_config(&dir).unwrap();
+        let config = equirl_agents::run::read_run_config(&dir).unwrap();
         let on_eval_seeds = record(Limit::Episodes(2), config.eval.seed_base, "eval");
         assert!(
             (on_eval_seeds.mean_return() - reached.mean_return).abs() < 1e-12,

@@ -66,10 +66,10 @@ use equirl_agents::config::{AlgoKind, NetKind, RunConfig, TaskKind, load_config}
 use equirl_agents::error::{AgentError, ConfigError};
 use equirl_agents::eval::sim_env_config;
 use equirl_agents::lock::DirLock;
-use equirl_agents::online::{
+use equirl_agents::run::{RunError, RunStatus, RunSummary, read_json};
+use equirl_agents::train::online::{
     OnlinePlan, OnlineProgress, OnlineSpec, OnlineStatus, branch_run, train_online,
 };
-use equirl_agents::run::{RunError, RunStatus, RunSummary, read_json};
 use equirl_agents::train::{
     KEEP_CHECKPOINTS, Phase, RunSpec, StartMode, TrainPlan, TrainProgress, train,
 };
@@ -440,7 +440,7 @@ fn lower_reached_run(run_dir: &Path, seed: u64, threshold: f64) -> Option<PathBu
                 .strip_prefix(&prefix)?
                 .parse()
                 .ok()?;
-            let reached = equirl_agents::online::OnlineSummary::read(&e.path())
+            let reached = equirl_agents::train::online::OnlineSummary::read(&e.path())
                 .is_ok_and(|s| s.status == OnlineStatus::Reached && s.threshold == Some(t));
             (t < threshold && reached).then(|| (t, e.path()))
         })

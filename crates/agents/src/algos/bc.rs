@@ -11,7 +11,7 @@
 use burn::tensor::{Device, Tensor};
 use serde::{Deserialize, Serialize};
 
-use super::{LazyMetrics, Trained, UpdateMetrics, check_finite, mean_of, read_metrics};
+use super::{LazyMetrics, Trained, UpdateMetrics, checked_losses, mean_of, update_scalars};
 use crate::batch::TensorBatch;
 use crate::checkpoint::{PartReader, PartWriter};
 use crate::config::RunConfig;
@@ -115,13 +115,10 @@ impl Bc {
         let step = self.step + 1;
         let dist = TanhGaussian::new(self.actor.net.forward(batch.obs.clone()));
         let (loss, metrics) = actor_loss(&dist, batch.actions.clone(), self.cfg.loss);
-        let losses = read_metrics(vec![("losses/actor", loss.clone())]);
-        check_finite(&losses, step)?;
+        let losses = checked_losses(vec![("losses/actor", loss.clone())], step)?;
         self.actor.step(loss.backward());
         self.step = step;
-        let mut out = losses;
-        out.extend(read_metrics(metrics));
-        Ok(out)
+        Ok(update_scalars(losses, metrics, &[], METRICS))
     }
 
     pub(crate) fn save_parts(&self, w: &mut PartWriter) -> Result<(), AgentError> {

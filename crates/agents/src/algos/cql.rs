@@ -25,21 +25,20 @@
 //! 10 next-state actions); target passes run without autodiff. That is 4
 //! encoder forward passes and 2 backward passes per update.
 
-use burn::module::Module;
 use burn::tensor::{Device, Tensor};
 use serde::{Deserialize, Serialize};
 
-use super::sac::{actor_loss, alpha_loss, soft_actor_critic, td_target};
+use super::sac::{SoftActorCritic, actor_loss, alpha_loss};
 use super::{
-    CriticPair, LazyMetrics, LogScalar, Trained, UpdateMetrics, check_finite, constant,
-    greedy_data_mse, in_metric_order, mean_of, min_q, read_metrics,
+    LazyMetrics, LogScalar, Trained, UpdateMetrics, checked_losses, constant, greedy_data_mse,
+    mean_of, min_q, update_scalars,
 };
 use crate::batch::TensorBatch;
 use crate::checkpoint::{PartReader, PartWriter};
 use crate::config::RunConfig;
 use crate::dist::TanhGaussian;
 use crate::error::{AgentError, ConfigError};
-use crate::nets::{ACTION_DIM, Actor, CriticFeatures, NetShape};
+use crate::nets::{ACTION_DIM, CriticFeatures, NetShape};
 use crate::rng::AgentRng;
 
 /// CQL hyper-parameters (`[cql]` in the presets).
@@ -279,13 +278,8 @@ pub fn lagrange_loss(
 #[derive(Clone)]
 pub struct Cql {
     cfg: CqlConfig,
-    gamma: f64,
-    tau: f64,
-    pub(crate) actor: Trained<Actor>,
-    pub(crate) critic: CriticPair,
-    log_alpha: Trained<LogScalar>,
+    pub(crate) nets: SoftActorCritic,
     log_alpha_prime: Option<Trained<LogScalar>>,
-    inner_device: Device,
     pub(crate) rng: AgentRng,
     pub(crate) step: u64,
 }
@@ -299,25 +293,19 @@ impl Cql {
         device: &Device,
     ) -> Result<Self, AgentError> {
         let cfg = config.cql.clone();
-        let (actor, critic, log_alpha) = soft_actor_critic(
+        let nets = SoftActorCritic::new(
             config,
             shape,
             &mut rng,
             device,
-            cfg.alpha_init,
-            cfg.alpha_lr,
+            (cfg.alpha_init, cfg.alpha_lr),
         )?;
         let log_alpha_prime = cfg
             .lagrange
             .then(|| Trained::new(LogScalar::new(cfg.lagrange_init, device), cfg.lagrange_lr));
         Ok(Self {
-            gamma: config.train.gamma,
-            tau: config.train.tau,
-            actor,
-            critic,
-            log_alpha,
+            nets,
             log_alpha_prime,
-            inner_device: device.clone().inner(),
             rng,
             step: 0,
             cfg,
@@ -335,7 +323,7 @@ impl Cql {
 
     /// The current entropy temperature α.
     pub fn alpha(&self) -> f64 {
-        self.log_alpha.net.value()
+        self.nets.alpha()
     }
 
     /// One CQL update (see the module docs); nothing changes on a non-finite loss.
@@ -347,24 +335,24 @@ impl Cql {
         let device = batch.obs.device();
         let alpha = self.alpha();
         let obs = batch.obs.clone();
-        let next_obs = batch.next_obs.clone().inner();
+        let nets = &self.nets;
 
         // π at s, tracked: the actor and α losses.
-        let dist_s = TanhGaussian::new(self.actor.net.forward(obs.clone()));
+        let dist_s = TanhGaussian::new(nets.actor.net.forward(obs.clone()));
         let (a_pi, log_pi) = dist_s.rsample(self.rng.normal([b, ACTION_DIM], &device));
         let diagnostics = policy_diagnostics(&dist_s, &a_pi, &batch.actions);
         let (alpha_loss, mut metrics) = alpha_loss(
-            self.log_alpha.net.log_value.val(),
+            nets.log_alpha.net.log_value.val(),
             log_pi.clone().detach(),
             cfg.target_entropy,
         );
         metrics.extend(diagnostics);
-        let features = self.critic.online.net.encode(obs);
+        let features = nets.critic.online.net.encode(obs);
         let actor_loss = if step <= cfg.bc_steps {
             let bc = dist_s.action_log_likelihood(batch.actions.clone());
             actor_loss(alpha, log_pi, bc)
         } else {
-            let (qp1, qp2) = self
+            let (qp1, qp2) = nets
                 .critic
                 .online
                 .net
@@ -373,18 +361,8 @@ impl Cql {
         };
 
         // π at s', untracked: the TD target and the next-state actions.
-        let dist_next = TanhGaussian::new(self.actor.net.valid().forward(next_obs.clone()));
-        let (a_next, log_pi_next) = dist_next.rsample(self.inner_normal(b));
-        let (tq1, tq2) = self.critic.target.forward(next_obs, a_next);
-        let y = constant(td_target(
-            batch.rewards.clone().inner(),
-            batch.terminated.clone().inner(),
-            min_q(tq1, tq2),
-            log_pi_next,
-            alpha,
-            self.gamma,
-            cfg.backup_entropy,
-        ));
+        let (dist_next, y) =
+            nets.next_state_target(batch, &mut self.rng, alpha, cfg.backup_entropy);
 
         // Q at the data action and at the 30 sampled ones, per head.
         let [(q1, s1), (q2, s2)] =
@@ -434,29 +412,18 @@ impl Cql {
         if let Some(l) = &lagrange {
             losses.push(("losses/lagrange", l.clone()));
         }
-        let losses = read_metrics(losses);
-        if let Err(e) = check_finite(&losses, step) {
-            // Leave the agent exactly as it was, its random stream included.
-            self.rng = rng_before;
-            return Err(e);
-        }
-
-        self.log_alpha.step(alpha_loss.backward());
-        self.actor.step(actor_loss.backward());
-        self.critic.online.step(critic_loss.backward());
+        // A refused update leaves the agent as it was, its random stream included.
+        let losses = self
+            .rng
+            .rewind_on_err(rng_before, checked_losses(losses, step))?;
+        self.nets.step(alpha_loss, actor_loss, critic_loss);
         if let (Some(ap), Some(l)) = (self.log_alpha_prime.as_mut(), lagrange) {
             ap.step(l.backward());
         }
-        self.critic.update_target(self.tau);
         self.step = step;
-
-        let mut out = losses;
-        out.extend(read_metrics(metrics));
-        out.push(("alpha", alpha));
-        if let Some(ap) = alpha_prime {
-            out.push(("lagrange/alpha_prime", ap));
-        }
-        Ok(in_metric_order(out, self.metric_names()))
+        let mut extra = vec![("alpha", alpha)];
+        extra.extend(alpha_prime.map(|ap| ("lagrange/alpha_prime", ap)));
+        Ok(update_scalars(losses, metrics, &extra, self.metric_names()))
     }
 
     /// The conservative term's action block: each state's data action, then
@@ -478,7 +445,7 @@ impl Cql {
         let (kr, kp) = (cfg.n_random, cfg.n_policy);
         let random = self
             .rng
-            .uniform([b, kr, ACTION_DIM], -1.0, 1.0, &self.inner_device);
+            .uniform([b, kr, ACTION_DIM], -1.0, 1.0, &self.nets.inner_device);
         let (cur, cur_log_pi) = dist_s.inner().repeat(kp).rsample(self.inner_normal(b * kp));
         let (nxt, nxt_log_pi) = dist_next.repeat(kp).rsample(self.inner_normal(b * kp));
         let k = 1 + kr + 2 * kp;
@@ -493,6 +460,7 @@ impl Cql {
         )
         .reshape([b * k, ACTION_DIM]);
         let (q1_all, q2_all) = self
+            .nets
             .critic
             .online
             .net
@@ -516,13 +484,11 @@ impl Cql {
 
     /// Standard-normal noise `[rows, 5]` without autodiff.
     fn inner_normal(&mut self, rows: usize) -> Tensor<2> {
-        self.rng.normal([rows, ACTION_DIM], &self.inner_device)
+        self.rng.normal([rows, ACTION_DIM], &self.nets.inner_device)
     }
 
     pub(crate) fn save_parts(&self, w: &mut PartWriter) -> Result<(), AgentError> {
-        self.actor.save(w, "actor")?;
-        self.critic.save(w)?;
-        self.log_alpha.save(w, "log_alpha")?;
+        self.nets.save_parts(w)?;
         if let Some(ap) = &self.log_alpha_prime {
             ap.save(w, "log_alpha_prime")?;
         }
@@ -530,9 +496,7 @@ impl Cql {
     }
 
     pub(crate) fn load_parts(mut self, r: &PartReader) -> Result<Self, AgentError> {
-        self.actor = self.actor.load(r, "actor")?;
-        self.critic = self.critic.load(r)?;
-        self.log_alpha = self.log_alpha.load(r, "log_alpha")?;
+        self.nets = self.nets.load_parts(r)?;
         if let Some(ap) = self.log_alpha_prime.take() {
             self.log_alpha_prime = Some(ap.load(r, "log_alpha_prime")?);
         }
@@ -710,16 +674,16 @@ mod tests {
             let eps_cur = rng.normal_vec(b * kp * 5);
             let eps_nxt = rng.normal_vec(b * kp * 5);
 
-            let out = agent.actor.net.forward(batch.obs.clone());
+            let out = agent.nets.actor.net.forward(batch.obs.clone());
             let (mean_s, ls_s) = (values(out.mean), values(out.log_std));
-            let out = agent.actor.net.forward(batch.next_obs.clone());
+            let out = agent.nets.actor.net.forward(batch.next_obs.clone());
             let (mean_n, ls_n) = (values(out.mean), values(out.log_std));
             let (a_pi, lp_pi) = sample(&mean_s, &ls_s, &eps_pi, b, |r| r);
             let (a_next, lp_next) = sample(&mean_n, &ls_n, &eps_next, b, |r| r);
             let (a_cur, lp_cur) = sample(&mean_s, &ls_s, &eps_cur, b * kp, |r| r / kp);
             let (a_nxt, lp_nxt) = sample(&mean_n, &ls_n, &eps_nxt, b * kp, |r| r / kp);
 
-            let critic = &agent.critic.online.net;
+            let critic = &agent.nets.critic.online.net;
             let q_at = |actions: &[f64]| {
                 let (q1, q2) = critic.forward(batch.obs.clone(), tensor2(actions, b, &device));
                 (values(q1), values(q2))
@@ -731,7 +695,7 @@ mod tests {
                     .map(|&x| f64::from(x))
                     .collect::<Vec<_>>(),
             );
-            let (tq1, tq2) = agent.critic.target.forward(
+            let (tq1, tq2) = agent.nets.critic.target.forward(
                 batch.next_obs.clone().inner(),
                 tensor2(&a_next, b, &device).inner(),
             );
@@ -815,21 +779,9 @@ mod tests {
         let (b, h) = (cfg.train.batch_size, cfg.env.obs_size);
         let (_, mut raw) = fixed_batch(6, b, h, &device);
         raw.obs[3] = f32::INFINITY;
-        let batch = TensorBatch::from_slices(
-            crate::batch::BatchSlices {
-                obs: &raw.obs,
-                actions: &raw.actions,
-                rewards: &raw.rewards,
-                next_obs: &raw.next_obs,
-                terminated: &raw.terminated,
-            },
-            b,
-            h,
-            &device,
-        )
-        .unwrap();
+        let batch = raw.tensors(b, h, &device);
         let rng = agent.rng.state();
-        let actor = crate::paths::param_values(&agent.actor.net);
+        let actor = crate::paths::param_values(&agent.nets.actor.net);
         let err = agent.update(&batch).unwrap_err();
         assert!(
             matches!(err, AgentError::NonFiniteLoss { step: 1, .. }),
@@ -837,7 +789,7 @@ mod tests {
         );
         assert_eq!(agent.step, 0);
         assert_eq!(agent.rng.state(), rng);
-        assert_eq!(crate::paths::param_values(&agent.actor.net), actor);
+        assert_eq!(crate::paths::param_values(&agent.nets.actor.net), actor);
         // The next good batch proceeds as update 1.
         agent.update(&fixed_batch(7, b, h, &device).0).unwrap();
         assert_eq!(agent.step, 1);

@@ -30,8 +30,8 @@ use burn::tensor::{Device, Tensor};
 use serde::{Deserialize, Serialize};
 
 use super::{
-    CriticPair, LazyMetrics, Trained, UpdateMetrics, check_finite, constant, greedy_data_mse,
-    in_metric_order, mean_of, min_q, read_metrics,
+    CriticPair, LazyMetrics, Trained, UpdateMetrics, checked_losses, constant, greedy_data_mse,
+    mean_of, min_q, update_scalars,
 };
 use crate::batch::TensorBatch;
 use crate::checkpoint::{PartReader, PartWriter};
@@ -49,7 +49,7 @@ pub enum ActorWeighting {
     /// −E[w log π], each sample by its own weight (the paper, IQL; default).
     #[default]
     PerSample,
-    /// −E[w] · E[log π], the authors' broadcast (B, 1) × (B,) → (B, B).
+    /// −E\[w\] · E[log π], the authors' broadcast (B, 1) × (B,) → (B, B).
     BatchMean,
 }
 
@@ -187,7 +187,7 @@ pub fn advantage_weights(advantage: Tensor<1>, beta: f64, clip: Option<f64>) -> 
 }
 
 /// L_π = −E[w log π(a|s)]: advantage-weighted log-likelihood of the dataset
-/// actions (or −E[w] · E[log π] with [`ActorWeighting::BatchMean`]).
+/// actions (or −E\[w\] · E[log π] with [`ActorWeighting::BatchMean`]).
 ///
 /// # Shapes
 /// - log_prob: `[B]`, weights: `[B]` (no gradient)
@@ -305,12 +305,14 @@ impl Iql {
         metrics.push(("policy/log_std_mean", mean_of(dist.log_std())));
         metrics.push(("policy/data_mse", greedy_data_mse(&dist, &batch.actions)));
 
-        let losses = read_metrics(vec![
-            ("losses/value", value_loss.clone()),
-            ("losses/critic", critic_loss.clone()),
-            ("losses/actor", actor_loss.clone()),
-        ]);
-        check_finite(&losses, step)?;
+        let losses = checked_losses(
+            vec![
+                ("losses/value", value_loss.clone()),
+                ("losses/critic", critic_loss.clone()),
+                ("losses/actor", actor_loss.clone()),
+            ],
+            step,
+        )?;
 
         self.value.step(value_loss.backward());
         self.actor.step(actor_loss.backward());
@@ -320,10 +322,7 @@ impl Iql {
             self.value_target = Some(soft_update(&self.value.net, target, self.tau));
         }
         self.step = step;
-
-        let mut out = losses;
-        out.extend(read_metrics(metrics));
-        Ok(in_metric_order(out, METRICS))
+        Ok(update_scalars(losses, metrics, &[], METRICS))
     }
 
     pub(crate) fn save_parts(&self, w: &mut PartWriter) -> Result<(), AgentError> {
@@ -544,19 +543,7 @@ mod tests {
         let (b, h) = (cfg.train.batch_size, cfg.env.obs_size);
         let (_, mut raw) = fixed_batch(4, b, h, &device);
         raw.rewards[0] = f32::NAN;
-        let batch = TensorBatch::from_slices(
-            crate::batch::BatchSlices {
-                obs: &raw.obs,
-                actions: &raw.actions,
-                rewards: &raw.rewards,
-                next_obs: &raw.next_obs,
-                terminated: &raw.terminated,
-            },
-            b,
-            h,
-            &device,
-        )
-        .unwrap();
+        let batch = raw.tensors(b, h, &device);
         let before = values(
             agent
                 .critic

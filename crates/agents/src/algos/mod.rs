@@ -1,15 +1,18 @@
 //! The RL algorithms and the [`Agent`] a training loop drives: CQL, IQL and
-//! BC offline, SAC and SACfD online (`crate::online`).
+//! BC offline, SAC and SACfD online (`crate::train::online`).
 //!
 //! Each algorithm file (`cql.rs`, `iql.rs`, `bc.rs`, `sac.rs`) holds its config and
 //! pure loss functions named for the paper's terms, returning the loss and
 //! the scalars worth logging; its `update` only sequences them: target
 //! quantities without autodiff, every loss from the pre-update networks, a
-//! finiteness check of every loss, then one Adam step per network and the
-//! soft target update. Nothing is changed when a loss is not finite, so a
-//! training loop can stop with the last good state intact.
+//! finiteness check of every loss (`checked_losses`), then one Adam step per
+//! network and the soft target update, and the scalars read back in the
+//! agent's metric order (`update_scalars`). Nothing is changed when a loss
+//! is not finite, so a training loop can stop with the last good state
+//! intact. SAC, SACfD and CQL share their networks and the SAC half of the
+//! update (`sac::SoftActorCritic`).
 //!
-//! A `train.rs` drives an agent as: sample a batch → augment →
+//! A training loop ([`crate::train`](mod@crate::train)) drives an agent as: sample a batch → augment →
 //! [`Agent::update`] → record the returned scalars → every K updates
 //! evaluate with [`Agent::policy`] (batched greedy inference) → checkpoint
 //! with [`crate::checkpoint::Checkpoints`].
@@ -66,6 +69,28 @@ pub(crate) fn check_finite(losses: &UpdateMetrics, step: u64) -> Result<(), Agen
         }),
         None => Ok(()),
     }
+}
+
+/// Reads an update's losses back — the update's one wait for its
+/// scalars — and refuses a non-finite one before any optimizer step, so a
+/// refused update changes no weight.
+pub(crate) fn checked_losses(losses: LazyMetrics, step: u64) -> Result<UpdateMetrics, AgentError> {
+    let losses = read_metrics(losses);
+    check_finite(&losses, step)?;
+    Ok(losses)
+}
+
+/// What an update returns: its losses, then the metrics it gathered (read
+/// back now), then `extra` (host-side values), in the order of `names`.
+pub(crate) fn update_scalars(
+    mut losses: UpdateMetrics,
+    metrics: LazyMetrics,
+    extra: &[(&'static str, f64)],
+    names: &[&str],
+) -> UpdateMetrics {
+    losses.extend(read_metrics(metrics));
+    losses.extend_from_slice(extra);
+    in_metric_order(losses, names)
 }
 
 /// The optimizer every network uses: Adam with PyTorch's defaults
@@ -244,19 +269,19 @@ impl Agent {
     /// The policy network (with autodiff).
     pub fn actor(&self) -> &Actor {
         match self {
-            Agent::Cql(a) => &a.actor.net,
+            Agent::Cql(a) => &a.nets.actor.net,
             Agent::Iql(a) => &a.actor.net,
             Agent::Bc(a) => &a.actor.net,
-            Agent::Sac(a) => &a.actor.net,
+            Agent::Sac(a) => &a.nets.actor.net,
         }
     }
 
     /// The Q network, if the algorithm has one (for the invariance analysis).
     pub fn critic(&self) -> Option<&Critic> {
         match self {
-            Agent::Cql(a) => Some(&a.critic.online.net),
+            Agent::Cql(a) => Some(&a.nets.critic.online.net),
             Agent::Iql(a) => Some(&a.critic.online.net),
-            Agent::Sac(a) => Some(&a.critic.online.net),
+            Agent::Sac(a) => Some(&a.nets.critic.online.net),
             Agent::Bc(_) => None,
         }
     }

@@ -28,8 +28,8 @@ use burn::tensor::{Device, Tensor};
 use serde::{Deserialize, Serialize};
 
 use super::{
-    CriticPair, LazyMetrics, LogScalar, Trained, UpdateMetrics, check_finite, constant,
-    in_metric_order, mean_of, min_q, read_metrics,
+    CriticPair, LazyMetrics, LogScalar, Trained, UpdateMetrics, checked_losses, constant, mean_of,
+    min_q, update_scalars,
 };
 use crate::batch::TensorBatch;
 use crate::checkpoint::{PartReader, PartWriter};
@@ -173,31 +173,106 @@ pub fn bc_loss(sampled: Tensor<2>, actions: Tensor<2>, expert: Tensor<1>) -> Ten
     (per_row * expert).sum() / count
 }
 
-/// The networks every soft actor-critic here starts from (SAC, SACfD, CQL):
-/// an actor with state-dependent σ, the twin critic with its target, and
-/// log α, each with its optimizer. Draws from `rng` in this order: the
-/// actor's weights, then the critic's.
-pub(crate) fn soft_actor_critic(
-    config: &RunConfig,
-    shape: NetShape,
-    rng: &mut AgentRng,
-    device: &Device,
-    alpha_init: f64,
-    alpha_lr: f64,
-) -> Result<(Trained<Actor>, CriticPair, Trained<LogScalar>), AgentError> {
-    let actor = build_actor(
-        config.nets.actor,
-        shape,
-        ActorStd::StateDependent,
-        rng,
-        device,
-    )?;
-    let critic = build_critic(config.nets.critic, shape, rng, device)?;
-    Ok((
-        Trained::new(actor, config.train.actor_lr()),
-        CriticPair::new(critic, config.train.lr),
-        Trained::new(LogScalar::new(alpha_init, device), alpha_lr),
-    ))
+/// The networks every soft actor-critic here trains (SAC, SACfD, CQL) — an
+/// actor with state-dependent σ, the twin critic with its target, and log α,
+/// each with its optimizer — and the parts of an update they share.
+#[derive(Clone)]
+pub(crate) struct SoftActorCritic {
+    pub(crate) actor: Trained<Actor>,
+    pub(crate) critic: CriticPair,
+    pub(crate) log_alpha: Trained<LogScalar>,
+    /// The plain device the untracked passes run on.
+    pub(crate) inner_device: Device,
+    gamma: f64,
+    tau: f64,
+}
+
+impl SoftActorCritic {
+    /// Builds the networks on the autodiff `device`, drawing from `rng` in
+    /// this order: the actor's weights, then the critic's.
+    pub(crate) fn new(
+        config: &RunConfig,
+        shape: NetShape,
+        rng: &mut AgentRng,
+        device: &Device,
+        (alpha_init, alpha_lr): (f64, f64),
+    ) -> Result<Self, AgentError> {
+        let actor = build_actor(
+            config.nets.actor,
+            shape,
+            ActorStd::StateDependent,
+            rng,
+            device,
+        )?;
+        let critic = build_critic(config.nets.critic, shape, rng, device)?;
+        Ok(Self {
+            actor: Trained::new(actor, config.train.actor_lr()),
+            critic: CriticPair::new(critic, config.train.lr),
+            log_alpha: Trained::new(LogScalar::new(alpha_init, device), alpha_lr),
+            inner_device: device.clone().inner(),
+            gamma: config.train.gamma,
+            tau: config.train.tau,
+        })
+    }
+
+    /// The current entropy temperature α.
+    pub(crate) fn alpha(&self) -> f64 {
+        self.log_alpha.net.value()
+    }
+
+    /// π at s', untracked, and the TD target through the target critic
+    /// ([`td_target`], a constant): a' is drawn from `rng` after the
+    /// caller's draws at s. π(·|s') comes back for CQL's sampled actions.
+    pub(crate) fn next_state_target(
+        &self,
+        batch: &TensorBatch,
+        rng: &mut AgentRng,
+        alpha: f64,
+        backup_entropy: bool,
+    ) -> (TanhGaussian, Tensor<1>) {
+        let next_obs = batch.next_obs.clone().inner();
+        let dist_next = TanhGaussian::new(self.actor.net.valid().forward(next_obs.clone()));
+        let (a_next, log_pi_next) =
+            dist_next.rsample(rng.normal([batch.len(), ACTION_DIM], &self.inner_device));
+        let (tq1, tq2) = self.critic.target.forward(next_obs, a_next);
+        let y = constant(td_target(
+            batch.rewards.clone().inner(),
+            batch.terminated.clone().inner(),
+            min_q(tq1, tq2),
+            log_pi_next,
+            alpha,
+            self.gamma,
+            backup_entropy,
+        ));
+        (dist_next, y)
+    }
+
+    /// The optimizer steps of an update — α, actor, critic — then the
+    /// target critic's soft update.
+    pub(crate) fn step(
+        &mut self,
+        alpha_loss: Tensor<1>,
+        actor_loss: Tensor<1>,
+        critic_loss: Tensor<1>,
+    ) {
+        self.log_alpha.step(alpha_loss.backward());
+        self.actor.step(actor_loss.backward());
+        self.critic.online.step(critic_loss.backward());
+        self.critic.update_target(self.tau);
+    }
+
+    pub(crate) fn save_parts(&self, w: &mut PartWriter) -> Result<(), AgentError> {
+        self.actor.save(w, "actor")?;
+        self.critic.save(w)?;
+        self.log_alpha.save(w, "log_alpha")
+    }
+
+    pub(crate) fn load_parts(mut self, r: &PartReader) -> Result<Self, AgentError> {
+        self.actor = self.actor.load(r, "actor")?;
+        self.critic = self.critic.load(r)?;
+        self.log_alpha = self.log_alpha.load(r, "log_alpha")?;
+        Ok(self)
+    }
 }
 
 /// A SAC / SACfD agent: SAC actor, twin critic + target, α.
@@ -206,12 +281,7 @@ pub struct Sac {
     cfg: SacConfig,
     /// The behaviour-cloning weight: `sac.bc_weight` for SACfD, `None` for SAC.
     bc_weight: Option<f64>,
-    gamma: f64,
-    tau: f64,
-    pub(crate) actor: Trained<Actor>,
-    pub(crate) critic: CriticPair,
-    log_alpha: Trained<LogScalar>,
-    inner_device: Device,
+    pub(crate) nets: SoftActorCritic,
     pub(crate) rng: AgentRng,
     pub(crate) step: u64,
 }
@@ -226,22 +296,16 @@ impl Sac {
         device: &Device,
     ) -> Result<Self, AgentError> {
         let cfg = config.sac.clone();
-        let (actor, critic, log_alpha) = soft_actor_critic(
+        let nets = SoftActorCritic::new(
             config,
             shape,
             &mut rng,
             device,
-            cfg.alpha_init,
-            cfg.alpha_lr,
+            (cfg.alpha_init, cfg.alpha_lr),
         )?;
         Ok(Self {
             bc_weight: (config.algo == AlgoKind::Sacfd).then_some(cfg.bc_weight),
-            gamma: config.train.gamma,
-            tau: config.train.tau,
-            actor,
-            critic,
-            log_alpha,
-            inner_device: device.clone().inner(),
+            nets,
             rng,
             step: 0,
             cfg,
@@ -268,7 +332,7 @@ impl Sac {
 
     /// The current entropy temperature α.
     pub fn alpha(&self) -> f64 {
-        self.log_alpha.net.value()
+        self.nets.alpha()
     }
 
     /// One SAC(fD) update (see the module docs); nothing changes on a
@@ -292,18 +356,18 @@ impl Sac {
         let device = batch.obs.device();
         let alpha = self.alpha();
         let obs = batch.obs.clone();
-        let next_obs = batch.next_obs.clone().inner();
+        let nets = &self.nets;
 
         // π at s, tracked: the actor, BC and α losses.
-        let dist_s = TanhGaussian::new(self.actor.net.forward(obs.clone()));
+        let dist_s = TanhGaussian::new(nets.actor.net.forward(obs.clone()));
         let (a_pi, log_pi) = dist_s.rsample(self.rng.normal([b, ACTION_DIM], &device));
         let (alpha_loss, mut metrics) = alpha_loss(
-            self.log_alpha.net.log_value.val(),
+            nets.log_alpha.net.log_value.val(),
             log_pi.clone().detach(),
             cfg.target_entropy,
         );
-        let features = self.critic.online.net.encode(obs);
-        let (qp1, qp2) = self
+        let features = nets.critic.online.net.encode(obs);
+        let (qp1, qp2) = nets
             .critic
             .online
             .net
@@ -317,20 +381,8 @@ impl Sac {
         }
 
         // π at s', untracked: the TD target.
-        let dist_next = TanhGaussian::new(self.actor.net.valid().forward(next_obs.clone()));
-        let (a_next, log_pi_next) =
-            dist_next.rsample(self.rng.normal([b, ACTION_DIM], &self.inner_device));
-        let (tq1, tq2) = self.critic.target.forward(next_obs, a_next);
-        let y = constant(td_target(
-            batch.rewards.clone().inner(),
-            batch.terminated.clone().inner(),
-            min_q(tq1, tq2),
-            log_pi_next,
-            alpha,
-            self.gamma,
-            cfg.backup_entropy,
-        ));
-        let (q1, q2) = self
+        let (_, y) = nets.next_state_target(batch, &mut self.rng, alpha, cfg.backup_entropy);
+        let (q1, q2) = nets
             .critic
             .online
             .net
@@ -339,39 +391,27 @@ impl Sac {
         metrics.push(("q/target_mean", mean_of(&y)));
         let critic_loss = critic_loss(q1, q2, y);
 
-        let losses = read_metrics(vec![
+        let losses = vec![
             ("losses/critic", critic_loss.clone()),
             ("losses/actor", actor_loss.clone()),
             ("losses/alpha", alpha_loss.clone()),
-        ]);
-        if let Err(e) = check_finite(&losses, step) {
-            // Leave the agent exactly as it was, its random stream included.
-            self.rng = rng_before;
-            return Err(e);
-        }
-
-        self.log_alpha.step(alpha_loss.backward());
-        self.actor.step(actor_loss.backward());
-        self.critic.online.step(critic_loss.backward());
-        self.critic.update_target(self.tau);
+        ];
+        // A refused update leaves the agent as it was, its random stream included.
+        let losses = self
+            .rng
+            .rewind_on_err(rng_before, checked_losses(losses, step))?;
+        self.nets.step(alpha_loss, actor_loss, critic_loss);
         self.step = step;
-
-        let mut out = losses;
-        out.extend(read_metrics(metrics));
-        out.push(("alpha", alpha));
-        Ok(in_metric_order(out, self.metric_names()))
+        let names = self.metric_names();
+        Ok(update_scalars(losses, metrics, &[("alpha", alpha)], names))
     }
 
     pub(crate) fn save_parts(&self, w: &mut PartWriter) -> Result<(), AgentError> {
-        self.actor.save(w, "actor")?;
-        self.critic.save(w)?;
-        self.log_alpha.save(w, "log_alpha")
+        self.nets.save_parts(w)
     }
 
     pub(crate) fn load_parts(mut self, r: &PartReader) -> Result<Self, AgentError> {
-        self.actor = self.actor.load(r, "actor")?;
-        self.critic = self.critic.load(r)?;
-        self.log_alpha = self.log_alpha.load(r, "log_alpha")?;
+        self.nets = self.nets.load_parts(r)?;
         Ok(self)
     }
 }
@@ -512,11 +552,11 @@ mod tests {
                 }
                 (actions, log_probs)
             };
-            let out = agent.actor.net.forward(batch.obs.clone());
+            let out = agent.nets.actor.net.forward(batch.obs.clone());
             let (a_pi, lp_pi) = sample(&values(out.mean), &values(out.log_std), &eps_pi);
-            let out = agent.actor.net.forward(batch.next_obs.clone());
+            let out = agent.nets.actor.net.forward(batch.next_obs.clone());
             let (a_next, lp_next) = sample(&values(out.mean), &values(out.log_std), &eps_next);
-            let critic = &agent.critic.online.net;
+            let critic = &agent.nets.critic.online.net;
             let q_at = |actions: &[f64]| {
                 let (q1, q2) = critic.forward(batch.obs.clone(), tensor2(actions, b, &device));
                 (values(q1), values(q2))
@@ -524,7 +564,7 @@ mod tests {
             let (qp1, qp2) = q_at(&a_pi);
             let data: Vec<f64> = raw.actions.iter().map(|&x| f64::from(x)).collect();
             let (qd1, qd2) = q_at(&data);
-            let (tq1, tq2) = agent.critic.target.forward(
+            let (tq1, tq2) = agent.nets.critic.target.forward(
                 batch.next_obs.clone().inner(),
                 tensor2(&a_next, b, &device).inner(),
             );
@@ -598,7 +638,7 @@ mod tests {
             for _ in 0..150 {
                 agent.update(&batch).unwrap();
             }
-            let greedy = values(agent.actor.net.greedy(batch.obs.clone()));
+            let greedy = values(agent.nets.actor.net.greedy(batch.obs.clone()));
             greedy
                 .iter()
                 .zip(&raw.actions)

@@ -16,8 +16,7 @@ use burn::tensor::{Device, Tensor};
 
 use super::init::{conv3x3, linear};
 use super::{
-    ACTION_DIM, ActorOutput, ActorStd, CriticFeatures, NetShape, OBS_CHANNELS, cnn_widths,
-    encoder_layout,
+    ACTION_DIM, ActorOutput, ActorStd, NetShape, OBS_CHANNELS, cnn_widths, encoder_layout,
 };
 use crate::error::AgentError;
 use crate::rng::AgentRng;
@@ -188,7 +187,7 @@ impl QHead {
     /// # Shapes
     /// - input: `[N, F + 5]`
     /// - output: `[N]`
-    fn forward(&self, input: Tensor<2>) -> Tensor<1> {
+    pub(super) fn forward(&self, input: Tensor<2>) -> Tensor<1> {
         let q = self.fc2.forward(relu(self.fc1.forward(input)));
         let n = q.dims()[0];
         q.reshape([n])
@@ -198,9 +197,9 @@ impl QHead {
 /// CNN critic: one encoder shared by twin Q heads.
 #[derive(Module, Debug)]
 pub struct CnnCritic {
-    encoder: CnnEncoder,
-    q1: QHead,
-    q2: QHead,
+    pub(super) encoder: CnnEncoder,
+    pub(super) q1: QHead,
+    pub(super) q2: QHead,
 }
 
 impl CnnCritic {
@@ -212,27 +211,6 @@ impl CnnCritic {
         let q1 = QHead::new(f, hidden, rng, device);
         let q2 = QHead::new(f, hidden, rng, device);
         Ok(Self { encoder, q1, q2 })
-    }
-
-    /// # Shapes
-    /// - obs: `[B, 2, H, H]`
-    /// - output: `[B, 2n]`
-    pub fn encode(&self, obs: Tensor<4>) -> CriticFeatures {
-        CriticFeatures {
-            tensor: self.encoder.forward(obs),
-        }
-    }
-
-    /// # Shapes
-    /// - features: `[B, F]`, actions: `[B·K, 5]` (row `b·K + k` belongs to state `b`)
-    /// - output: `(q1, q2)`, each `[B·K]`
-    pub fn q_from_features(
-        &self,
-        features: &CriticFeatures,
-        actions: Tensor<2>,
-    ) -> (Tensor<1>, Tensor<1>) {
-        let input = super::features_with_actions(features, actions);
-        (self.q1.forward(input.clone()), self.q2.forward(input))
     }
 }
 
@@ -314,7 +292,7 @@ mod tests {
             actor_width: 8,
             group_order: 8,
         };
-        let critic = CnnCritic::new(shape, &mut rng, &device).unwrap();
+        let critic = super::super::Critic::Cnn(CnnCritic::new(shape, &mut rng, &device).unwrap());
         let obs = rng.uniform([3, 2, 32, 32], 0.0, 0.3, &device);
         let actions = rng.uniform([3 * 4, 5], -1.0, 1.0, &device);
         let features = critic.encode(obs.clone());

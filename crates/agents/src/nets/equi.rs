@@ -32,9 +32,7 @@ use equirl_nn::{
     R2Conv, R2ConvConfig, ReLU, SequentialModule,
 };
 
-use super::{
-    ACTION_DIM, ActorOutput, ActorStd, CriticFeatures, NetShape, OBS_CHANNELS, encoder_layout,
-};
+use super::{ACTION_DIM, ActorOutput, ActorStd, NetShape, OBS_CHANNELS, encoder_layout};
 use crate::error::AgentError;
 use crate::rng::AgentRng;
 
@@ -335,7 +333,7 @@ impl EquiQHead {
     /// # Shapes
     /// - input: `[N, F + 5]` of the head's input type
     /// - output: `[N]`
-    fn forward(&self, input: Tensor<2>) -> Tensor<1> {
+    pub(super) fn forward(&self, input: Tensor<2>) -> Tensor<1> {
         let q = on_pixels(
             input,
             self.conv1.in_type(),
@@ -358,9 +356,9 @@ impl EquiQHead {
 /// Invariant twin critic: one equivariant encoder shared by two invariant heads.
 #[derive(Module, Debug)]
 pub struct EquiCritic {
-    encoder: EquiEncoder,
-    q1: EquiQHead,
-    q2: EquiQHead,
+    pub(super) encoder: EquiEncoder,
+    pub(super) q1: EquiQHead,
+    pub(super) q2: EquiQHead,
 }
 
 impl EquiCritic {
@@ -374,30 +372,6 @@ impl EquiCritic {
         let q1 = EquiQHead::new(in_type.clone(), shape.critic_head, rng, device)?;
         let q2 = EquiQHead::new(in_type, shape.critic_head, rng, device)?;
         Ok(Self { encoder, q1, q2 })
-    }
-
-    /// # Shapes
-    /// - obs: `[B, 2, H, H]`
-    /// - output: `[B, n·N]`
-    pub fn encode(&self, obs: Tensor<4>) -> CriticFeatures {
-        CriticFeatures {
-            tensor: self.encoder.forward(obs),
-        }
-    }
-
-    /// # Shapes
-    /// - features: `[B, n·N]`, actions: `[B·K, 5]` (row `b·K + k` belongs to state `b`)
-    /// - output: `(q1, q2)`, each `[B·K]`
-    ///
-    /// # Panics
-    /// If the number of action rows is not a multiple of B.
-    pub fn q_from_features(
-        &self,
-        features: &CriticFeatures,
-        actions: Tensor<2>,
-    ) -> (Tensor<1>, Tensor<1>) {
-        let input = super::features_with_actions(features, actions);
-        (self.q1.forward(input.clone()), self.q2.forward(input))
     }
 
     /// The shared encoder.

@@ -247,12 +247,14 @@ impl Critic {
     ///
     /// # Shapes
     /// - obs: `[B, 2, H, H]`
-    /// - output: `[B, F]`
+    /// - output: `[B, F]` (`F` = n·N fields' channels for the equivariant
+    ///   critic, 2n for the CNN)
     pub fn encode(&self, obs: Tensor<4>) -> CriticFeatures {
-        match self {
-            Critic::Equivariant(net) => net.encode(obs),
-            Critic::Cnn(net) => net.encode(obs),
-        }
+        let tensor = match self {
+            Critic::Equivariant(net) => net.encoder.forward(obs),
+            Critic::Cnn(net) => net.encoder.forward(obs),
+        };
+        CriticFeatures { tensor }
     }
 
     /// Scores `K = actions.rows / B` actions per state; row `b·K + k` of
@@ -270,9 +272,10 @@ impl Critic {
         features: &CriticFeatures,
         actions: Tensor<2>,
     ) -> (Tensor<1>, Tensor<1>) {
+        let input = features_with_actions(features, actions);
         match self {
-            Critic::Equivariant(net) => net.q_from_features(features, actions),
-            Critic::Cnn(net) => net.q_from_features(features, actions),
+            Critic::Equivariant(net) => (net.q1.forward(input.clone()), net.q2.forward(input)),
+            Critic::Cnn(net) => (net.q1.forward(input.clone()), net.q2.forward(input)),
         }
     }
 

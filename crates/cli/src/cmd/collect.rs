@@ -5,11 +5,11 @@ use std::path::{Path, PathBuf};
 use anyhow::{Context, Result, bail};
 use burn::tensor::Device;
 use clap::{ArgGroup, Args, Subcommand, ValueEnum};
-use equirl_agents::online::{
-    OnlinePhase, OnlinePlan, OnlineProgress, OnlineSpec, OnlineStatus, branch_run, train_online,
-};
 use equirl_agents::run::RunError;
 use equirl_agents::train::StartMode;
+use equirl_agents::train::online::{
+    OnlinePhase, OnlinePlan, OnlineProgress, OnlineSpec, OnlineStatus, branch_run, train_online,
+};
 use equirl_data::collect::{AUTHORS_ENVS, CollectConfig, Limit, Protocol, collect_expert};
 use equirl_data::lock::{FileLock, lock_dataset_output};
 use equirl_data::minari::write_dataset;
@@ -290,7 +290,7 @@ fn suboptimal(args: &SuboptimalArgs) -> Result<()> {
     let plan = OnlinePlan::new(spec, device.clone())
         .context("preparing the online run")?
         .with_stop(stop_flag());
-    for note in &plan.notes {
+    for note in &plan.launch.notes {
         eprintln!("note: {note}");
     }
     let cfg = &plan.config;
@@ -312,7 +312,7 @@ fn suboptimal(args: &SuboptimalArgs) -> Result<()> {
         format!("{:?}", cfg.nets.critic).to_lowercase(),
         cfg.online.max_env_steps,
         cfg.seed,
-        plan.threads,
+        plan.launch.threads,
         plan.spec.run_dir.display()
     );
     let bar = super::progress_bar(
@@ -386,7 +386,7 @@ fn suboptimal(args: &SuboptimalArgs) -> Result<()> {
         out: args.out.clone(),
         overwrite: args.force,
         dataset_id: args.dataset_id.clone(),
-        threads: plan.threads,
+        threads: plan.launch.threads,
     };
     let dataset = record_suboptimal(&plan.spec.run_dir, &spec, &device, |done, _| {
         bar.set_position(done as u64)
@@ -513,10 +513,10 @@ mod tests {
             a
         };
         crate::run(args(&eps, &["--episodes", "2"])).unwrap();
-        let first = equirl_agents::online::OnlineSummary::read(&run).unwrap();
+        let first = equirl_agents::train::online::OnlineSummary::read(&run).unwrap();
         assert_eq!(first.env_steps, 10);
         crate::run(args(&steps, &["--transitions", "5", "--resume"])).unwrap();
-        let again = equirl_agents::online::OnlineSummary::read(&run).unwrap();
+        let again = equirl_agents::train::online::OnlineSummary::read(&run).unwrap();
         assert_eq!((again.env_steps, again.updates), (10, first.updates));
         let (e, s) = (
             read_dataset(&eps, &Expect::default()).unwrap(),
@@ -564,10 +564,11 @@ mod tests {
         a.extend(["--from-run".to_string(), run.display().to_string()]);
         let err = format!("{:#}", crate::run(a).unwrap_err());
         assert!(err.contains("threshold 5"), "{err}");
-        let branch = equirl_agents::online::OnlineSummary::read(&dir.join("branch")).unwrap();
+        let branch =
+            equirl_agents::train::online::OnlineSummary::read(&dir.join("branch")).unwrap();
         assert_eq!(branch.env_steps, 20);
         assert!(dir.join("branch/reached--1").is_dir());
-        let original = equirl_agents::online::OnlineSummary::read(&run).unwrap();
+        let original = equirl_agents::train::online::OnlineSummary::read(&run).unwrap();
         assert_eq!((original.env_steps, original.threshold), (10, Some(-1.0)));
         assert!(run.join("reached").is_dir());
         let _ = std::fs::remove_dir_all(&dir);

@@ -334,7 +334,7 @@ mod tests {
             "{md}"
         );
         assert!(out.join("curves/block_in_bowl__expert-2.png").is_file());
-        let config = equirl_agents::train::read_run_config(&runs[0]).unwrap();
+        let config = equirl_agents::run::read_run_config(&runs[0]).unwrap();
         assert_eq!(
             config.nets.actor,
             equirl_agents::config::NetKind::Equivariant

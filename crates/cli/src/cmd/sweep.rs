@@ -275,19 +275,21 @@ fn suboptimal_cost(
     let budget = budget.map_or(String::new(), |b| {
         format!(" of at most {b} (online.max_env_steps)")
     });
-    Some(match equirl_agents::online::OnlineSummary::read(&run_dir) {
-        Ok(s) => format!(
-            "  SACfD run {}: {:?} at {} env steps{budget}, threshold {:?}",
-            run_dir.display(),
-            s.status,
-            s.env_steps,
-            s.threshold
-        ),
-        Err(_) => format!(
-            "  SACfD run {}: to start; costs up to the env steps{budget} plus the expert seeding",
-            run_dir.display()
-        ),
-    })
+    Some(
+        match equirl_agents::train::online::OnlineSummary::read(&run_dir) {
+            Ok(s) => format!(
+                "  SACfD run {}: {:?} at {} env steps{budget}, threshold {:?}",
+                run_dir.display(),
+                s.status,
+                s.env_steps,
+                s.threshold
+            ),
+            Err(_) => format!(
+                "  SACfD run {}: to start; costs up to the env steps{budget} plus the expert seeding",
+                run_dir.display()
+            ),
+        },
+    )
 }
 
 /// `--dry-run`: one line per cell with its status, then the datasets and the pool.

@@ -138,7 +138,7 @@ pub fn run(args: &TrainArgs) -> Result<()> {
     let plan = TrainPlan::new(spec, Device::default())
         .context("preparing the training run")?
         .with_stop(stop_flag());
-    for note in &plan.notes {
+    for note in &plan.launch.notes {
         eprintln!("note: {note}");
     }
     let cfg = &plan.config;
@@ -150,8 +150,8 @@ pub fn run(args: &TrainArgs) -> Result<()> {
         cfg.env.obs_size,
         cfg.train.updates,
         cfg.seed,
-        plan.threads,
-        if plan.threads == 1 { "" } else { "s" },
+        plan.launch.threads,
+        if plan.launch.threads == 1 { "" } else { "s" },
         plan.spec.run_dir.display()
     );
 
@@ -278,7 +278,7 @@ mod tests {
         let summary = RunSummary::read(&out).unwrap();
         assert_eq!(summary.status, RunStatus::Complete);
         assert_eq!((summary.step, summary.evaluations, summary.seed), (6, 2, 4));
-        let config = equirl_agents::train::read_run_config(&out).unwrap();
+        let config = equirl_agents::run::read_run_config(&out).unwrap();
         assert!(!config.augment.enabled);
         assert_eq!(config.eval.episodes, 2);
         let err = format!("{:#}", train_args(&[]).unwrap_err());

@@ -319,7 +319,7 @@ fn discover(dir: &Path) -> Result<(Layout, Vec<RunRecord>)> {
     let mut variants: BTreeMap<String, String> = BTreeMap::new();
     let mut presets = Vec::new();
     for run_dir in dirs {
-        let config = equirl_agents::train::read_run_config(&run_dir)
+        let config = equirl_agents::run::read_run_config(&run_dir)
             .with_context(|| format!("reading the configuration of {}", run_dir.display()))?;
         let origin = RunOrigin::read(&run_dir)?;
         let dataset = origin

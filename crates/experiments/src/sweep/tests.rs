@@ -660,7 +660,7 @@ critic = "cnn"
     }
     // The higher threshold's run is a continued copy of the lower one's,
     // which keeps its own threshold.
-    let summary = |d: &Path| equirl_agents::online::OnlineSummary::read(d).unwrap();
+    let summary = |d: &Path| equirl_agents::train::online::OnlineSummary::read(d).unwrap();
     assert_eq!(summary(&run_dir).threshold, Some(-1.0));
     assert_eq!(summary(&higher).threshold, Some(-0.5));
     assert_eq!(

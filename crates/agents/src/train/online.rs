@@ -3,10 +3,11 @@
 //! greedy evaluation every K environment steps, an optional return threshold
 //! to stop at, checkpoints with exact resume.
 //!
-//! It mirrors the offline loop ([`crate::train`]) and shares its pieces: the
-//! batch draw of update `u` ([`crate::train::training_batch`]'s streams,
-//! `online.batch_size` transitions, augmented as configured), the evaluator,
-//! the checkpoints, the metrics writer and the run-directory files.
+//! It mirrors the offline loop ([`super::offline`]) and shares its pieces: the
+//! batch draw of update `u` ([`equirl_data::BatchDraw`], `online.batch_size`
+//! transitions, augmented as configured), the plan's start checks, the
+//! recorder (evaluator, checkpoints, metrics, logging window) and the
+//! run-directory files.
 //!
 //! # The loop
 //! The buffer (`online.buffer_capacity`, oldest evicted first) starts with
@@ -39,10 +40,10 @@
 //! from its checkpointed generator. The environments are not serialised:
 //! the checkpoint stores each one's reset seed and the actions of its
 //! current episode, and resuming replays them (the simulator is
-//! deterministic). The buffer is the append-only log `buffer.bin` (every
-//! transition pushed, in order); a checkpoint records how many records it
-//! covers, and resuming pushes exactly those into a fresh buffer — the same
-//! slots and eviction point — and cuts the log there. A resumed run thus
+//! deterministic). The buffer is the append-only log `buffer.bin`
+//! ([`ReplayLog`]: every transition pushed, in order); a checkpoint records
+//! how many records it covers, and resuming pushes exactly those into a
+//! fresh buffer — the same slots and eviction point — and cuts the log there. A resumed run thus
 //! continues bitwise as the uninterrupted one (same thread count), except
 //! for the `time/*` columns.
 //!
@@ -52,17 +53,15 @@
 //! encoder passes, 2 backward, see [`crate::algos::sac`]) — the update
 //! dominates. The log grows by `8·H² + 25` bytes per transition.
 
-use std::fs::{File, OpenOptions};
-use std::io::{BufReader, BufWriter, Read, Seek, SeekFrom, Write};
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
-use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::atomic::AtomicBool;
 use std::time::Instant;
 
 use burn::module::Module;
 use burn::tensor::{Device, Tensor, TensorData};
 use equirl_data::collect::from_sim;
-use equirl_data::{Frame, ReplayBuffer, Transition};
+use equirl_data::{Frame, ReplayBuffer, ReplayLog, Transition, update_seed};
 use equirl_sim::{Action, Env, Observation, VecEnv, expert_policy, run_episodes};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
@@ -70,27 +69,30 @@ use rand_distr::{Distribution, StandardNormal};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
+use super::plan::{Launch, StartMode, check_batch_fits, resolve_threads};
+use super::recorder::{
+    EvalHistory, Opened, Recorder, add_to_window, columns, drain_window, metrics_writer,
+};
+use super::resume::{
+    Exact, StoredEval, check_same_setup, corrupt_state, decode_state, encode_state,
+    resume_differences,
+};
 use crate::algos::Agent;
 use crate::batch::TensorBatch;
-use crate::checkpoint::{Checkpoints, load_checkpoint};
-use crate::config::{AlgoKind, RunConfig, load_config};
+use crate::checkpoint::Checkpoints;
+use crate::config::{AlgoKind, RunConfig, load_config, name_of};
 use crate::dist::TanhGaussian;
 use crate::error::AgentError;
-use crate::eval::{EvalSettings, Evaluator, sim_env_config};
-use crate::lock::DirLock;
-use crate::metrics::{
-    EVAL_BEST_RETURN, EVAL_LENGTH, EVAL_RETURN, EVAL_SUCCESS, MetricsWriter, RUN_COLUMNS,
-    TIME_UPDATES_PER_S, TIME_WALL,
-};
+use crate::eval::sim_env_config;
+use crate::metrics::{MetricsWriter, TIME_WALL};
 use crate::nets::{ACTION_DIM, OBS_CHANNELS};
 use crate::run::{
     BUFFER_FILE, CONFIG_FILE, EvalRecord, REACHED_DIR, RUN_FILE, RunError, check_fresh_dir,
-    clear_run_dir, lock_run_dir, read_json, write_json,
+    read_json, write_json,
 };
-use crate::train::{
-    Exact, KEEP_CHECKPOINTS, StartMode, StoredEval, best_eval, check_batch_fits, last_eval,
-    name_of, resolve_threads, resume_differences, resume_point, sample_batch, update_seed,
-};
+
+#[cfg(test)]
+mod tests;
 
 /// Updates applied so far (metrics column).
 pub const UPDATES: &str = "updates";
@@ -175,16 +177,9 @@ pub struct OnlinePlan {
     pub spec: OnlineSpec,
     /// The resolved configuration.
     pub config: RunConfig,
-    /// Things worth telling the user.
-    pub notes: Vec<String>,
-    /// Worker threads (resolved: at least 1).
-    pub threads: usize,
-    /// The device networks live on (training uses its autodiff form).
-    pub device: Device,
-    /// When set, the run stops at the next vector step after a checkpoint.
-    pub stop: Option<Arc<AtomicBool>>,
-    /// The checkpoint a resume continues from: the newest intact one.
-    pub resume_from: Option<PathBuf>,
+    /// Threads, device, stop flag (checked at every vector step), resume
+    /// point and notes.
+    pub launch: Launch,
 }
 
 impl OnlinePlan {
@@ -208,30 +203,24 @@ impl OnlinePlan {
         sim_env_config(&config.env).validate()?;
         let threads = resolve_threads(spec.threads)?;
         check_batch_fits(config.online.batch_size, config.env.obs_size)?;
-        let mut notes = Vec::new();
-        let mut resume_from = None;
-        match spec.start {
-            StartMode::Fresh => check_fresh_dir(&spec.run_dir, false)?,
-            StartMode::Replace => check_fresh_dir(&spec.run_dir, true)?,
-            StartMode::Resume => {
-                check_resumable(&spec, &config, threads, &mut notes)?;
-                resume_from = Some(resume_point(&spec.run_dir, true, &mut notes)?);
-            }
-        }
+        let launch = Launch::prepare(
+            &spec.run_dir,
+            spec.start,
+            true,
+            (threads, device),
+            Vec::new(),
+            |notes| check_resumable(&spec, &config, threads, notes),
+        )?;
         Ok(Self {
             spec,
             config,
-            notes,
-            threads,
-            device,
-            stop: None,
-            resume_from,
+            launch,
         })
     }
 
     /// The same plan, stopping when `flag` is set.
     pub fn with_stop(mut self, flag: Arc<AtomicBool>) -> Self {
-        self.stop = Some(flag);
+        self.launch.stop = Some(flag);
         self
     }
 }
@@ -271,20 +260,7 @@ fn check_resumable(
             "threshold: saved {saved:?}, now {now:?} (a threshold can only be raised)"
         )),
     }
-    if !differences.is_empty() {
-        return Err(RunError::ResumeMismatch {
-            path: dir.clone(),
-            differences: differences.join("; "),
-        });
-    }
-    if origin.threads != threads {
-        notes.push(format!(
-            "the run was started with {} threads and resumes with {threads}: updates from here \
-             may differ in the last bits from an uninterrupted run",
-            origin.threads
-        ));
-    }
-    Ok(())
+    check_same_setup(dir, differences, (origin.threads, threads), notes)
 }
 
 /// What the online loop is doing when it reports progress.
@@ -412,14 +388,8 @@ pub fn train_online(
     plan: &OnlinePlan,
     progress: &mut (dyn FnMut(&OnlineProgress) + Send),
 ) -> Result<OnlineSummary, RunError> {
-    let pool = rayon::ThreadPoolBuilder::new()
-        .num_threads(plan.threads)
-        .build()
-        .map_err(|e| RunError::Threads {
-            threads: plan.threads,
-            message: e.to_string(),
-        })?;
-    pool.install(|| OnlineTrainer::start(plan, progress)?.run(progress))
+    plan.launch
+        .in_pool(|| OnlineTrainer::start(plan, progress)?.run(progress))
 }
 
 /// Copies the online run in `from` to the new directory `to` (through a
@@ -523,7 +493,7 @@ struct OnlineState {
     slots: Vec<SlotState>,
     /// Records of the buffer log this state covers.
     buffer_records: u64,
-    evals: Vec<StoredEval>,
+    evals: EvalHistory,
     reached: Option<StoredEval>,
     window_updates: u64,
     window_sums: Vec<Exact>,
@@ -549,7 +519,7 @@ impl OnlineState {
             episodes_started: 0,
             slots: Vec::new(),
             buffer_records: 0,
-            evals: Vec::new(),
+            evals: EvalHistory::default(),
             reached: None,
             window_updates: 0,
             window_sums: vec![Exact(0.0); n_metrics],
@@ -572,206 +542,45 @@ impl OnlineState {
         envs: usize,
         dir: &Path,
     ) -> Result<Self, RunError> {
-        let corrupt = |message: String| AgentError::Corrupt {
-            path: dir.join("state.json"),
-            message,
-        };
-        let state: OnlineState = serde_json::from_value(extra.clone())
-            .map_err(|e| corrupt(format!("online-loop state (`extra`): {e}")))?;
-        if state.format != STATE_FORMAT || state.scheme != SCHEME {
-            return Err(corrupt(format!(
-                "online-loop state format {} ({}); this build writes format {STATE_FORMAT} \
-                 ({SCHEME})",
-                state.format, state.scheme
-            ))
-            .into());
-        }
+        let state: OnlineState = decode_state(
+            extra,
+            "online-loop",
+            dir,
+            |s: &OnlineState| (s.format, s.scheme.as_str()),
+            (STATE_FORMAT, SCHEME),
+        )?;
         if state.window_sums.len() != n_metrics || state.slots.len() != envs {
-            return Err(corrupt(format!(
-                "{} metric sums and {} environments for an agent with {n_metrics} metrics and \
-                 online.envs = {envs}",
-                state.window_sums.len(),
-                state.slots.len()
-            ))
-            .into());
+            return Err(corrupt_state(
+                dir,
+                format!(
+                    "{} metric sums and {} environments for an agent with {n_metrics} metrics \
+                     and online.envs = {envs}",
+                    state.window_sums.len(),
+                    state.slots.len()
+                ),
+            ));
         }
         Ok(state)
     }
 
-    fn last(&self) -> Option<EvalRecord> {
-        last_eval(&self.evals)
-    }
-
-    fn best(&self) -> Option<EvalRecord> {
-        best_eval(&self.evals)
-    }
-}
-
-/// The append-only log of every transition pushed into the buffer, in order
-/// (see the module docs). Layout: the 8-byte magic, H as u32 LE, then fixed
-/// records: obs depth and next-obs depth (H² f32 LE each), the action (5 f32),
-/// the reward (f32), and one flag byte (bit 0 obs holding, 1 next holding,
-/// 2 terminated, 3 truncated, 4 expert).
-struct BufferLog {
-    path: PathBuf,
-    writer: BufWriter<File>,
-    obs_size: usize,
-    records: u64,
-}
-
-const LOG_MAGIC: &[u8; 8] = b"EQRLBUF1";
-const LOG_HEADER: u64 = 12;
-
-impl BufferLog {
-    fn record_len(obs_size: usize) -> u64 {
-        (8 * obs_size * obs_size + 4 * (ACTION_DIM + 1) + 1) as u64
-    }
-
-    /// A new, empty log.
-    fn create(path: &Path, obs_size: usize) -> Result<Self, AgentError> {
-        let mut file = File::create(path).map_err(|e| AgentError::io("create", path, e))?;
-        let mut header = LOG_MAGIC.to_vec();
-        header.extend_from_slice(&(obs_size as u32).to_le_bytes());
-        file.write_all(&header)
-            .map_err(|e| AgentError::io("write", path, e))?;
-        Ok(Self {
-            path: path.to_path_buf(),
-            writer: BufWriter::new(file),
-            obs_size,
-            records: 0,
-        })
-    }
-
-    /// Reopens a log at its first `records` records, pushing them into
-    /// `buffer` in order, and cuts what follows (written after the checkpoint).
-    fn resume(path: &Path, records: u64, buffer: &mut ReplayBuffer) -> Result<Self, AgentError> {
-        let obs_size = buffer.obs_size();
-        let corrupt = |message: String| AgentError::Corrupt {
-            path: path.to_path_buf(),
-            message,
-        };
-        let file = File::open(path).map_err(|e| AgentError::io("open", path, e))?;
-        let len = file
-            .metadata()
-            .map_err(|e| AgentError::io("inspect", path, e))?
-            .len();
-        let rec = Self::record_len(obs_size);
-        let needed = LOG_HEADER + records * rec;
-        if len < needed {
-            return Err(corrupt(format!(
-                "{len} bytes, fewer than the {needed} of the {records} records the checkpoint \
-                 covers"
-            )));
-        }
-        let mut reader = BufReader::new(file);
-        let mut header = [0u8; LOG_HEADER as usize];
-        reader
-            .read_exact(&mut header)
-            .map_err(|e| AgentError::io("read", path, e))?;
-        let h = u32::from_le_bytes([header[8], header[9], header[10], header[11]]) as usize;
-        if &header[..8] != LOG_MAGIC || h != obs_size {
-            return Err(corrupt(format!(
-                "not a buffer log of {obs_size} px observations (header {:?}, H {h})",
-                &header[..8]
-            )));
-        }
-        let hh = obs_size * obs_size;
-        let mut bytes = vec![0u8; rec as usize];
-        let floats = |b: &[u8]| -> Vec<f32> {
-            b.chunks_exact(4)
-                .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
-                .collect()
-        };
-        for i in 0..records {
-            reader
-                .read_exact(&mut bytes)
-                .map_err(|e| AgentError::io("read", path, e))?;
-            let depth = floats(&bytes[..4 * hh]);
-            let next_depth = floats(&bytes[4 * hh..8 * hh]);
-            let tail = floats(&bytes[8 * hh..8 * hh + 4 * (ACTION_DIM + 1)]);
-            let flags = bytes[rec as usize - 1];
-            let bit = |k: u8| flags & (1 << k) != 0;
-            let mut action = [0.0; ACTION_DIM];
-            action.copy_from_slice(&tail[..ACTION_DIM]);
-            let t = Transition {
-                obs: Frame {
-                    depth: &depth,
-                    holding: bit(0),
-                },
-                action,
-                reward: tail[ACTION_DIM],
-                next_obs: Frame {
-                    depth: &next_depth,
-                    holding: bit(1),
-                },
-                terminated: bit(2),
-                truncated: bit(3),
-            };
-            buffer
-                .push(&t, bit(4))
-                .map_err(|e| corrupt(format!("record {i}: {e}")))?;
-        }
-        drop(reader);
-        let mut file = OpenOptions::new()
-            .write(true)
-            .open(path)
-            .map_err(|e| AgentError::io("open for writing", path, e))?;
-        file.set_len(needed)
-            .and_then(|()| file.seek(SeekFrom::End(0)).map(|_| ()))
-            .map_err(|e| AgentError::io("cut", path, e))?;
-        Ok(Self {
-            path: path.to_path_buf(),
-            writer: BufWriter::new(file),
-            obs_size,
-            records,
-        })
-    }
-
-    fn append(&mut self, t: &Transition<'_>, expert: bool) -> Result<(), AgentError> {
-        debug_assert_eq!(t.obs.depth.len(), self.obs_size * self.obs_size);
-        let mut bytes = Vec::with_capacity(Self::record_len(self.obs_size) as usize);
-        for v in t.obs.depth.iter().chain(t.next_obs.depth) {
-            bytes.extend_from_slice(&v.to_le_bytes());
-        }
-        for v in t.action.iter().chain(std::iter::once(&t.reward)) {
-            bytes.extend_from_slice(&v.to_le_bytes());
-        }
-        let flags = [
-            t.obs.holding,
-            t.next_obs.holding,
-            t.terminated,
-            t.truncated,
-            expert,
-        ]
-        .iter()
-        .enumerate()
-        .fold(0u8, |acc, (k, &b)| acc | (u8::from(b) << k));
-        bytes.push(flags);
-        self.writer
-            .write_all(&bytes)
-            .map_err(|e| AgentError::io("append to", &self.path, e))?;
-        self.records += 1;
-        Ok(())
-    }
-
-    /// Makes every record so far durable (before a checkpoint refers to them).
-    fn sync(&mut self) -> Result<(), AgentError> {
-        self.writer
-            .flush()
-            .and_then(|()| self.writer.get_ref().sync_data())
-            .map_err(|e| AgentError::io("flush", &self.path, e))
+    fn window(&mut self) -> (&mut u64, &mut [Exact], &mut f64) {
+        (
+            &mut self.window_updates,
+            &mut self.window_sums,
+            &mut self.window_train_s,
+        )
     }
 }
 
 /// Pushes a transition into the buffer and the log.
 fn push(
     buffer: &mut ReplayBuffer,
-    log: &mut BufferLog,
+    log: &mut ReplayLog,
     t: &Transition<'_>,
     expert: bool,
 ) -> Result<(), RunError> {
     buffer.push(t, expert).map_err(RunError::Batch)?;
-    log.append(t, expert)?;
+    log.append(t, expert).map_err(RunError::ReplayLog)?;
     Ok(())
 }
 
@@ -809,34 +618,17 @@ struct SlotStep {
 
 struct OnlineTrainer<'a> {
     plan: &'a OnlinePlan,
-    /// This process's lock on the run directory, held while the run writes.
-    _lock: DirLock,
+    recorder: Recorder,
     agent: Agent,
     state: OnlineState,
     metrics: MetricsWriter,
-    checkpoints: Checkpoints,
     buffer: ReplayBuffer,
-    log: BufferLog,
+    log: ReplayLog,
     slots: Vec<Slot>,
-    evaluator: Evaluator,
-    segment_start: Instant,
-    wall_before: f64,
     start_env_steps: u64,
     start_updates: u64,
     train_before: f64,
     last_checkpoint: Option<(u64, u64)>,
-}
-
-/// The metrics columns of an online run of `agent`.
-fn columns(agent: &Agent) -> Vec<&'static str> {
-    agent
-        .metric_names()
-        .iter()
-        .chain(ONLINE_COLUMNS)
-        .chain(RUN_COLUMNS)
-        .chain(&[TIME_ENV_STEPS_PER_S])
-        .copied()
-        .collect()
 }
 
 impl<'a> OnlineTrainer<'a> {
@@ -849,13 +641,7 @@ impl<'a> OnlineTrainer<'a> {
         let online = &config.online;
         let h = config.env.obs_size;
         let env_config = sim_env_config(&config.env);
-        // What can refuse the configuration, before anything is written.
-        let evaluator = Evaluator::new(
-            env_config.clone(),
-            EvalSettings::from_config(config, plan.threads),
-        )?;
-        let lock = lock_run_dir(dir, plan.spec.start)?;
-        let checkpoints = Checkpoints::new(dir, KEEP_CHECKPOINTS);
+        let (mut recorder, opened) = Recorder::open(dir, plan.spec.start, config, &plan.launch)?;
         let mut buffer =
             ReplayBuffer::with_capacity(h, online.buffer_capacity).map_err(RunError::Batch)?;
         let new_slot = || -> Result<Slot, RunError> {
@@ -880,51 +666,46 @@ impl<'a> OnlineTrainer<'a> {
             source: plan.spec.source.clone(),
             overrides: plan.spec.overrides.clone(),
             threshold: plan.spec.threshold.map(Exact),
-            threads: plan.threads,
+            threads: plan.launch.threads,
             version: env!("CARGO_PKG_VERSION").to_string(),
         };
-        let resumed = plan.spec.start == StartMode::Resume;
-        let (agent, state, metrics, log) = if resumed {
-            let from = plan
-                .resume_from
-                .as_ref()
-                .ok_or_else(|| RunError::NothingToResume { path: dir.clone() })?;
-            let loaded = load_checkpoint(from, &plan.device)?;
-            let n = loaded.agent.metric_names().len();
-            let mut state = OnlineState::from_extra(&loaded.extra, n, online.envs, &loaded.dir)?;
-            raise_threshold(dir, plan.spec.threshold, &mut state)?;
-            let metrics = MetricsWriter::resume(dir, &columns(&loaded.agent), state.env_steps)?;
-            let log = BufferLog::resume(&dir.join(BUFFER_FILE), state.buffer_records, &mut buffer)?;
-            (loaded.agent, state, metrics, log)
-        } else {
-            if plan.spec.start == StartMode::Replace {
-                clear_run_dir(dir)?;
+        let log_path = dir.join(BUFFER_FILE);
+        let (agent, state, log, resumed) = match opened {
+            Opened::Resumed(loaded) => {
+                let n = loaded.agent.metric_names().len();
+                let mut state =
+                    OnlineState::from_extra(&loaded.extra, n, online.envs, &loaded.dir)?;
+                raise_threshold(dir, plan.spec.threshold, &mut state)?;
+                let log = ReplayLog::resume(&log_path, state.buffer_records, &mut buffer)
+                    .map_err(RunError::ReplayLog)?;
+                (loaded.agent, state, log, true)
             }
-            std::fs::create_dir_all(dir).map_err(|e| AgentError::io("create", dir, e))?;
-            let agent = Agent::new(config, &plan.device)?;
-            let state = OnlineState::new(agent.metric_names().len());
-            let metrics = MetricsWriter::create(dir, &columns(&agent))?;
-            let log = BufferLog::create(&dir.join(BUFFER_FILE), h)?;
-            (agent, state, metrics, log)
+            Opened::Fresh(agent) => {
+                let state = OnlineState::new(agent.metric_names().len());
+                let log = ReplayLog::create(&log_path, h).map_err(RunError::ReplayLog)?;
+                (agent, state, log, false)
+            }
         };
+        let metrics = metrics_writer(
+            dir,
+            &columns(&agent, ONLINE_COLUMNS, &[TIME_ENV_STEPS_PER_S]),
+            resumed.then_some(state.env_steps),
+        )?;
         write_json(&dir.join(CONFIG_FILE), config)?;
         write_json(&dir.join(RUN_FILE), &origin)?;
+        recorder.start_clock(state.wall_s);
         let mut trainer = Self {
             plan,
-            _lock: lock,
+            recorder,
             start_env_steps: state.env_steps,
             start_updates: agent.step(),
             agent,
-            wall_before: state.wall_s,
             train_before: state.train_s,
             state,
             metrics,
-            checkpoints,
             buffer,
             log,
             slots: Vec::new(),
-            evaluator,
-            segment_start: Instant::now(),
             last_checkpoint: None,
         };
         if resumed {
@@ -942,7 +723,7 @@ impl<'a> OnlineTrainer<'a> {
             trainer.checkpoint()?;
         }
         trainer.summary(OnlineStatus::Running, None).write(dir)?;
-        trainer._lock.discard_on_drop(false);
+        trainer.recorder.lock.discard_on_drop(false);
         Ok(trainer)
     }
 
@@ -958,7 +739,7 @@ impl<'a> OnlineTrainer<'a> {
         }
         let env = sim_env_config(&config.env);
         let slots = config.online.envs.clamp(1, total);
-        let mut vec_env = VecEnv::new(env.clone(), slots, self.plan.threads)?;
+        let mut vec_env = VecEnv::new(env.clone(), slots, self.plan.launch.threads)?;
         let seeds: Vec<u64> = (0..total as u64)
             .map(|i| config.online.expert_seed_base.wrapping_add(i))
             .collect();
@@ -994,7 +775,7 @@ impl<'a> OnlineTrainer<'a> {
                 let step = slot.env.step(&action)?;
                 if step.terminated || step.truncated {
                     return Err(AgentError::Corrupt {
-                        path: self.checkpoints.dir().to_path_buf(),
+                        path: self.recorder.checkpoints.dir().to_path_buf(),
                         message: format!(
                             "replaying episode seed {} ended before its {} saved actions \
                              (a different simulator build?)",
@@ -1026,12 +807,7 @@ impl<'a> OnlineTrainer<'a> {
         let online = self.plan.config.online.clone();
         progress(&self.progress(OnlinePhase::Training));
         while self.state.env_steps < online.max_env_steps {
-            if self
-                .plan
-                .stop
-                .as_ref()
-                .is_some_and(|s| s.load(Ordering::SeqCst))
-            {
+            if self.plan.launch.stop_requested() {
                 self.checkpoint_if_new()?;
                 let summary = self.summary(OnlineStatus::Interrupted, None);
                 summary.write(&dir)?;
@@ -1052,14 +828,7 @@ impl<'a> OnlineTrainer<'a> {
             let mut reached = false;
             if crossed(online.eval_every) || last {
                 let eval = self.evaluate(progress)?;
-                record.push((EVAL_RETURN, eval.mean_return));
-                record.push((EVAL_SUCCESS, eval.success_rate));
-                record.push((EVAL_LENGTH, eval.mean_length));
-                let best = self
-                    .state
-                    .best()
-                    .map_or(eval.mean_return, |b| b.mean_return);
-                record.push((EVAL_BEST_RETURN, best));
+                record.extend(self.state.evals.columns(&eval));
                 reached = self
                     .plan
                     .spec
@@ -1069,7 +838,7 @@ impl<'a> OnlineTrainer<'a> {
                     self.state.reached = Some(eval.into());
                 }
             }
-            self.state.wall_s = self.wall_before + self.segment_start.elapsed().as_secs_f64();
+            self.state.wall_s = self.recorder.wall_s();
             if !record.is_empty() {
                 record.push((UPDATES, self.agent.step() as f64));
                 record.push((BUFFER_LEN, self.buffer.len() as f64));
@@ -1118,7 +887,7 @@ impl<'a> OnlineTrainer<'a> {
         for (slot, chunk) in self.slots.iter().zip(stacked.chunks_mut(frame)) {
             slot.obs.write_channels(chunk);
         }
-        let device = self.plan.device.clone();
+        let device = self.plan.launch.device.clone();
         let obs =
             Tensor::<4>::from_data(TensorData::new(stacked, [n, OBS_CHANNELS, h, h]), &device);
         let mut rng =
@@ -1193,9 +962,11 @@ impl<'a> OnlineTrainer<'a> {
         let timer = Instant::now();
         let config = &self.plan.config;
         let update = self.agent.step() + 1;
-        let batch = sample_batch(&self.buffer, config, config.online.batch_size, update)
+        let batch = config
+            .batch_draw(config.online.batch_size)
+            .batch(&self.buffer, update)
             .map_err(RunError::Batch)?;
-        let tensors = TensorBatch::from_data_batch(&batch, &self.plan.device)?;
+        let tensors = TensorBatch::from_data_batch(&batch, &self.plan.launch.device)?;
         let scalars = match self.agent.update(&tensors) {
             Ok(s) => s,
             Err(e @ AgentError::NonFiniteLoss { .. }) => return Err(self.diverged(e)),
@@ -1203,25 +974,15 @@ impl<'a> OnlineTrainer<'a> {
         };
         let spent = timer.elapsed().as_secs_f64();
         self.state.train_s += spent;
-        self.state.window_train_s += spent;
         self.state.window_wall_s += spent;
-        self.state.window_updates += 1;
-        for (sum, (_, v)) in self.state.window_sums.iter_mut().zip(&scalars) {
-            sum.0 += v;
-        }
+        add_to_window(self.state.window(), &scalars, spent);
         Ok(())
     }
 
     /// The window's means into `record`, and a fresh window.
     fn window_record(&mut self, record: &mut Vec<(&'static str, f64)>) {
+        drain_window(self.agent.metric_names(), self.state.window(), record);
         let s = &mut self.state;
-        if s.window_updates > 0 {
-            let n = s.window_updates as f64;
-            for (name, sum) in self.agent.metric_names().iter().zip(&s.window_sums) {
-                record.push((name, sum.0 / n));
-            }
-            record.push((TIME_UPDATES_PER_S, n / s.window_train_s.max(1e-9)));
-        }
         if s.window_episodes > 0 {
             let n = s.window_episodes as f64;
             record.push((TRAIN_RETURN, s.window_return_sum.0 / n));
@@ -1232,9 +993,6 @@ impl<'a> OnlineTrainer<'a> {
             TIME_ENV_STEPS_PER_S,
             s.window_env_steps as f64 / s.window_wall_s.max(1e-9),
         ));
-        s.window_updates = 0;
-        s.window_sums.fill(Exact(0.0));
-        s.window_train_s = 0.0;
         s.window_env_steps = 0;
         s.window_wall_s = 0.0;
         s.window_episodes = 0;
@@ -1248,43 +1006,37 @@ impl<'a> OnlineTrainer<'a> {
         progress: &mut (dyn FnMut(&OnlineProgress) + Send),
     ) -> Result<EvalRecord, RunError> {
         let timer = Instant::now();
-        let total = self.evaluator.settings().episodes;
+        let total = self.recorder.evaluator.settings().episodes;
         let mut report = self.progress(OnlinePhase::Evaluating { done: 0, total });
         progress(&report);
-        let policy = self.agent.policy();
-        let result = self.evaluator.run(&policy, |done, total| {
-            report.phase = OnlinePhase::Evaluating { done, total };
-            progress(&report);
-        })?;
-        let eval = EvalRecord {
-            step: self.state.env_steps,
-            mean_return: result.mean_return,
-            success_rate: result.success_rate,
-            mean_length: result.mean_length,
-        };
-        self.state.evals.push(eval.into());
+        let eval = self
+            .recorder
+            .evaluate(&self.agent, self.state.env_steps, |done, total| {
+                report.phase = OnlinePhase::Evaluating { done, total };
+                progress(&report);
+            })?;
+        self.state.evals.push(eval);
         self.state.eval_s += timer.elapsed().as_secs_f64();
         Ok(eval)
     }
 
     fn extra(&self) -> Result<serde_json::Value, RunError> {
-        serde_json::to_value(&self.state).map_err(|e| {
-            RunError::Agent(AgentError::Json {
-                action: "serialise the online-loop state for",
-                path: self.checkpoints.dir().to_path_buf(),
-                source: e,
-            })
-        })
+        encode_state(
+            &self.state,
+            "serialise the online-loop state for",
+            self.recorder.checkpoints.dir(),
+        )
     }
 
     /// Writes a checkpoint covering the buffer log as it stands.
     fn checkpoint(&mut self) -> Result<(), RunError> {
-        self.log.sync()?;
-        self.state.buffer_records = self.log.records;
+        self.log.sync().map_err(RunError::ReplayLog)?;
+        self.state.buffer_records = self.log.records();
         self.state.slots = self.slots.iter().map(|s| s.state.clone()).collect();
-        self.state.wall_s = self.wall_before + self.segment_start.elapsed().as_secs_f64();
+        self.state.wall_s = self.recorder.wall_s();
         let extra = self.extra()?;
-        self.checkpoints
+        self.recorder
+            .checkpoints
             .save(&self.agent, &self.plan.config, &extra)?;
         self.last_checkpoint = Some((self.agent.step(), self.state.env_steps));
         Ok(())
@@ -1299,26 +1051,14 @@ impl<'a> OnlineTrainer<'a> {
 
     /// Records the divergence in `summary.json` and builds the error.
     fn diverged(&self, error: AgentError) -> RunError {
-        let dir = &self.plan.spec.run_dir;
-        let checkpoint = match self.checkpoints.latest() {
-            Ok(Some(path)) => path.display().to_string(),
-            Ok(None) => "none".into(),
-            Err(e) => format!("unreadable ({e})"),
-        };
-        let summary = self.summary(OnlineStatus::Diverged, Some(error.to_string()));
-        if let Err(e) = summary.write(dir) {
-            return e.into();
-        }
-        RunError::Diverged {
-            cause: Box::new(error),
-            previous: self.agent.step(),
-            run_dir: dir.clone(),
-            checkpoint,
-        }
+        self.recorder.diverged(error, self.agent.step(), |message| {
+            self.summary(OnlineStatus::Diverged, Some(message))
+                .write(&self.plan.spec.run_dir)
+        })
     }
 
     fn progress(&self, phase: OnlinePhase) -> OnlineProgress {
-        let wall = self.segment_start.elapsed().as_secs_f64();
+        let wall = self.recorder.segment_s();
         let train = self.state.train_s - self.train_before;
         let rate = |done: u64, seconds: f64| {
             if seconds > 0.0 {
@@ -1334,8 +1074,8 @@ impl<'a> OnlineTrainer<'a> {
             env_steps_per_s: rate(self.state.env_steps - self.start_env_steps, wall),
             updates_per_s: rate(self.agent.step() - self.start_updates, train),
             threshold: self.plan.spec.threshold,
-            last_eval: self.state.last(),
-            best_eval: self.state.best(),
+            last_eval: self.state.evals.last(),
+            best_eval: self.state.evals.best(),
             phase,
         }
     }
@@ -1352,8 +1092,8 @@ impl<'a> OnlineTrainer<'a> {
             updates: self.agent.step(),
             max_env_steps: config.online.max_env_steps,
             reached: self.state.reached.map(EvalRecord::from),
-            best_eval: self.state.best(),
-            last_eval: self.state.last(),
+            best_eval: self.state.evals.best(),
+            last_eval: self.state.evals.last(),
             evaluations: self.state.evals.len(),
             buffer_transitions: self.buffer.len(),
             expert_transitions: self.buffer.expert_count(),
@@ -1363,268 +1103,5 @@ impl<'a> OnlineTrainer<'a> {
             eval_s: self.state.eval_s,
             error,
         }
-    }
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-    use crate::eval::evaluate;
-    use crate::testutil::online::{plan, quiet, run_dir, spec};
-    use crate::testutil::{
-        csv_without_time, fixed_batch, jsonl_without_time, read, weight_tensors,
-    };
-
-    /// SACfD improves its greedy evaluation return over a fixed budget from
-    /// the start: drawer opening (the shortest expert episodes, 9 steps) at
-    /// 32 px with kinematic fingers and a 15-step limit, 30 expert episodes
-    /// of which the 20 evaluation scenes are the first (the same seeds), one
-    /// environment, 1600 environment steps = 1600 updates at lr 1e-3, no
-    /// augmentation. Deterministic (one thread, fixed seeds). When written
-    /// (6 evaluation scenes): 0 at the start, 0.155 (1 success in 6) at the
-    /// end; with the capped tanh log-det and Xavier CNN init (issue 12) those
-    /// 6 scenes gave 0 and 0, and 20 scenes give 0 → 0.094 (2 in 20). Slow
-    /// (1600 updates: about a minute on an idle core), hence ignored by default.
-    #[test]
-    #[ignore]
-    fn sacfd_improves_its_evaluation_return_from_the_start() {
-        let dir = run_dir("improves");
-        let overrides = [
-            "env.task=drawer_opening",
-            "env.finger_model=kinematic",
-            "env.max_steps=15",
-            "online.envs=1",
-            "online.batch_size=32",
-            "online.expert_episodes=30",
-            "online.expert_seed_base=1000000",
-            "online.buffer_capacity=5000",
-            "online.eval_every=1600",
-            "online.log_every=400",
-            "online.max_env_steps=1600",
-            "eval.episodes=20",
-            "eval.envs=10",
-            "train.lr=1e-3",
-            "augment.enabled=false",
-        ];
-        let plan = plan(spec(&dir, &overrides, StartMode::Fresh, None));
-        assert_eq!(
-            plan.config.eval.seed_base, plan.config.online.expert_seed_base,
-            "the evaluation scenes are demonstrated"
-        );
-        let fresh = Agent::new(&plan.config, &plan.device).unwrap();
-        let env = sim_env_config(&plan.config.env);
-        let settings = EvalSettings::from_config(&plan.config, 1);
-        let start = evaluate(&fresh.policy(), &env, &settings, |_, _| {}).unwrap();
-        let s = train_online(&plan, &mut quiet).unwrap();
-        assert_eq!((s.status, s.updates), (OnlineStatus::Complete, 1600));
-        let end = s.last_eval.unwrap();
-        assert!(
-            end.mean_return > start.mean_return,
-            "return {} at the start, {} after 1600 env steps",
-            start.mean_return,
-            end.mean_return
-        );
-        std::fs::remove_dir_all(&dir).unwrap();
-    }
-
-    /// Timers and parameter ids out of a checkpoint's state.json.
-    fn state_without_times(dir: &Path) -> serde_json::Value {
-        let mut v: serde_json::Value =
-            serde_json::from_str(&read(&dir.join("state.json"))).unwrap();
-        v.as_object_mut().unwrap().remove("param_ids").unwrap();
-        let extra = v["extra"].as_object_mut().unwrap();
-        for key in [
-            "window_train_s",
-            "window_wall_s",
-            "train_s",
-            "env_s",
-            "eval_s",
-            "wall_s",
-        ] {
-            extra.remove(key).expect("a timer");
-        }
-        v
-    }
-
-    fn without_times(mut s: OnlineSummary) -> OnlineSummary {
-        (s.wall_s, s.train_s, s.env_s, s.eval_s) = (0.0, 0.0, 0.0, 0.0);
-        s
-    }
-
-    /// Settings of the loop tests: 2 environments, 2 expert episodes, a
-    /// buffer small enough to wrap (the expert episodes are evicted).
-    const LOOP: &[&str] = &[
-        "online.max_env_steps=40",
-        "online.eval_every=20",
-        "online.log_every=10",
-        "online.buffer_capacity=40",
-        "eval.episodes=2",
-    ];
-
-    /// A run stopped mid-episode (and with a wrapped buffer) and resumed
-    /// from its directory alone ends bitwise as the uninterrupted run: the
-    /// metrics, the summary, the buffer log, the checkpoint's weights and
-    /// loop state, and — Adam's moments included — the losses of further
-    /// updates.
-    #[test]
-    fn a_resumed_online_run_ends_identical_to_an_uninterrupted_one() {
-        let whole = run_dir("whole");
-        let a = train_online(
-            &plan(spec(&whole, LOOP, StartMode::Fresh, None)),
-            &mut quiet,
-        )
-        .unwrap();
-        assert_eq!(a.status, OnlineStatus::Complete);
-        assert_eq!((a.env_steps, a.evaluations), (40, 2));
-        assert!(
-            a.buffer_transitions == 40 && a.expert_transitions < 40,
-            "{a:?}"
-        );
-
-        let split = run_dir("split");
-        let flag = Arc::new(AtomicBool::new(false));
-        let first = plan(spec(&split, LOOP, StartMode::Fresh, None)).with_stop(flag.clone());
-        let stopped = train_online(&first, &mut |p: &OnlineProgress| {
-            if p.env_steps >= 14 {
-                flag.store(true, Ordering::SeqCst);
-            }
-        })
-        .unwrap();
-        assert_eq!(stopped.status, OnlineStatus::Interrupted);
-        assert_eq!(stopped.env_steps, 14);
-        let resumed =
-            OnlinePlan::new(OnlineSpec::of_run_dir(&split).unwrap(), Device::default()).unwrap();
-        let b = train_online(&resumed, &mut quiet).unwrap();
-
-        assert_eq!(without_times(a), without_times(b));
-        assert_eq!(csv_without_time(&whole), csv_without_time(&split));
-        assert_eq!(jsonl_without_time(&whole), jsonl_without_time(&split));
-        let log = |d: &Path| std::fs::read(d.join(BUFFER_FILE)).unwrap();
-        assert!(log(&whole) == log(&split), "buffer logs differ");
-        let latest = |d: &Path| Checkpoints::new(d, 1).latest().unwrap().unwrap();
-        let (la, lb) = (latest(&whole), latest(&split));
-        assert_eq!(la.file_name(), lb.file_name());
-        assert_eq!(weight_tensors(&la), weight_tensors(&lb));
-        assert_eq!(state_without_times(&la), state_without_times(&lb));
-        let device = Device::default();
-        let continued = |dir: &Path| {
-            let loaded = crate::checkpoint::load_checkpoint(dir, &device).unwrap();
-            let (bs, h) = (loaded.config.online.batch_size, loaded.config.env.obs_size);
-            let mut agent = loaded.agent;
-            (0..2)
-                .map(|k| {
-                    let (batch, _) = fixed_batch(50 + k, bs, h, &device);
-                    let flags: Vec<bool> = (0..bs).map(|i| i % 2 == 0).collect();
-                    agent.update(&batch.with_expert(&flags).unwrap()).unwrap()
-                })
-                .collect::<Vec<_>>()
-        };
-        assert_eq!(continued(&la), continued(&lb), "losses of further updates");
-        for d in [whole, split] {
-            std::fs::remove_dir_all(d).unwrap();
-        }
-    }
-
-    /// A run stopped at a low threshold and resumed with a higher one ends
-    /// bitwise as a run started for the higher one (so one run yields the
-    /// near-random and then the medium policy); the checkpoint that reached
-    /// the low one is kept aside, and lowering a threshold is refused.
-    #[test]
-    fn raising_the_threshold_continues_as_a_run_started_for_it() {
-        let (low, high) = (-1.0, 1e9);
-        let direct = run_dir("high");
-        let a = train_online(
-            &plan(spec(&direct, LOOP, StartMode::Fresh, Some(high))),
-            &mut quiet,
-        )
-        .unwrap();
-        assert_eq!((a.status, a.env_steps), (OnlineStatus::Exhausted, 40));
-
-        let raised = run_dir("raised");
-        let first = train_online(
-            &plan(spec(&raised, LOOP, StartMode::Fresh, Some(low))),
-            &mut quiet,
-        )
-        .unwrap();
-        assert_eq!((first.status, first.env_steps), (OnlineStatus::Reached, 20));
-        let mut lower = OnlineSpec::of_run_dir(&raised).unwrap();
-        lower.threshold = Some(low - 1.0);
-        let err = OnlinePlan::new(lower, Device::default()).unwrap_err();
-        assert!(err.to_string().contains("can only be raised"), "{err}");
-
-        let mut higher = OnlineSpec::of_run_dir(&raised).unwrap();
-        higher.threshold = Some(high);
-        let resumed = OnlinePlan::new(higher, Device::default()).unwrap();
-        assert!(
-            resumed.notes.iter().any(|n| n.contains("rises")),
-            "{:?}",
-            resumed.notes
-        );
-        let b = train_online(&resumed, &mut quiet).unwrap();
-        assert_eq!(without_times(a), without_times(b));
-        assert_eq!(csv_without_time(&direct), csv_without_time(&raised));
-        let log = |d: &Path| std::fs::read(d.join(BUFFER_FILE)).unwrap();
-        assert!(log(&direct) == log(&raised), "buffer logs differ");
-        let latest = |d: &Path| Checkpoints::new(d, 1).latest().unwrap().unwrap();
-        assert_eq!(
-            weight_tensors(&latest(&direct)),
-            weight_tensors(&latest(&raised))
-        );
-        assert!(!raised.join(REACHED_DIR).exists());
-        let aside = raised_reached_dir(&raised, low);
-        assert!(Checkpoints::new(&aside, 1).latest().unwrap().is_some());
-        for d in [direct, raised] {
-            std::fs::remove_dir_all(d).unwrap();
-        }
-    }
-
-    /// The buffer log holds every transition pushed, the expert ones first
-    /// and flagged; resuming it at a record count rebuilds the same buffer and
-    /// cuts the records after it.
-    #[test]
-    fn the_buffer_log_rebuilds_the_buffer_and_cuts_the_rest() {
-        let dir = run_dir("log");
-        let s = train_online(
-            &plan(spec(
-                &dir,
-                &["online.max_env_steps=6", "online.eval_every=100"],
-                StartMode::Fresh,
-                None,
-            )),
-            &mut quiet,
-        )
-        .unwrap();
-        let path = dir.join(BUFFER_FILE);
-        let total = s.buffer_transitions as u64;
-        let experts = s.expert_transitions as u64;
-        assert_eq!(total, experts + 6);
-        let rec = BufferLog::record_len(32);
-        assert_eq!(
-            std::fs::metadata(&path).unwrap().len(),
-            LOG_HEADER + total * rec
-        );
-        let mut full = ReplayBuffer::new(32);
-        BufferLog::resume(&path, total, &mut full).unwrap();
-        assert_eq!(
-            (full.len(), full.expert_count()),
-            (total as usize, experts as usize)
-        );
-        assert!((0..full.len()).all(|i| full.get(i).1 == (i < experts as usize)));
-        let mut part = ReplayBuffer::new(32);
-        let log = BufferLog::resume(&path, experts + 2, &mut part).unwrap();
-        assert_eq!(log.records, experts + 2);
-        assert_eq!(
-            std::fs::metadata(&path).unwrap().len(),
-            LOG_HEADER + (experts + 2) * rec
-        );
-        for i in 0..part.len() {
-            assert_eq!(part.get(i), full.get(i), "transition {i}");
-        }
-        let e = BufferLog::resume(&path, experts + 3, &mut ReplayBuffer::new(32))
-            .err()
-            .unwrap()
-            .to_string();
-        assert!(e.contains("fewer than"), "{e}");
-        std::fs::remove_dir_all(&dir).unwrap();
     }
 }

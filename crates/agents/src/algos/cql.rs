@@ -274,6 +274,15 @@ pub fn lagrange_loss(
     (alpha_prime * gaps).mul_scalar(-0.5 * weight)
 }
 
+/// The noise of the sampled actions of one update, drawn before its passes.
+struct SampleDraws {
+    /// `[B, n_random, 5]`, uniform in [−1, 1].
+    uniform: Tensor<3>,
+    /// `[B·n_policy, 5]` standard normal, for π(·|s) and for π(·|s').
+    current: Tensor<2>,
+    next: Tensor<2>,
+}
+
 /// A CQL agent: SAC actor, twin critic + target, α, optional Lagrange α'.
 #[derive(Clone)]
 pub struct Cql {
@@ -335,11 +344,29 @@ impl Cql {
         let device = batch.obs.device();
         let alpha = self.alpha();
         let obs = batch.obs.clone();
+        // Every draw first, in the order the module docs give (π at s, π at
+        // s', the sampled actions), so the passes below can run side by side
+        // and still see the same numbers.
+        let noise_pi = self.rng.normal([b, ACTION_DIM], &device);
+        let noise_next = self.inner_normal(b);
+        let draws = self.draw_sampled_actions(b);
         let nets = &self.nets;
 
-        // π at s, tracked: the actor and α losses.
-        let dist_s = TanhGaussian::new(nets.actor.net.forward(obs.clone()));
-        let (a_pi, log_pi) = dist_s.rsample(self.rng.normal([b, ACTION_DIM], &device));
+        // Three independent passes: π at s (tracked), the critic's encoder at
+        // s (tracked), π at s' with the target critic (untracked).
+        let ((dist_s, a_pi, log_pi), (features, (dist_next, y))) = rayon::join(
+            || {
+                let dist = TanhGaussian::new(nets.actor.net.forward(obs.clone()));
+                let (a_pi, log_pi) = dist.rsample(noise_pi);
+                (dist, a_pi, log_pi)
+            },
+            || {
+                rayon::join(
+                    || nets.critic.online.net.encode(obs.clone()),
+                    || nets.next_state_target(batch, noise_next, alpha, cfg.backup_entropy),
+                )
+            },
+        );
         let diagnostics = policy_diagnostics(&dist_s, &a_pi, &batch.actions);
         let (alpha_loss, mut metrics) = alpha_loss(
             nets.log_alpha.net.log_value.val(),
@@ -347,26 +374,32 @@ impl Cql {
             cfg.target_entropy,
         );
         metrics.extend(diagnostics);
-        let features = nets.critic.online.net.encode(obs);
-        let actor_loss = if step <= cfg.bc_steps {
-            let bc = dist_s.action_log_likelihood(batch.actions.clone());
-            actor_loss(alpha, log_pi, bc)
-        } else {
-            let (qp1, qp2) = nets
-                .critic
-                .online
-                .net
-                .q_from_features(&features.detach(), a_pi);
-            actor_loss(alpha, log_pi, min_q(qp1, qp2))
-        };
 
-        // π at s', untracked: the TD target and the next-state actions.
-        let (dist_next, y) =
-            nets.next_state_target(batch, &mut self.rng, alpha, cfg.backup_entropy);
-
-        // Q at the data action and at the 30 sampled ones, per head.
-        let [(q1, s1), (q2, s2)] =
-            self.score_sampled_actions(&features, &dist_s, &dist_next, batch.actions.clone());
+        // The actor's loss beside Q at the data action and the 30 sampled ones.
+        let (actor_loss, [(q1, s1), (q2, s2)]) = rayon::join(
+            || {
+                if step <= cfg.bc_steps {
+                    let bc = dist_s.action_log_likelihood(batch.actions.clone());
+                    actor_loss(alpha, log_pi, bc)
+                } else {
+                    let (qp1, qp2) = nets
+                        .critic
+                        .online
+                        .net
+                        .q_from_features(&features.detach(), a_pi);
+                    actor_loss(alpha, log_pi, min_q(qp1, qp2))
+                }
+            },
+            || {
+                self.score_sampled_actions(
+                    &features,
+                    &dist_s,
+                    &dist_next,
+                    batch.actions.clone(),
+                    draws,
+                )
+            },
+        );
         metrics.push(("q/mean", mean_of(&q1)));
         metrics.push(("q/target_mean", mean_of(&y)));
         metrics.push(("q/random_mean", mean_of(&s1.random)));
@@ -426,28 +459,39 @@ impl Cql {
         Ok(update_scalars(losses, metrics, &extra, self.metric_names()))
     }
 
+    /// The random draws of the sampled actions for a batch of `b` states, in
+    /// order: the uniform actions, then the two policies' noise.
+    fn draw_sampled_actions(&mut self, b: usize) -> SampleDraws {
+        let (kr, kp) = (self.cfg.n_random, self.cfg.n_policy);
+        SampleDraws {
+            uniform: self
+                .rng
+                .uniform([b, kr, ACTION_DIM], -1.0, 1.0, &self.nets.inner_device),
+            current: self.inner_normal(b * kp),
+            next: self.inner_normal(b * kp),
+        }
+    }
+
     /// The conservative term's action block: each state's data action, then
     /// `n_random` uniform actions and `n_policy` draws from π(·|s) and from
     /// π(·|s'), all scored by both online heads at s in one pass over the
     /// shared features (state-major, `1 + n_random + 2·n_policy` per state).
     /// The sampled actions carry no gradient; the Q values do. Returns, per
-    /// head, Q(s, a_data) `[B]` and the [`SampledQ`] of the others. Draws, in
-    /// order: the uniform actions, then the two policies' noise.
+    /// head, Q(s, a_data) `[B]` and the [`SampledQ`] of the others.
     fn score_sampled_actions(
-        &mut self,
+        &self,
         features: &CriticFeatures,
         dist_s: &TanhGaussian,
         dist_next: &TanhGaussian,
         data_actions: Tensor<2>,
+        draws: SampleDraws,
     ) -> [(Tensor<1>, SampledQ); 2] {
         let cfg = &self.cfg;
         let b = data_actions.dims()[0];
         let (kr, kp) = (cfg.n_random, cfg.n_policy);
-        let random = self
-            .rng
-            .uniform([b, kr, ACTION_DIM], -1.0, 1.0, &self.nets.inner_device);
-        let (cur, cur_log_pi) = dist_s.inner().repeat(kp).rsample(self.inner_normal(b * kp));
-        let (nxt, nxt_log_pi) = dist_next.repeat(kp).rsample(self.inner_normal(b * kp));
+        let random = draws.uniform;
+        let (cur, cur_log_pi) = dist_s.inner().repeat(kp).rsample(draws.current);
+        let (nxt, nxt_log_pi) = dist_next.repeat(kp).rsample(draws.next);
         let k = 1 + kr + 2 * kp;
         let all_actions = Tensor::cat(
             vec![

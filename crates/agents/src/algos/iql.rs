@@ -257,49 +257,61 @@ impl Iql {
         let step = self.step + 1;
         let obs = batch.obs.clone();
         let actions = batch.actions.clone();
+        let cfg = &self.cfg;
 
-        // Targets, without autodiff.
-        let (tq1, tq2) = self
-            .critic
-            .target
-            .forward(obs.clone().inner(), actions.clone().inner());
-        let target_q = constant(min_q(tq1, tq2));
-        let next_v = match &self.value_target {
-            Some(v) => v.forward(batch.next_obs.clone().inner()),
-            None => self
-                .value
-                .net
-                .valid()
-                .forward(batch.next_obs.clone().inner()),
-        };
-        let next_v = constant(next_v);
-
-        // L_V.
-        let v = self.value.net.forward(obs.clone());
-        let advantage = target_q.clone() - v.clone().detach();
-        let (value_loss, mut metrics) = value_loss(target_q, v, self.cfg.expectile);
-
-        // L_π.
-        let weights = advantage_weights(
-            advantage.clone(),
-            self.cfg.beta,
-            self.cfg.clip_weights.then_some(self.cfg.weight_clip),
+        // Targets, without autodiff: the target critic at (s, a) and V(s'),
+        // independent passes, run side by side.
+        let (target_q, next_v) = rayon::join(
+            || {
+                let (tq1, tq2) = self
+                    .critic
+                    .target
+                    .forward(obs.clone().inner(), actions.clone().inner());
+                constant(min_q(tq1, tq2))
+            },
+            || {
+                let next_obs = batch.next_obs.clone().inner();
+                constant(match &self.value_target {
+                    Some(v) => v.forward(next_obs),
+                    None => self.value.net.valid().forward(next_obs),
+                })
+            },
         );
-        let dist = TanhGaussian::new(self.actor.net.forward(obs.clone()));
-        let log_prob = dist.action_log_likelihood(actions.clone());
-        let (actor_loss, m) = actor_loss(log_prob, weights, self.cfg.weighting);
-        metrics.extend(m);
 
-        // L_Q.
-        let y = q_target(
-            batch.rewards.clone(),
-            batch.terminated.clone(),
-            next_v.clone(),
-            self.gamma,
-        );
-        let (q1, q2) = self.critic.online.net.forward(obs, actions);
-        let (critic_loss, m) = critic_loss(q1, q2, y);
-        metrics.extend(m);
+        // The tracked passes: V then π (π's weights need V's advantage) on
+        // one side, Q on the other; their graphs share nothing.
+        let ((value_loss, actor_loss, advantage, dist, mut metrics), (critic_loss, m_critic)) =
+            rayon::join(
+                || {
+                    // L_V.
+                    let v = self.value.net.forward(obs.clone());
+                    let advantage = target_q.clone() - v.clone().detach();
+                    let (value_loss, mut metrics) = value_loss(target_q.clone(), v, cfg.expectile);
+                    // L_π.
+                    let weights = advantage_weights(
+                        advantage.clone(),
+                        cfg.beta,
+                        cfg.clip_weights.then_some(cfg.weight_clip),
+                    );
+                    let dist = TanhGaussian::new(self.actor.net.forward(obs.clone()));
+                    let log_prob = dist.action_log_likelihood(actions.clone());
+                    let (actor_loss, m) = actor_loss(log_prob, weights, cfg.weighting);
+                    metrics.extend(m);
+                    (value_loss, actor_loss, advantage, dist, metrics)
+                },
+                || {
+                    // L_Q.
+                    let y = q_target(
+                        batch.rewards.clone(),
+                        batch.terminated.clone(),
+                        next_v.clone(),
+                        self.gamma,
+                    );
+                    let (q1, q2) = self.critic.online.net.forward(obs.clone(), actions.clone());
+                    critic_loss(q1, q2, y)
+                },
+            );
+        metrics.extend(m_critic);
         metrics.push(("v/next_mean", mean_of(&next_v)));
         metrics.push(("adv/mean", mean_of(&advantage)));
         metrics.push(("policy/log_std_mean", mean_of(dist.log_std())));
@@ -314,9 +326,17 @@ impl Iql {
             step,
         )?;
 
-        self.value.step(value_loss.backward());
-        self.actor.step(actor_loss.backward());
-        self.critic.online.step(critic_loss.backward());
+        // The three backward passes and optimizer steps, side by side.
+        let (value, actor, critic) = (&mut self.value, &mut self.actor, &mut self.critic);
+        rayon::join(
+            || {
+                rayon::join(
+                    || value.step(value_loss.backward()),
+                    || actor.step(actor_loss.backward()),
+                )
+            },
+            || critic.online.step(critic_loss.backward()),
+        );
         self.critic.update_target(self.tau);
         if let Some(target) = self.value_target.take() {
             self.value_target = Some(soft_update(&self.value.net, target, self.tau));

@@ -375,6 +375,36 @@ mod tests {
         (batch.with_expert(&flags).unwrap(), raw)
     }
 
+    /// The passes an update runs side by side (IQL's value / actor / critic,
+    /// CQL's and SAC's actor / critic) give the same numbers however the
+    /// pool schedules them: two runs on a 4-thread pool agree bit for bit,
+    /// metrics and weights.
+    #[test]
+    fn concurrent_passes_are_reproducible() {
+        let device = Device::default();
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(4)
+            .build()
+            .unwrap();
+        for algo in ALGOS {
+            let cfg = tiny_config(algo, &["nets.actor=equivariant", "nets.critic=equivariant"]);
+            let (b, h) = (cfg.train.batch_size, cfg.env.obs_size);
+            let run = || {
+                pool.install(|| {
+                    let mut agent = Agent::new(&cfg, &device).unwrap();
+                    let metrics: Vec<Vec<u64>> = (1..=3)
+                        .map(|seed| {
+                            let m = agent.update(&flagged_batch(seed, b, h, &device).0).unwrap();
+                            m.iter().map(|(_, v)| v.to_bits()).collect()
+                        })
+                        .collect();
+                    (metrics, crate::paths::param_values(agent.actor()))
+                })
+            };
+            assert!(run() == run(), "{algo:?}: two runs differ");
+        }
+    }
+
     /// The tiny preset's equivariant networks and both ablations (an
     /// equivariant actor with a CNN critic and value, and the reverse) build
     /// and train for every algorithm.

@@ -221,19 +221,18 @@ impl SoftActorCritic {
     }
 
     /// π at s', untracked, and the TD target through the target critic
-    /// ([`td_target`], a constant): a' is drawn from `rng` after the
-    /// caller's draws at s. π(·|s') comes back for CQL's sampled actions.
+    /// ([`td_target`], a constant), a' from `noise` (`[B, 5]` standard normal
+    /// on the inner device). π(·|s') comes back for CQL's sampled actions.
     pub(crate) fn next_state_target(
         &self,
         batch: &TensorBatch,
-        rng: &mut AgentRng,
+        noise: Tensor<2>,
         alpha: f64,
         backup_entropy: bool,
     ) -> (TanhGaussian, Tensor<1>) {
         let next_obs = batch.next_obs.clone().inner();
         let dist_next = TanhGaussian::new(self.actor.net.valid().forward(next_obs.clone()));
-        let (a_next, log_pi_next) =
-            dist_next.rsample(rng.normal([batch.len(), ACTION_DIM], &self.inner_device));
+        let (a_next, log_pi_next) = dist_next.rsample(noise);
         let (tq1, tq2) = self.critic.target.forward(next_obs, a_next);
         let y = constant(td_target(
             batch.rewards.clone().inner(),
@@ -247,17 +246,23 @@ impl SoftActorCritic {
         (dist_next, y)
     }
 
-    /// The optimizer steps of an update — α, actor, critic — then the
-    /// target critic's soft update.
+    /// The optimizer steps of an update — α, actor, critic: three backward
+    /// passes over separate graphs, run side by side — then the target
+    /// critic's soft update.
     pub(crate) fn step(
         &mut self,
         alpha_loss: Tensor<1>,
         actor_loss: Tensor<1>,
         critic_loss: Tensor<1>,
     ) {
-        self.log_alpha.step(alpha_loss.backward());
-        self.actor.step(actor_loss.backward());
-        self.critic.online.step(critic_loss.backward());
+        let (log_alpha, actor, critic) = (&mut self.log_alpha, &mut self.actor, &mut self.critic);
+        rayon::join(
+            || {
+                log_alpha.step(alpha_loss.backward());
+                actor.step(actor_loss.backward());
+            },
+            || critic.online.step(critic_loss.backward()),
+        );
         self.critic.update_target(self.tau);
     }
 
@@ -381,7 +386,8 @@ impl Sac {
         }
 
         // π at s', untracked: the TD target.
-        let (_, y) = nets.next_state_target(batch, &mut self.rng, alpha, cfg.backup_entropy);
+        let noise_next = self.rng.normal([b, ACTION_DIM], &nets.inner_device);
+        let (_, y) = nets.next_state_target(batch, noise_next, alpha, cfg.backup_entropy);
         let (q1, q2) = nets
             .critic
             .online

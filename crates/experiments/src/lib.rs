@@ -3,7 +3,8 @@
 //!
 //! - [`sweep`]: grids of runs (tasks × datasets × variants × seeds): spec,
 //!   expansion, datasets made on demand, manifest and status, resuming, the
-//!   worker pool.
+//!   worker pool; [`sweep::exec`] runs a grid (a child process per cell, or
+//!   threads) and [`sweep::slurm`] writes it as a Slurm array job.
 //! - [`suboptimal`]: the sub-optimal dataset protocol (train SACfD to a
 //!   return threshold, record with the greedy policy).
 //! - [`analysis`]: the invariant-critic analysis (ΔQ of rotated (s, a) per angle).
@@ -11,7 +12,8 @@
 //! - [`stop`]: the process's stop flag, raised by Ctrl-C and SIGTERM.
 //!
 //! Depends on `agents`, `data` and `sim`; never on the binary. Argument
-//! parsing, progress bars and the report's renderers stay in `equirl-cli`.
+//! parsing, progress bars (fed by callbacks) and the report's renderers
+//! (Markdown, LaTeX, CSV, plots) stay in `equirl-cli`.
 
 #![warn(missing_docs)]
 
@@ -20,3 +22,6 @@ pub mod gif;
 pub mod stop;
 pub mod suboptimal;
 pub mod sweep;
+#[cfg(any(test, feature = "testutil"))]
+#[doc(hidden)]
+pub mod testutil;

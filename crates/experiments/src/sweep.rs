@@ -41,9 +41,13 @@
 //! choice: [`run_cell`] trains in this process (the training loop installs
 //! its own rayon pool of T threads, so burn-flex's kernels and gemm use
 //! exactly T threads, and the evaluation environments get T simulator
-//! threads); the `equirl` binary runs each cell in a child process of
-//! itself instead, which isolates crashes and process-wide state (burn's
-//! autodiff graph lock, allocator) between runs.
+//! threads); [`exec::execute`] can run each cell in a child process of the
+//! `equirl` binary instead, which isolates crashes and process-wide state
+//! (burn's autodiff graph lock, allocator) between runs. [`slurm`] writes the
+//! same grid as a cluster array job.
+
+pub mod exec;
+pub mod slurm;
 
 use std::collections::BTreeSet;
 use std::path::{Path, PathBuf};
@@ -169,6 +173,39 @@ pub enum SweepError {
         /// The last valid index.
         last: usize,
     },
+    /// A cell's run directory could not be read to decide what to do with it.
+    #[error("reading the state of {cell}")]
+    CellState {
+        /// The cell, `task/dataset/variant/seed-s`.
+        cell: String,
+        /// Why.
+        #[source]
+        source: Box<SweepError>,
+    },
+    /// Training one cell failed.
+    #[error("run {cell}")]
+    Cell {
+        /// The cell, `task/dataset/variant/seed-s`.
+        cell: String,
+        /// Why.
+        #[source]
+        source: Box<SweepError>,
+    },
+    /// A folder of the sweep (its root, the logs) could not be created.
+    #[error("creating {}", path.display())]
+    CreateDir {
+        /// The folder.
+        path: PathBuf,
+        /// The I/O error.
+        #[source]
+        source: std::io::Error,
+    },
+    /// The spec could not be written back as TOML for the root's copy.
+    #[error("serialising the sweep spec")]
+    SerialiseSpec(#[source] toml::ser::Error),
+    /// The current directory (where a Slurm script starts) is unreadable.
+    #[error("reading the current directory")]
+    CurrentDir(#[source] std::io::Error),
 }
 
 /// What datasets a spec entry stands for.

@@ -1,6 +1,7 @@
 use std::sync::Mutex;
 
 use super::*;
+use crate::testutil::{TINY_VARIANTS, tiny_sweep_spec};
 
 fn temp_root(tag: &str) -> PathBuf {
     let dir = std::env::temp_dir().join(format!("equirl-sweep-{tag}-{}", std::process::id()));
@@ -11,38 +12,7 @@ fn temp_root(tag: &str) -> PathBuf {
 /// A tiny grid: 1 task × 1 expert dataset (2 episodes) × 2 CNN variants × 2
 /// seeds, 6 updates with evaluations at 3 and 6 on 2 episodes.
 fn tiny_spec(root: &Path) -> String {
-    format!(
-        r#"
-preset = "tiny"
-root = "{}"
-tasks = ["block_in_bowl"]
-seeds = [0, 1]
-updates = 6
-eval_every = 3
-eval_episodes = 2
-set = ["train.checkpoint_every=2"]
-
-[[datasets]]
-kind = "expert"
-episodes = [2]
-
-[[variants]]
-name = "bc"
-label = "BC"
-algo = "bc"
-actor = "cnn"
-critic = "cnn"
-
-[[variants]]
-name = "iql"
-label = "Non-Equi IQL"
-algo = "iql"
-actor = "cnn"
-critic = "cnn"
-set = ["iql.beta=1.0"]
-"#,
-        root.display()
-    )
+    tiny_sweep_spec(root, TINY_VARIANTS)
 }
 
 fn grid_of(text: &str) -> Result<Grid, SweepError> {
@@ -715,4 +685,52 @@ fn every_committed_experiment_spec_expands() {
         }
     }
     assert!(checked >= 12, "{checked} specs");
+}
+
+/// Every spec under experiments/ expands (names, datasets, every cell's
+/// configuration against its preset) into the grid its README describes.
+#[test]
+fn the_experiment_specs_expand() {
+    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../experiments");
+    let expected = [
+        ("optimal", 108),
+        ("suboptimal_5", 72),
+        ("suboptimal_10", 72),
+        ("transitions_1000", 48),
+        ("ablations", 192),
+        ("augmented_8x", 48),
+    ];
+    for preset in ["paper", "cpu"] {
+        for (name, runs) in expected {
+            let path = dir.join(preset).join(format!("{name}.toml"));
+            let grid = Grid::from_file(&path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+            assert_eq!(grid.cells.len(), runs, "{}", path.display());
+            assert_eq!(grid.spec.preset, preset);
+            assert_eq!(grid.root, Path::new("runs").join(preset).join(name));
+            let labels: Vec<&str> = grid.variants.iter().map(|v| v.label.as_str()).collect();
+            assert!(
+                labels.contains(&"Equi CQL") && labels.contains(&"Equi IQL"),
+                "{labels:?}"
+            );
+            let cnn_cql = grid
+                .cells
+                .iter()
+                .find(|c| c.variant.starts_with("cql"))
+                .unwrap();
+            let equi = grid.cells.iter().find(|c| c.variant == "equi_cql").unwrap();
+            if preset == "paper" {
+                let longer = if name == "optimal" { 200_000 } else { 300_000 };
+                assert_eq!((cnn_cql.updates, equi.updates), (longer, 100_000), "{name}");
+            } else {
+                assert_eq!(cnn_cql.updates, equi.updates, "{name}");
+            }
+            if name == "augmented_8x" {
+                assert!(
+                    cnn_cql
+                        .overrides
+                        .contains(&"augment.expand_cn=true".to_string())
+                );
+            }
+        }
+    }
 }

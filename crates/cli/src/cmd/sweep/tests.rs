@@ -1,7 +1,9 @@
 use clap::Parser;
 use std::path::{Path, PathBuf};
 
+use equirl_experiments::sweep::exec::SPEC_COPY;
 use equirl_experiments::sweep::{CellStatus, Grid, cell_status};
+use equirl_experiments::testutil::tiny_sweep_spec;
 
 use crate::report::{Metric, collect, write_report};
 
@@ -15,22 +17,9 @@ fn temp_dir(tag: &str) -> PathBuf {
 /// 1 task × 1 dataset (2 expert episodes) × 2 CNN variants × 2 seeds, tiny
 /// preset, 6 updates with evaluations at 3 and 6.
 fn write_spec(dir: &Path) -> PathBuf {
-    let text = format!(
+    let grid = tiny_sweep_spec(
+        &dir.join("out"),
         r#"
-title = "CLI test grid"
-preset = "tiny"
-root = "{}"
-tasks = ["block_in_bowl"]
-seeds = [0, 1]
-updates = 6
-eval_every = 3
-eval_episodes = 2
-set = ["train.checkpoint_every=2"]
-
-[[datasets]]
-kind = "expert"
-episodes = [2]
-
 [[variants]]
 name = "cql"
 label = "Non-Equi CQL"
@@ -45,10 +34,9 @@ algo = "iql"
 actor = "cnn"
 critic = "cnn"
 "#,
-        dir.join("out").display()
     );
     let path = dir.join("grid.toml");
-    std::fs::write(&path, text).unwrap();
+    std::fs::write(&path, format!("\ntitle = \"CLI test grid\"{grid}")).unwrap();
     path
 }
 
@@ -93,7 +81,7 @@ fn sweep_lists_scripts_resumes_and_reports() {
         assert!(text.contains(line), "{line:?} missing from\n{text}");
     }
     // The spec copy the script (and worker processes) read expands to the same grid.
-    let copy = root.join(super::SPEC_COPY);
+    let copy = root.join(SPEC_COPY);
     assert!(text.contains(copy.to_str().unwrap()), "{text}");
     let original = Grid::from_file(&spec).unwrap();
     let copied = Grid::from_file(&copy).unwrap();
@@ -195,54 +183,6 @@ fn sweep_lists_scripts_resumes_and_reports() {
     let _ = std::fs::remove_dir_all(&dir);
 }
 
-/// Every spec under experiments/ expands (names, datasets, every cell's
-/// configuration against its preset) into the grid its README describes.
-#[test]
-fn the_experiment_specs_expand() {
-    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../experiments");
-    let expected = [
-        ("optimal", 108),
-        ("suboptimal_5", 72),
-        ("suboptimal_10", 72),
-        ("transitions_1000", 48),
-        ("ablations", 192),
-        ("augmented_8x", 48),
-    ];
-    for preset in ["paper", "cpu"] {
-        for (name, runs) in expected {
-            let path = dir.join(preset).join(format!("{name}.toml"));
-            let grid = Grid::from_file(&path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
-            assert_eq!(grid.cells.len(), runs, "{}", path.display());
-            assert_eq!(grid.spec.preset, preset);
-            assert_eq!(grid.root, Path::new("runs").join(preset).join(name));
-            let labels: Vec<&str> = grid.variants.iter().map(|v| v.label.as_str()).collect();
-            assert!(
-                labels.contains(&"Equi CQL") && labels.contains(&"Equi IQL"),
-                "{labels:?}"
-            );
-            let cnn_cql = grid
-                .cells
-                .iter()
-                .find(|c| c.variant.starts_with("cql"))
-                .unwrap();
-            let equi = grid.cells.iter().find(|c| c.variant == "equi_cql").unwrap();
-            if preset == "paper" {
-                let longer = if name == "optimal" { 200_000 } else { 300_000 };
-                assert_eq!((cnn_cql.updates, equi.updates), (longer, 100_000), "{name}");
-            } else {
-                assert_eq!(cnn_cql.updates, equi.updates, "{name}");
-            }
-            if name == "augmented_8x" {
-                assert!(
-                    cnn_cql
-                        .overrides
-                        .contains(&"augment.expand_cn=true".to_string())
-                );
-            }
-        }
-    }
-}
-
 /// `--updates`, `--set` and `--root` change the grid the spec describes.
 #[test]
 fn command_line_overrides_reach_every_cell() {
@@ -275,30 +215,10 @@ fn command_line_overrides_reach_every_cell() {
     let _ = std::fs::remove_dir_all(&dir);
 }
 
-/// `--dry-run` names how each expert dataset is collected.
+/// `--dry-run` of a grid of authors'-protocol datasets runs and names their
+/// folders (the protocol's wording: `equirl_experiments::sweep::exec`'s tests).
 #[test]
 fn dry_run_names_the_collection_protocol() {
-    use equirl_data::collect::Protocol;
-    use equirl_experiments::sweep::DatasetSource;
-    let what = |protocol| {
-        super::dataset_what(&DatasetSource::ExpertEpisodes {
-            episodes: 1,
-            seed: 0,
-            protocol,
-        })
-    };
-    let authors = what(Protocol::Authors);
-    assert!(
-        authors.contains("1 expert demo,")
-            && authors
-                .contains("protocol authors: 5 lock-step environments until 1 episode finished"),
-        "{authors}"
-    );
-    let whole = what(Protocol::WholeEpisodes);
-    assert!(
-        whole.contains("1 whole expert episode,") && whole.contains("protocol whole-episodes"),
-        "{whole}"
-    );
     let dir = temp_dir("dry-authors");
     let spec = write_spec(&dir);
     let text = std::fs::read_to_string(&spec)

@@ -5,6 +5,8 @@
 //!   expansion, datasets made on demand, manifest and status, resuming, the
 //!   worker pool; [`sweep::exec`] runs a grid (a child process per cell, or
 //!   threads) and [`sweep::slurm`] writes it as a Slurm array job.
+//! - [`report`]: a sweep's or any folder's runs read and aggregated into
+//!   the paper's table rows (mean ± std over seeds) and learning curves.
 //! - [`suboptimal`]: the sub-optimal dataset protocol (train SACfD to a
 //!   return threshold, record with the greedy policy).
 //! - [`analysis`]: the invariant-critic analysis (ΔQ of rotated (s, a) per angle).
@@ -19,6 +21,7 @@
 
 pub mod analysis;
 pub mod gif;
+pub mod report;
 pub mod stop;
 pub mod suboptimal;
 pub mod sweep;

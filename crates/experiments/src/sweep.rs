@@ -84,6 +84,11 @@ pub const MANIFEST_FILE: &str = "sweep.json";
 pub const DATASETS_DIR: &str = "datasets";
 /// Where worker logs go, under the root.
 pub const LOGS_DIR: &str = "logs";
+/// The header of the tables' dataset column when every row is an expert
+/// demo count (the paper's); other grids get [`DATASET_COLUMN`].
+pub const DEMOS_COLUMN: &str = "Num. Demos";
+/// The header of the dataset column of any other grid.
+pub const DATASET_COLUMN: &str = "Dataset";
 
 /// Errors of sweeps.
 #[derive(Debug, thiserror::Error)]
@@ -755,6 +760,11 @@ impl Grid {
             .datasets
             .iter()
             .all(|d| matches!(d.source, DatasetSource::ExpertEpisodes { .. }));
+        let default_column = if all_demos {
+            DEMOS_COLUMN
+        } else {
+            DATASET_COLUMN
+        };
         Manifest {
             name: self.name.clone(),
             title: self.spec.title.clone(),
@@ -762,7 +772,7 @@ impl Grid {
                 .spec
                 .dataset_column
                 .clone()
-                .unwrap_or_else(|| if all_demos { "Num. Demos" } else { "Dataset" }.to_string()),
+                .unwrap_or_else(|| default_column.to_string()),
             preset: self.spec.preset.clone(),
             tasks: self.spec.tasks.clone(),
             datasets: self

@@ -15,13 +15,14 @@ use anyhow::{Context, Result, bail};
 use clap::Args;
 use equirl_agents::config::{AlgoKind, NetKind, TaskKind};
 use equirl_agents::run::RunSummary;
+use equirl_experiments::report::collect;
 use equirl_experiments::sweep::{
     CellStatus, DatasetKind, DatasetSpec, Grid, MANIFEST_FILE, SweepSpec, VariantSpec, cell_status,
     task_label, task_str,
 };
 
 use super::sweep::{Execution, execute};
-use crate::report::{collect, write_report};
+use crate::report::write_report;
 
 /// Gradient updates per run by default: the cpu preset's 2000 (Equi-IQL on
 /// 10 block-in-bowl demos reaches its best by 1000–2000 updates with the

@@ -1,13 +1,14 @@
 //! `equirl report DIR`: tables (Markdown, LaTeX, CSV) and learning curves
-//! (PNG, SVG) of a sweep root or any folder of run directories; the work is
-//! in [`crate::report`].
+//! (PNG, SVG) of a sweep root or any folder of run directories: read by
+//! `equirl_experiments::report`, rendered by [`crate::report`].
 
 use std::path::PathBuf;
 
 use anyhow::Result;
 use clap::Args;
+use equirl_experiments::report::{Metric, collect};
 
-use crate::report::{Metric, collect, write_report};
+use crate::report::{markdown_table, runs_line, write_report};
 
 /// Arguments of `report`.
 #[derive(Debug, Args)]
@@ -35,11 +36,11 @@ pub fn run(args: &ReportArgs) -> Result<()> {
                     Metric::Best => "best evaluation discounted return",
                     Metric::Final => "final evaluation discounted return",
                 },
-                report.markdown_table(metric)
+                markdown_table(&report, metric)
             );
         }
     }
-    println!("{}", report.runs_line());
+    println!("{}", runs_line(&report));
     println!(
         "wrote {}, {}, {} and {} learning-curve plot{} (PNG + SVG) under {}",
         files.markdown.display(),

@@ -1,11 +1,12 @@
 use clap::Parser;
 use std::path::{Path, PathBuf};
 
+use equirl_experiments::report::{Metric, collect};
 use equirl_experiments::sweep::exec::SPEC_COPY;
 use equirl_experiments::sweep::{CellStatus, Grid, cell_status};
 use equirl_experiments::testutil::tiny_sweep_spec;
 
-use crate::report::{Metric, collect, write_report};
+use crate::report::{markdown_table, write_report};
 
 fn temp_dir(tag: &str) -> PathBuf {
     let dir = std::env::temp_dir().join(format!("equirl-cli-{tag}-{}", std::process::id()));
@@ -176,7 +177,7 @@ fn sweep_lists_scripts_resumes_and_reports() {
         md.contains("| Task | Num. Demos | Non-Equi CQL | Non-Equi IQL |"),
         "{md}"
     );
-    assert!(md.contains(&report.markdown_table(Metric::Final)));
+    assert!(md.contains(&markdown_table(&report, Metric::Final)));
     assert_eq!(files.curves.len(), 1);
     crate::report::tests::check_figures(&files.curves[0].png, &files.curves[0].svg);
     crate::run(["equirl", "report", root.to_str().unwrap(), "--quiet"]).unwrap();

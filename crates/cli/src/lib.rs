@@ -1,5 +1,7 @@
 //! Command-line front end of equirl: clap definitions and glue that turns
-//! arguments into library calls. No algorithm lives here.
+//! arguments into library calls, the progress bars those calls report to,
+//! and the report's renderers ([`report`]: tables and plots of what
+//! `equirl_experiments::report` reads). No algorithm lives here.
 //! The top of the workspace: may use every crate, and no crate uses it.
 #![warn(missing_docs)]
 

@@ -41,9 +41,13 @@
 //! choice: [`run_cell`] trains in this process (the training loop installs
 //! its own rayon pool of T threads, so burn-flex's kernels and gemm use
 //! exactly T threads, and the evaluation environments get T simulator
-//! threads); the `equirl` binary runs each cell in a child process of
-//! itself instead, which isolates crashes and process-wide state (burn's
-//! autodiff graph lock, allocator) between runs.
+//! threads); [`exec::execute`] can run each cell in a child process of the
+//! `equirl` binary instead, which isolates crashes and process-wide state
+//! (burn's autodiff graph lock, allocator) between runs. [`slurm`] writes the
+//! same grid as a cluster array job.
+
+pub mod exec;
+pub mod slurm;
 
 use std::collections::BTreeSet;
 use std::path::{Path, PathBuf};
@@ -80,6 +84,11 @@ pub const MANIFEST_FILE: &str = "sweep.json";
 pub const DATASETS_DIR: &str = "datasets";
 /// Where worker logs go, under the root.
 pub const LOGS_DIR: &str = "logs";
+/// The header of the tables' dataset column when every row is an expert
+/// demo count (the paper's); other grids get [`DATASET_COLUMN`].
+pub const DEMOS_COLUMN: &str = "Num. Demos";
+/// The header of the dataset column of any other grid.
+pub const DATASET_COLUMN: &str = "Dataset";
 
 /// Errors of sweeps.
 #[derive(Debug, thiserror::Error)]
@@ -169,6 +178,39 @@ pub enum SweepError {
         /// The last valid index.
         last: usize,
     },
+    /// A cell's run directory could not be read to decide what to do with it.
+    #[error("reading the state of {cell}")]
+    CellState {
+        /// The cell, `task/dataset/variant/seed-s`.
+        cell: String,
+        /// Why.
+        #[source]
+        source: Box<SweepError>,
+    },
+    /// Training one cell failed.
+    #[error("run {cell}")]
+    Cell {
+        /// The cell, `task/dataset/variant/seed-s`.
+        cell: String,
+        /// Why.
+        #[source]
+        source: Box<SweepError>,
+    },
+    /// A folder of the sweep (its root, the logs) could not be created.
+    #[error("creating {}", path.display())]
+    CreateDir {
+        /// The folder.
+        path: PathBuf,
+        /// The I/O error.
+        #[source]
+        source: std::io::Error,
+    },
+    /// The spec could not be written back as TOML for the root's copy.
+    #[error("serialising the sweep spec")]
+    SerialiseSpec(#[source] toml::ser::Error),
+    /// The current directory (where a Slurm script starts) is unreadable.
+    #[error("reading the current directory")]
+    CurrentDir(#[source] std::io::Error),
 }
 
 /// What datasets a spec entry stands for.
@@ -718,6 +760,11 @@ impl Grid {
             .datasets
             .iter()
             .all(|d| matches!(d.source, DatasetSource::ExpertEpisodes { .. }));
+        let default_column = if all_demos {
+            DEMOS_COLUMN
+        } else {
+            DATASET_COLUMN
+        };
         Manifest {
             name: self.name.clone(),
             title: self.spec.title.clone(),
@@ -725,7 +772,7 @@ impl Grid {
                 .spec
                 .dataset_column
                 .clone()
-                .unwrap_or_else(|| if all_demos { "Num. Demos" } else { "Dataset" }.to_string()),
+                .unwrap_or_else(|| default_column.to_string()),
             preset: self.spec.preset.clone(),
             tasks: self.spec.tasks.clone(),
             datasets: self

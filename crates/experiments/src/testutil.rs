@@ -8,13 +8,8 @@ use equirl_agents::RunStatus;
 use equirl_agents::metrics::{CSV_FILE, EVAL_RETURN, EVAL_SUCCESS, STEP_COLUMN};
 use equirl_agents::run::{CONFIG_FILE, DatasetFingerprint, EvalRecord, RunOrigin, RunSummary};
 
-/// A fresh path for a test's files under the system's temporary folder
-/// (`equirl-<tag>-<pid>`, removed if a previous run left it; not created).
-pub fn temp_dir(tag: &str) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!("equirl-{tag}-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    dir
-}
+// A test's fresh temporary folder is the agents crate's helper.
+pub use equirl_agents::testutil::absent_temp_dir;
 
 /// The `[[variants]]` of the library's tiny grid: CNN BC, and CNN IQL with
 /// β = 1.

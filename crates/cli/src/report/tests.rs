@@ -1,7 +1,7 @@
 use std::path::Path;
 
 use equirl_experiments::report::collect;
-use equirl_experiments::testutil::{paper_table_runs, temp_dir};
+use equirl_experiments::testutil::{absent_temp_dir, paper_table_runs};
 
 use super::*;
 
@@ -46,7 +46,7 @@ pub(crate) fn check_figures(png_path: &Path, svg_path: &Path) {
 /// bests and incomplete seeds marked, and the curves as figures and files.
 #[test]
 fn a_folder_of_runs_gives_the_paper_tables() {
-    let dir = temp_dir("report-synthetic");
+    let dir = absent_temp_dir("report-synthetic");
     paper_table_runs(&dir);
     let report = collect(&dir).unwrap();
 

@@ -1,12 +1,12 @@
 use super::*;
-use crate::testutil::{fake_run, paper_table_runs, temp_dir};
+use crate::testutil::{absent_temp_dir, fake_run, paper_table_runs};
 
 /// Runs outside a sweep: grouped by task, dataset folder and inferred
 /// variant; mean ± population std, best per row, incomplete seeds counted,
 /// the curves and the tally.
 #[test]
 fn a_folder_of_runs_gives_the_paper_tables() {
-    let dir = temp_dir("report-synthetic");
+    let dir = absent_temp_dir("report-synthetic");
     paper_table_runs(&dir);
 
     let report = collect(&dir).unwrap();
@@ -84,7 +84,7 @@ fn a_folder_of_runs_gives_the_paper_tables() {
 /// labelled by their count, marked only where a whole-episode set shares it.
 #[test]
 fn authors_protocol_datasets_are_demo_rows() {
-    let dir = temp_dir("report-authors");
+    let dir = absent_temp_dir("report-authors");
     for ds in ["expert-authors-5", "expert-1"] {
         fake_run(
             &dir.join(format!("block_in_bowl/{ds}/cql/s0")),
@@ -121,7 +121,7 @@ fn labels_order_and_errors() {
     let mut v = vec!["expert-10", "expert-5", "expert-1000t", "expert-1"];
     v.sort_by_key(|d| natural_key(d));
     assert_eq!(v, ["expert-1", "expert-5", "expert-10", "expert-1000t"]);
-    let dir = temp_dir("report-empty");
+    let dir = absent_temp_dir("report-empty");
     std::fs::create_dir_all(&dir).unwrap();
     let e = equirl_agents::error::error_chain(&collect(&dir).unwrap_err());
     assert!(e.contains("no run directories"), "{e}");

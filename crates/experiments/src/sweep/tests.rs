@@ -1,12 +1,10 @@
 use std::sync::Mutex;
 
 use super::*;
-use crate::testutil::{TINY_VARIANTS, tiny_sweep_spec};
+use crate::testutil::{TINY_VARIANTS, absent_temp_dir, tiny_sweep_spec};
 
 fn temp_root(tag: &str) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!("equirl-sweep-{tag}-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    dir
+    absent_temp_dir(&format!("sweep-{tag}"))
 }
 
 /// A tiny grid: 1 task × 1 expert dataset (2 episodes) × 2 CNN variants × 2

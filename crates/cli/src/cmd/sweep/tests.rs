@@ -9,10 +9,7 @@ use equirl_experiments::testutil::tiny_sweep_spec;
 use crate::report::{markdown_table, write_report};
 
 fn temp_dir(tag: &str) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!("equirl-cli-{tag}-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).unwrap();
-    dir
+    equirl_agents::testutil::empty_temp_dir(&format!("cli-{tag}"))
 }
 
 /// 1 task × 1 dataset (2 expert episodes) × 2 CNN variants × 2 seeds, tiny

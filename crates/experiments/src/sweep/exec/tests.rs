@@ -3,7 +3,7 @@ use std::path::{Path, PathBuf};
 use equirl_data::collect::Protocol;
 
 use super::*;
-use crate::testutil::{TINY_VARIANTS, temp_dir, tiny_sweep_spec};
+use crate::testutil::{TINY_VARIANTS, absent_temp_dir, tiny_sweep_spec};
 
 /// A dry run names how each expert dataset is collected.
 #[test]
@@ -58,7 +58,7 @@ fn failing_worker(dir: &Path) -> PathBuf {
 #[cfg(unix)]
 #[test]
 fn cells_run_in_child_processes_of_the_given_binary() {
-    let root = temp_dir("exec-child");
+    let root = absent_temp_dir("exec-child");
     let data = root.join("given");
     std::fs::create_dir_all(&data).unwrap();
     let text = tiny_sweep_spec(&root.join("out"), TINY_VARIANTS).replace(

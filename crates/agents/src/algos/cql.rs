@@ -375,30 +375,25 @@ impl Cql {
         );
         metrics.extend(diagnostics);
 
-        // The actor's loss beside Q at the data action and the 30 sampled ones.
-        let (actor_loss, [(q1, s1), (q2, s2)]) = rayon::join(
-            || {
-                if step <= cfg.bc_steps {
-                    let bc = dist_s.action_log_likelihood(batch.actions.clone());
-                    actor_loss(alpha, log_pi, bc)
-                } else {
-                    let (qp1, qp2) = nets
-                        .critic
-                        .online
-                        .net
-                        .q_from_features(&features.detach(), a_pi);
-                    actor_loss(alpha, log_pi, min_q(qp1, qp2))
-                }
-            },
-            || {
-                self.score_sampled_actions(
-                    &features,
-                    &dist_s,
-                    &dist_next,
-                    batch.actions.clone(),
-                    draws,
-                )
-            },
+        // The actor's loss, then Q at the data action and the 30 sampled ones:
+        // in turn, as both pass through the critic's heads.
+        let actor_loss = if step <= cfg.bc_steps {
+            let bc = dist_s.action_log_likelihood(batch.actions.clone());
+            actor_loss(alpha, log_pi, bc)
+        } else {
+            let (qp1, qp2) = nets
+                .critic
+                .online
+                .net
+                .q_from_features(&features.detach(), a_pi);
+            actor_loss(alpha, log_pi, min_q(qp1, qp2))
+        };
+        let [(q1, s1), (q2, s2)] = self.score_sampled_actions(
+            &features,
+            &dist_s,
+            &dist_next,
+            batch.actions.clone(),
+            draws,
         );
         metrics.push(("q/mean", mean_of(&q1)));
         metrics.push(("q/target_mean", mean_of(&y)));

@@ -246,23 +246,18 @@ impl SoftActorCritic {
         (dist_next, y)
     }
 
-    /// The optimizer steps of an update — α, actor, critic: three backward
-    /// passes over separate graphs, run side by side — then the target
-    /// critic's soft update.
+    /// The optimizer steps of an update — α, actor, critic — then the target
+    /// critic's soft update. In turn, not side by side: the actor's loss runs
+    /// through the critic's heads, so the two graphs share parameters.
     pub(crate) fn step(
         &mut self,
         alpha_loss: Tensor<1>,
         actor_loss: Tensor<1>,
         critic_loss: Tensor<1>,
     ) {
-        let (log_alpha, actor, critic) = (&mut self.log_alpha, &mut self.actor, &mut self.critic);
-        rayon::join(
-            || {
-                log_alpha.step(alpha_loss.backward());
-                actor.step(actor_loss.backward());
-            },
-            || critic.online.step(critic_loss.backward()),
-        );
+        self.log_alpha.step(alpha_loss.backward());
+        self.actor.step(actor_loss.backward());
+        self.critic.online.step(critic_loss.backward());
         self.critic.update_target(self.tau);
     }
 

@@ -26,10 +26,16 @@
 //! an evaluation's mean discounted return exceeds the threshold (status
 //! `reached`; its checkpoint is kept in `reached/`), or after
 //! `online.max_env_steps` (status `exhausted` with a threshold, else
-//! `complete`). Resuming with a higher threshold goes on past the stop as a
-//! run started for it would have (every earlier evaluation was below both),
-//! the lower level's checkpoint moved to `reached-<threshold>/`;
-//! [`branch_run`] does this in a copy, keeping the original.
+//! `complete`). Resuming with a higher threshold goes on past the stop, the
+//! lower level's checkpoint moved to `reached-<threshold>/`;
+//! [`branch_run`] does this in a copy, keeping the original. Every earlier
+//! evaluation was below both thresholds, so this is the run started for the
+//! higher one, bitwise — unless the stopping evaluation exceeded the higher
+//! threshold too: it is not counted again, and the higher level is reached
+//! by a later policy. Each level thus records its own policy (SPEC §5: the
+//! paper's near-random and medium datasets differ; one SACfD run that jumps
+//! past both thresholds at one evaluation would otherwise give both levels
+//! the same data).
 //!
 //! Metrics rows are keyed by environment steps (`step`), with the update
 //! count in `updates`.
@@ -249,11 +255,12 @@ fn check_resumable(
         (saved, now) if saved == now => {}
         // Every evaluation before the stop was at most the lower threshold,
         // so a run started for the higher one would have passed them all and
-        // gone on from the same checkpoint.
+        // gone on from the same checkpoint (see `raise_threshold` for the
+        // stopping evaluation itself).
         (Some(saved), Some(now)) if now > saved => notes.push(format!(
             "the threshold rises from {saved} to {now}: the run goes on from its last \
-             checkpoint as a run started for {now} would have; a policy that reached {saved} \
-             is kept in {}",
+             checkpoint, past the evaluation that reached {saved} (its policy is kept in {}), \
+             so {now} is reached by a later policy",
             raised_reached_dir(dir, saved).display()
         )),
         (saved, now) => differences.push(format!(
@@ -429,10 +436,12 @@ fn copy_tree(from: &Path, to: &Path) -> Result<(), AgentError> {
     Ok(())
 }
 
-/// Goes on past a reached evaluation that a raised threshold no longer
-/// counts, moving its checkpoint aside (to [`raised_reached_dir`]) rather
-/// than losing it. Idempotent, so a crash before `run.json` records the new
-/// threshold is resumed the same way.
+/// Goes on past the evaluation that reached the lower threshold, moving its
+/// checkpoint aside (to [`raised_reached_dir`]) rather than losing it. That
+/// evaluation does not count for the raised threshold even when it exceeds
+/// it: the higher level must come from a later policy, or the two levels'
+/// datasets would be the same. Idempotent, so a crash before `run.json`
+/// records the new threshold is resumed the same way.
 fn raise_threshold(
     dir: &Path,
     threshold: Option<f64>,
@@ -445,7 +454,7 @@ fn raise_threshold(
     let Some(saved) = origin.threshold.map(|t| t.0) else {
         return Ok(());
     };
-    if now <= saved || state.reached.is_some_and(|r| r.mean_return.0 > now) {
+    if now <= saved {
         return Ok(());
     }
     state.reached = None;

@@ -124,7 +124,9 @@ pub struct SuboptimalArgs {
     pub resume: bool,
     /// Continue the run in this directory, stopped at a lower threshold (say
     /// near-random), in a copy at --run-dir up to this threshold, as a run
-    /// started for it would have gone on; the original stays as it was.
+    /// started for it would have gone on (past the evaluation that stopped
+    /// the original, even if it exceeded this threshold too: each level gets
+    /// its own policy); the original stays as it was.
     #[arg(long, value_name = "RUN_DIR", conflicts_with_all = ["resume", "force_run"])]
     pub from_run: Option<PathBuf>,
     /// Give up after this many environment steps (override of `online.max_env_steps`;

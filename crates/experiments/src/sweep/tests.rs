@@ -631,6 +631,10 @@ critic = "cnn"
     let summary = |d: &Path| equirl_agents::train::online::OnlineSummary::read(d).unwrap();
     assert_eq!(summary(&run_dir).threshold, Some(-1.0));
     assert_eq!(summary(&higher).threshold, Some(-0.5));
+    // The first evaluation exceeds both thresholds; the higher level is
+    // recorded from a later policy all the same.
+    let reached_at = |d: &Path| summary(d).reached.unwrap().step;
+    assert!(reached_at(&higher) > reached_at(&run_dir));
     assert_eq!(
         std::fs::read_to_string(higher.join("marker")).unwrap(),
         "lower"

@@ -208,6 +208,38 @@ fn raising_the_threshold_continues_as_a_run_started_for_it() {
     }
 }
 
+/// A raised threshold that the stopping evaluation exceeds too is not
+/// reached by that evaluation again but by a later one, so the two levels
+/// record different policies.
+#[test]
+fn a_raised_threshold_is_reached_by_a_later_policy() {
+    // Returns are at least 0: the first evaluation exceeds both.
+    let (low, higher_but_passed) = (-1.0, -0.5);
+    let dir = run_dir("later-policy");
+    let first = train_online(
+        &plan(spec(&dir, LOOP, StartMode::Fresh, Some(low))),
+        &mut quiet,
+    )
+    .unwrap();
+    let reached_low = first.reached.unwrap();
+    assert!(reached_low.mean_return > higher_but_passed);
+    assert_eq!((first.status, reached_low.step), (OnlineStatus::Reached, 20));
+    let mut raised = OnlineSpec::of_run_dir(&dir).unwrap();
+    raised.threshold = Some(higher_but_passed);
+    let plan = OnlinePlan::new(raised, Device::default()).unwrap();
+    assert!(
+        plan.launch.notes.iter().any(|n| n.contains("later policy")),
+        "{:?}",
+        plan.launch.notes
+    );
+    let second = train_online(&plan, &mut quiet).unwrap();
+    assert_eq!(second.status, OnlineStatus::Reached);
+    assert_eq!(second.reached.unwrap().step, 40, "the next evaluation");
+    assert!(dir.join(REACHED_DIR).is_dir());
+    assert!(raised_reached_dir(&dir, low).is_dir());
+    std::fs::remove_dir_all(dir).unwrap();
+}
+
 /// The buffer log holds every transition pushed, the expert ones first
 /// and flagged; resuming it at a record count rebuilds the same buffer and
 /// cuts the records after it.

@@ -165,7 +165,7 @@ mod tests {
 
     #[test]
     fn uploads_and_checks_lengths() {
-        let device = Device::default();
+        let device = Device::flex();
         let (b, h) = (2, 8);
         let obs: Vec<f32> = (0..b * 2 * h * h).map(|i| i as f32).collect();
         let actions = vec![0.5; b * 5];
@@ -215,7 +215,7 @@ mod tests {
 
     #[test]
     fn data_batches_upload_with_their_flags() {
-        let device = Device::default();
+        let device = Device::flex();
         let h = 4;
         let mut data = Batch::with_capacity(h, 3);
         for i in 0..3 {

@@ -405,7 +405,7 @@ mod tests {
         assert_eq!(median(&[3.0, 1.0, 2.0]), 2.0);
         assert_eq!(median(&[4.0, 1.0, 2.0, 3.0]), 2.5);
         assert_eq!(best(&[4.0, 1.0, 2.0]), 1.0);
-        let (wall, cpu) = matmul_gflops(128, 2, &Device::default()).unwrap();
+        let (wall, cpu) = matmul_gflops(128, 2, &Device::flex()).unwrap();
         assert!(wall.is_finite() && wall > 0.1 && cpu > 0.1, "{wall} {cpu}");
     }
 
@@ -413,7 +413,7 @@ mod tests {
     /// positive FLOPs that rank CQL > IQL > BC, equivariant > CNN.
     #[test]
     fn tiny_preset_benchmarks_run() {
-        let device = Device::default();
+        let device = Device::flex();
         let mut flops = std::collections::HashMap::new();
         for algo in [AlgoKind::Cql, AlgoKind::Iql, AlgoKind::Bc] {
             for kind in [NetKind::Equivariant, NetKind::Cnn] {

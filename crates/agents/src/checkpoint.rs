@@ -585,7 +585,7 @@ mod tests {
         ];
         for (algo, extra) in cases {
             let cfg = tiny_config(algo, extra);
-            let device = Device::default();
+            let device = Device::flex();
             let data = batches(&cfg, 6, &device);
             let run_dir = temp_run_dir(algo.name());
 
@@ -637,7 +637,7 @@ mod tests {
     #[test]
     fn latest_is_always_a_complete_checkpoint() {
         let cfg = tiny_config(AlgoKind::Bc, &[]);
-        let device = Device::default();
+        let device = Device::flex();
         let run_dir = temp_run_dir("atomic");
         let checkpoints = Checkpoints::new(&run_dir, 2);
         assert!(checkpoints.latest().unwrap().is_none());
@@ -706,7 +706,7 @@ mod tests {
     #[test]
     fn a_damaged_checkpoint_is_skipped_for_the_newest_intact_one() {
         let cfg = tiny_config(AlgoKind::Bc, &[]);
-        let device = Device::default();
+        let device = Device::flex();
         let run_dir = temp_run_dir("intact");
         let checkpoints = Checkpoints::new(&run_dir, 2);
         assert!(checkpoints.newest_intact(true).unwrap().is_none());

@@ -177,7 +177,7 @@ mod tests {
 
     #[test]
     fn rsample_matches_the_closed_form() {
-        let device = Device::default();
+        let device = Device::flex();
         let noise = [[0.5, -1.2, 0.3, 2.0, -0.1], [1.1, 0.0, -0.6, 0.4, 0.9]];
         let (a, lp) = dist(&device).rsample(t2(&noise, &device));
         let a = a.into_data().try_to_vec::<f32>().unwrap();
@@ -199,7 +199,7 @@ mod tests {
     /// four components at ±1 (z = e each): 4 (−e²/2 + 1 − ½ log 2π) + (1 − ½ log 2π).
     #[test]
     fn dataset_action_likelihood_matches_hand_computed_values() {
-        let device = Device::default();
+        let device = Device::flex();
         let d = TanhGaussian::new(ActorOutput {
             mean: t2(&[MEANS[0], [0.0; 5]], &device),
             log_std: t2(&[LOG_STDS[0], [-1.0; 5]], &device),
@@ -215,7 +215,7 @@ mod tests {
     /// no more than (2/σ)²/2 per component below it, however far tanh μ is.
     #[test]
     fn dataset_action_likelihood_is_finite_and_bounded_at_the_boundary() {
-        let device = Device::default();
+        let device = Device::flex();
         let means = [[40.0, -40.0, 0.0, 3.0, -0.2], [-40.0, 40.0, 1.0, -3.0, 0.0]];
         let d = TanhGaussian::new(ActorOutput {
             mean: t2(&means, &device),
@@ -238,7 +238,7 @@ mod tests {
 
     #[test]
     fn large_pre_tanh_samples_have_a_capped_log_det() {
-        let device = Device::default();
+        let device = Device::flex();
         // u = 40: 1 − tanh² u is 0 in f32; the ε caps each component's log-det at −log ε.
         let d = TanhGaussian::new(ActorOutput {
             mean: t2(&[[40.0; 5]], &device),
@@ -262,7 +262,7 @@ mod tests {
 
     #[test]
     fn greedy_is_tanh_of_the_mean_and_repeat_interleaves_rows() {
-        let device = Device::default();
+        let device = Device::flex();
         let d = dist(&device);
         let g = d.greedy().into_data().try_to_vec::<f32>().unwrap();
         assert!((g[4] - 1.5f32.tanh()).abs() < 1e-6);

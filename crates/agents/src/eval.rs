@@ -237,7 +237,7 @@ mod tests {
 
     fn tiny_policy(seed: u64) -> (RunConfig, GreedyPolicy) {
         let cfg = tiny_config(AlgoKind::Cql, &[&format!("seed={seed}")]);
-        let agent = Agent::new(&cfg, &Device::default()).unwrap();
+        let agent = Agent::new(&cfg, &Device::flex()).unwrap();
         (cfg, agent.policy())
     }
 

@@ -22,7 +22,7 @@
 //! - [`run`]: the run directory's layout, summary and errors.
 //! - [`bench`](mod@bench): measured cost of one update (`equirl bench agents`).
 //!
-//! Devices are chosen by the caller: pass a plain device (`Device::default()`
+//! Devices are chosen by the caller: pass a plain device (`Device::flex()`
 //! is Flex on CPU); agents train on its autodiff form.
 
 #![warn(missing_docs)]
@@ -32,6 +32,7 @@ pub mod batch;
 pub mod bench;
 pub mod checkpoint;
 pub mod config;
+pub mod device;
 pub mod dist;
 pub mod error;
 pub mod eval;

@@ -333,6 +333,10 @@ pub struct RunOrigin {
     pub fingerprint: DatasetFingerprint,
     /// Worker threads (same seed + same threads → same numbers).
     pub threads: usize,
+    /// The device it trained on ([`crate::device::device_label`]; `cpu` in
+    /// runs from before devices were recorded).
+    #[serde(default = "crate::device::cpu_label")]
+    pub device: String,
     /// Values adopted from the dataset, and other notes made when resolving.
     pub notes: Vec<String>,
     /// The equirl version that started the run.

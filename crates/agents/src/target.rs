@@ -91,7 +91,7 @@ mod tests {
 
     #[test]
     fn blends_every_parameter_and_leaves_the_online_net_alone() {
-        let device = Device::default().autodiff();
+        let device = Device::flex().autodiff();
         let shape = NetShape {
             obs_size: 16,
             n_hidden: 8,
@@ -124,7 +124,7 @@ mod tests {
 
     #[test]
     fn repeated_updates_converge_to_the_online_net() {
-        let device = Device::default();
+        let device = Device::flex();
         let shape = NetShape {
             obs_size: 8,
             n_hidden: 8,

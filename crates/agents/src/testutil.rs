@@ -289,7 +289,7 @@ pub mod online {
 
     /// The plan of `spec` on the default device.
     pub fn plan(spec: OnlineSpec) -> OnlinePlan {
-        OnlinePlan::new(spec, Device::default()).unwrap()
+        OnlinePlan::new(spec, Device::flex()).unwrap()
     }
 
     /// A progress callback that prints nothing.

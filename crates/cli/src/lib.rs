@@ -32,6 +32,31 @@ pub fn toml_u64() -> clap::builder::RangedU64ValueParser<u64> {
     clap::value_parser!(u64).range(..=i64::MAX as u64)
 }
 
+/// `--device`, shared by every command that runs networks.
+#[derive(Debug, Clone, Copy, Default, clap::Args)]
+pub struct DeviceArg {
+    /// Where the networks run: cpu (burn's Flex, the default), wgpu[:N|:cpu],
+    /// vulkan[:N|:cpu] or cuda[:N]; the GPU ones need equirl built with the
+    /// cargo feature of that name. Environments always run on CPU threads.
+    #[arg(long = "device", default_value = "cpu", value_parser = device_arg)]
+    pub spec: equirl_agents::device::DeviceSpec,
+}
+
+impl DeviceArg {
+    /// The burn device (the spec was checked when parsed).
+    pub fn device(&self) -> burn::tensor::Device {
+        self.spec.device().expect("checked by device_arg")
+    }
+}
+
+/// Parses `--device`, refusing a device this build lacks (the message names
+/// the cargo feature to enable).
+fn device_arg(text: &str) -> Result<equirl_agents::device::DeviceSpec, String> {
+    let spec: equirl_agents::device::DeviceSpec = text.parse().map_err(|e| format!("{e}"))?;
+    spec.device().map_err(|e| format!("{e}"))?;
+    Ok(spec)
+}
+
 /// The error a command returns when it stopped on Ctrl-C / SIGTERM after
 /// saving what it had; its message is already printed, the exit status is
 /// [`exit_code::INTERRUPTED`].

@@ -384,7 +384,7 @@ mod tests {
             kind,
             shape,
             &mut AgentRng::seed_from_u64(7),
-            &Device::default(),
+            &Device::flex(),
         )
         .unwrap()
     }
@@ -432,7 +432,7 @@ mod tests {
 
         // The batched rows are the one-at-a-time forwards.
         let buffer = ReplayBuffer::from_dataset(&data, true);
-        let device = Device::default();
+        let device = Device::flex();
         let valid = cnn.valid();
         for (t, j) in [(0, 4), (n - 1, 7), (n / 2, 13)] {
             let q = score(&valid, &buffer, &[(t, j)], &b.angles, &device).unwrap()[0];
@@ -489,7 +489,7 @@ mod tests {
         use equirl_agents::algos::Agent;
         let dataset = bowl_expert_dataset(2, 0, "gripper preference test");
         let cfg = tiny_config(AlgoKind::Cql, &[]);
-        let agent = Agent::new(&cfg, &Device::default()).unwrap();
+        let agent = Agent::new(&cfg, &Device::flex()).unwrap();
         let policy = agent.policy();
         let critic = agent.critic().unwrap();
         let fit = actor_fit(&policy, Some(critic), &dataset, 5).unwrap();
@@ -503,7 +503,7 @@ mod tests {
 
         let buffer = ReplayBuffer::from_dataset(&dataset, true);
         let valid = critic.valid();
-        let device = Device::default();
+        let device = Device::flex();
         let q_of = |obs: &[f32], a: &[f32], h: usize| -> f64 {
             let o = Tensor::<4>::from_data(
                 TensorData::new(obs.to_vec(), [1, OBS_CHANNELS, h, h]),
@@ -558,13 +558,13 @@ mod tests {
             AlgoKind::Bc,
             &["nets.actor=\"equivariant\"", "train.lr=1e-3"],
         );
-        let mut agent = Agent::new(&cfg, &Device::default()).unwrap();
+        let mut agent = Agent::new(&cfg, &Device::flex()).unwrap();
         let fit = actor_fit(&agent.policy(), None, &dataset, 7).unwrap();
         let buffer = ReplayBuffer::from_dataset(&dataset, true);
         assert_eq!(fit.transitions, buffer.len());
         assert!((0.0..=1.0).contains(&fit.p_sign_agreement));
         let all: Vec<usize> = (0..buffer.len()).collect();
-        let device = Device::default().autodiff();
+        let device = Device::flex().autodiff();
         let batch = TensorBatch::from_data(&buffer.gather(&all).unwrap(), &device).unwrap();
         let Agent::Bc(bc) = &mut agent else {
             unreachable!("a BC config builds a BC agent")

@@ -329,13 +329,13 @@ mod tests {
         // online's raising_the_threshold test).
         let e = OnlinePlan::new(
             spec(&dir, &extra, StartMode::Resume, Some(-2.0)),
-            Device::default(),
+            Device::flex(),
         )
         .unwrap_err()
         .to_string();
         assert!(e.contains("threshold"), "{e}");
 
-        let device = Device::default();
+        let device = Device::flex();
         let record = |limit, seed, name: &str| {
             let out = dir.with_extension(name);
             let _ = std::fs::remove_dir_all(&out);

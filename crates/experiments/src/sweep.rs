@@ -67,6 +67,7 @@ use serde::{Deserialize, Serialize};
 use crate::suboptimal::{Level, RecordSpec, record_suboptimal};
 use equirl_agents::checkpoint::Checkpoints;
 use equirl_agents::config::{AlgoKind, NetKind, RunConfig, TaskKind, load_config};
+use equirl_agents::device::DeviceSpec;
 use equirl_agents::error::{AgentError, ConfigError};
 use equirl_agents::eval::sim_env_config;
 use equirl_agents::lock::DirLock;
@@ -575,6 +576,10 @@ pub struct Grid {
     /// The resolved configuration of the first cell of each task (its
     /// environment is what expert datasets are collected with).
     env_configs: Vec<(TaskKind, RunConfig)>,
+    /// Where every run and SACfD collection trains (`--device`; `cpu` unless
+    /// [`Grid::with_device`] says otherwise). Not part of the spec: the same
+    /// grid may run on a laptop or a GPU node.
+    pub device: DeviceSpec,
 }
 
 /// A directory-safe name: ASCII letters, digits, `-`, `_`, `.`, not starting with `.`.
@@ -737,6 +742,7 @@ impl Grid {
             variants,
             cells,
             env_configs,
+            device: DeviceSpec::Cpu,
         })
     }
 
@@ -1015,6 +1021,22 @@ impl Grid {
 }
 
 impl Grid {
+    /// The same grid, trained on `device`.
+    pub fn with_device(mut self, device: DeviceSpec) -> Self {
+        self.device = device;
+        self
+    }
+
+    /// The burn device of [`Grid::device`].
+    pub fn burn_device(&self) -> Result<Device, SweepError> {
+        self.device.device().map_err(|e| SweepError::Spec {
+            origin: "--device".into(),
+            message: e.to_string(),
+        })
+    }
+}
+
+impl Grid {
     /// [`Grid::ensure_dataset`] for a sub-optimal dataset: trains (or
     /// resumes) the task's SACfD run of the dataset's seed until its
     /// evaluation return exceeds the threshold, then records greedily.
@@ -1101,7 +1123,7 @@ impl Grid {
             .latest()
             .map_err(|e| run_err(e.into()))?
             .is_some();
-        let device = Device::default();
+        let device = self.burn_device()?;
         let lower = (!resumable)
             .then(|| lower_reached_run(&run_dir, *seed, *threshold))
             .flatten();

@@ -105,6 +105,7 @@ pub fn fake_run(
             mean_return: 0.9,
         },
         threads: 1,
+        device: equirl_agents::device::cpu_label(),
         notes: vec![],
         version: "test".into(),
     }

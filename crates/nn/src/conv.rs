@@ -655,7 +655,7 @@ mod tests {
         assert_eq!(back.in_type, cfg.in_type);
         assert_eq!(back.out_type, cfg.out_type);
         assert_eq!((back.kernel_size, back.padding, back.seed), (5, 2, Some(9)));
-        let device = Device::default();
+        let device = Device::flex();
         let (a, _) = cfg.init(&device).unwrap().expand();
         let (b, _) = back.init(&device).unwrap().expand();
         assert_eq!((a - b).abs().max().into_scalar::<f32>(), 0.0);
@@ -663,7 +663,7 @@ mod tests {
 
     #[test]
     fn biases_live_only_on_trivial_irreps() {
-        let device = Device::default();
+        let device = Device::flex();
         let gs = c8();
         let out = gs
             .parse_type("1xtrivial+1xregular+1xirrep1+1xtrivial")
@@ -701,7 +701,7 @@ mod tests {
 
     #[test]
     fn rejects_bad_configurations_and_inputs() {
-        let device = Device::default();
+        let device = Device::flex();
         let gs = c8();
         let t = FieldType::trivial(gs, 2);
         let r = FieldType::regular(gs, 1);
@@ -752,7 +752,7 @@ mod init_tests {
     /// keeps the output variance of a linear convolution near the input's.
     #[test]
     fn initialisation_preserves_variance() {
-        let device = Device::default();
+        let device = Device::flex();
         for (g, i, o, k) in [
             ("C8", "16xregular", "16xregular", 3),
             ("C4", "8xtrivial", "12xregular", 5),

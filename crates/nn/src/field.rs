@@ -429,7 +429,7 @@ mod tests {
 
     #[test]
     fn geometric_tensor_checks_channels_and_type() {
-        let device = Device::default();
+        let device = Device::flex();
         let gs = c8();
         let ty = FieldType::regular(gs, 2);
         let x = Tensor::<4>::zeros([1, 15, 4, 4], &device);
@@ -448,7 +448,7 @@ mod tests {
 
     #[test]
     fn transform_is_a_group_action() {
-        let device = Device::default();
+        let device = Device::flex();
         let gs = GSpace::flip_rot2d_on_r2(4).unwrap();
         let ty = FieldType::parse(gs, "regular+irrep1,1+irrep1,0").unwrap();
         let n = ty.size();

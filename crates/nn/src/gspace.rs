@@ -171,7 +171,7 @@ mod tests {
 
     #[test]
     fn quarter_turn_is_numpy_rot90() {
-        let device = Device::default();
+        let device = Device::flex();
         let h = 5;
         let out = values(rot90(grid_tensor(h, &device)));
         for r in 0..h {
@@ -183,7 +183,7 @@ mod tests {
 
     #[test]
     fn bilinear_quarter_turn_matches_exact_one() {
-        let device = Device::default();
+        let device = Device::flex();
         let h = 6;
         let exact = values(rot90(grid_tensor(h, &device)));
         let interp = values(rotate_bilinear(
@@ -199,7 +199,7 @@ mod tests {
 
     #[test]
     fn mirror_reverses_columns_and_composes_after_rotation() {
-        let device = Device::default();
+        let device = Device::flex();
         let gs = GSpace::flip_rot2d_on_r2(4).unwrap();
         let h = 4;
         let g = GroupElement::flipped(1);

@@ -23,7 +23,7 @@
 //! use burn::tensor::{Device, Distribution, Tensor};
 //! use equirl_nn::{CheckOptions, GSpace, GeometricTensor, R2ConvConfig, check_equivariance};
 //!
-//! let device = Device::default();
+//! let device = Device::flex();
 //! let c8 = GSpace::rot2d_on_r2(8)?;
 //! let conv = R2ConvConfig::new(c8.parse_type("2xtrivial")?, c8.parse_type("8xregular")?, 3)
 //!     .with_padding(1)

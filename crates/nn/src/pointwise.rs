@@ -246,7 +246,7 @@ mod tests {
 
     #[test]
     fn group_pooling_takes_the_max_of_each_field() {
-        let device = Device::default();
+        let device = Device::flex();
         let gs = GSpace::rot2d_on_r2(4).unwrap();
         let ty = FieldType::parse(gs, "regular+trivial+regular").unwrap();
         let vals: Vec<f32> = vec![1., 5., 2., 0., 7., -1., -2., -3., -0.5];

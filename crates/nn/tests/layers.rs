@@ -17,7 +17,7 @@ fn gspace(name: &str) -> GSpace {
 }
 
 fn device() -> Device {
-    let d = Device::default();
+    let d = Device::flex();
     d.seed(0);
     d
 }
@@ -299,7 +299,7 @@ fn reference_encoder_is_equivariant() {
 #[test]
 fn paper_actor_is_equivariant() {
     // C8, n_hidden 64, 2 x 128 x 128 → 1 ρ1 + 8 trivial (≈ 4 s in release).
-    let device = Device::default();
+    let device = Device::flex();
     let actor = ReferenceArch {
         seed: Some(5),
         ..ReferenceArch::paper()
@@ -447,7 +447,7 @@ fn gradients_through_the_basis_expansion_match_finite_differences() {
     // loss = Σ c ⊙ conv(x)² is quadratic in the coefficients, so central
     // differences are exact up to rounding: a large step keeps f32 rounding
     // small relative to the difference.
-    let device = Device::default().autodiff();
+    let device = Device::flex().autodiff();
     device.seed(3);
     let c4 = GSpace::rot2d_on_r2(4).unwrap();
     // mixed, non-contiguous types exercise block assembly, channel
@@ -516,7 +516,7 @@ fn gradients_through_the_basis_expansion_match_finite_differences() {
 
 #[test]
 fn cached_filter_follows_parameter_changes() {
-    let device = Device::default();
+    let device = Device::flex();
     device.seed(1);
     let c8 = GSpace::rot2d_on_r2(8).unwrap();
     let layer = conv(c8, "2xregular", "2xregular", 3, 1, &device);
@@ -562,7 +562,7 @@ fn basis_is_not_a_parameter_and_seeds_reproduce() {
         let c8 = GSpace::rot2d_on_r2(8).unwrap();
         R2ConvConfig::new(FieldType::regular(c8, 2), FieldType::regular(c8, 1), 3)
             .with_seed(Some(seed))
-            .init(&Device::default())
+            .init(&Device::flex())
             .unwrap()
     };
     let a = make(7);

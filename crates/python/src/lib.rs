@@ -382,7 +382,7 @@ impl PyPolicy {
 #[pyfunction]
 fn load_policy(path: PathBuf) -> PyResult<PyPolicy> {
     let dir = equirl_agents::checkpoint::find_checkpoint(&path).map_err(|e| runtime_err(&e))?;
-    let loaded = equirl_agents::load_checkpoint(&dir, &burn::tensor::Device::default())
+    let loaded = equirl_agents::load_checkpoint(&dir, &burn::tensor::Device::flex())
         .map_err(|e| runtime_err(&e))?;
     Ok(PyPolicy {
         policy: loaded.agent.policy(),

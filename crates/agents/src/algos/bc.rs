@@ -138,7 +138,7 @@ mod tests {
     use crate::testutil::*;
 
     fn agent(extra: &[&str]) -> (Bc, RunConfig, Device) {
-        let device = Device::default().autodiff();
+        let device = Device::flex().autodiff();
         let cfg = tiny_config(AlgoKind::Bc, extra);
         let shape = NetShape::new(cfg.env.obs_size, &cfg.nets);
         let agent = Bc::new(&cfg, shape, AgentRng::seed_from_u64(cfg.seed), &device).unwrap();

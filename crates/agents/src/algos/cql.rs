@@ -565,7 +565,7 @@ mod tests {
 
     #[test]
     fn loss_functions_match_hand_computed_values() {
-        let d = Device::default();
+        let d = Device::flex();
         // T · logsumexp(x / T) row-wise, including large values.
         let x = [1.0f32, 2.0, 3.0, 100.0, 101.0, 99.0];
         let s = values(soft_max_rows(t2(&x, 2, &d), 2.0));
@@ -580,7 +580,7 @@ mod tests {
 
     #[test]
     fn penalty_matches_hand_computed_values() {
-        let d = Device::default();
+        let d = Device::flex();
         let q_data = [0.5f32, -1.0];
         let random = [1.0f32, 0.0, -0.5, 2.0];
         let current = [0.3f32, -0.2];
@@ -646,7 +646,7 @@ mod tests {
     }
 
     fn agent(extra: &[&str]) -> (Cql, RunConfig, Device) {
-        let device = Device::default().autodiff();
+        let device = Device::flex().autodiff();
         let cfg = tiny_config(AlgoKind::Cql, extra);
         let shape = NetShape::new(cfg.env.obs_size, &cfg.nets);
         let agent = Cql::new(&cfg, shape, AgentRng::seed_from_u64(cfg.seed), &device).unwrap();

@@ -379,7 +379,7 @@ mod tests {
 
     #[test]
     fn loss_functions_match_hand_computed_values() {
-        let d = Device::default();
+        let d = Device::flex();
         // weights τ = 0.8 for u ≥ 0, 0.2 for u < 0: (0.8·1 + 0.2·4 + 0.8·0.25 + 0.2·0.01) / 4.
         let l = values(expectile_loss(t1(&[1.0, -2.0, 0.5, -0.1], &d), 0.8))[0];
         assert_close(l, 0.4505, 1e-6, "expectile");
@@ -427,7 +427,7 @@ mod tests {
     }
 
     fn agent(extra: &[&str]) -> (Iql, RunConfig, Device) {
-        let device = Device::default().autodiff();
+        let device = Device::flex().autodiff();
         let cfg = tiny_config(AlgoKind::Iql, extra);
         let shape = NetShape::new(cfg.env.obs_size, &cfg.nets);
         let agent = Iql::new(&cfg, shape, AgentRng::seed_from_u64(cfg.seed), &device).unwrap();

@@ -381,7 +381,7 @@ mod tests {
     /// metrics and weights.
     #[test]
     fn concurrent_passes_are_reproducible() {
-        let device = Device::default();
+        let device = Device::flex();
         let pool = rayon::ThreadPoolBuilder::new()
             .num_threads(4)
             .build()
@@ -411,7 +411,7 @@ mod tests {
     #[test]
     fn equivariant_and_mixed_networks_train() {
         use crate::config::NetKind;
-        let device = Device::default();
+        let device = Device::flex();
         let kinds = [
             ["equivariant", "equivariant", "equivariant"],
             ["equivariant", "cnn", "cnn"],
@@ -453,7 +453,7 @@ mod tests {
 
     #[test]
     fn agents_report_their_declared_metrics_and_act_greedily() {
-        let device = Device::default();
+        let device = Device::flex();
         for algo in ALGOS {
             let cfg = tiny_config(algo, &[]);
             let mut agent = Agent::new(&cfg, &device).unwrap();

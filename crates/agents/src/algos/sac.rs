@@ -433,7 +433,7 @@ mod tests {
 
     #[test]
     fn sac_loss_functions_match_hand_computed_values() {
-        let d = Device::default();
+        let d = Device::flex();
         // L_α = −ln α · mean(log π + H̄) = −ln 0.5 · ((−3 − 5) + (1 − 5)) / 2.
         let (l, _) = alpha_loss(t1(&[0.5f32.ln()], &d), t1(&[-3.0, 1.0], &d), -5.0);
         assert_close(values(l)[0], -(0.5f64.ln()) * -6.0, 1e-6, "alpha loss");
@@ -470,7 +470,7 @@ mod tests {
 
     #[test]
     fn loss_functions_match_hand_computed_values() {
-        let d = Device::default();
+        let d = Device::flex();
         // Σ heads mean (q − y)²: head 1 ((1 − 1.5)² + (2 − 1.5)²)/2, head 2 ((0 − 1.5)² + (1 − 1.5)²)/2.
         let l = critic_loss(
             t1(&[1.0, 2.0], &d),
@@ -500,7 +500,7 @@ mod tests {
     }
 
     fn agent(algo: AlgoKind, extra: &[&str]) -> (Sac, RunConfig, Device) {
-        let device = Device::default().autodiff();
+        let device = Device::flex().autodiff();
         let cfg = tiny_config(algo, extra);
         let shape = NetShape::new(cfg.env.obs_size, &cfg.nets);
         let agent = Sac::new(&cfg, shape, AgentRng::seed_from_u64(cfg.seed), &device).unwrap();

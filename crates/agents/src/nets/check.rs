@@ -333,7 +333,7 @@ mod tests {
 
     #[test]
     fn reports_cover_each_algorithms_networks() {
-        let device = Device::default();
+        let device = Device::flex();
         let options = CheckOptions::default();
         let cases: [(&str, &[&str]); 3] = [
             ("cql", &["actor", "actor greedy", "critic"]),

@@ -253,7 +253,7 @@ mod tests {
 
     #[test]
     fn paper_preset_parameter_counts_match_the_reference() {
-        let device = Device::default();
+        let device = Device::flex();
         let mut rng = AgentRng::seed_from_u64(0);
         let shape = NetShape::paper();
         let iql_actor = build_actor(
@@ -283,7 +283,7 @@ mod tests {
 
     #[test]
     fn shapes_and_action_repeat_are_consistent() {
-        let device = Device::default();
+        let device = Device::flex();
         let mut rng = AgentRng::seed_from_u64(1);
         let shape = NetShape {
             obs_size: 32,
@@ -326,7 +326,7 @@ mod tests {
 
     #[test]
     fn same_seed_same_weights() {
-        let device = Device::default();
+        let device = Device::flex();
         let shape = NetShape {
             obs_size: 16,
             n_hidden: 8,

@@ -487,7 +487,7 @@ mod tests {
 
     #[test]
     fn paper_preset_parameter_counts_match_the_reference() {
-        let device = Device::default();
+        let device = Device::flex();
         let shape = NetShape::paper();
         let mut rng = AgentRng::seed_from_u64(0);
         let encoder = EquiEncoder::new(shape, &mut rng, &device).unwrap();
@@ -545,7 +545,7 @@ mod tests {
 
     #[test]
     fn actors_are_equivariant_at_90_degrees() {
-        let device = Device::default();
+        let device = Device::flex();
         let mut rng = AgentRng::seed_from_u64(1);
         for std in [ActorStd::StateDependent, ActorStd::Learned { init: -1.0 }] {
             let actor = build_actor(NetKind::Equivariant, small(), std, &mut rng, &device).unwrap();
@@ -579,7 +579,7 @@ mod tests {
 
     #[test]
     fn critic_and_value_are_invariant_at_90_degrees() {
-        let device = Device::default();
+        let device = Device::flex();
         let mut rng = AgentRng::seed_from_u64(2);
         let critic = build_critic(NetKind::Equivariant, small(), &mut rng, &device).unwrap();
         let value = build_value(NetKind::Equivariant, small(), &mut rng, &device).unwrap();
@@ -624,7 +624,7 @@ mod tests {
     /// plus h biases and h pooled weights per field, and stays invariant.
     #[test]
     fn a_wider_q_head_adds_its_parameters_and_stays_invariant() {
-        let device = Device::default();
+        let device = Device::flex();
         let wide = NetShape {
             critic_head: 32,
             ..small()
@@ -648,7 +648,7 @@ mod tests {
     /// critic and value of the same shape keep n_hidden.
     #[test]
     fn a_wider_actor_is_the_actor_of_that_width_and_nothing_else_changes() {
-        let device = Device::default();
+        let device = Device::flex();
         let wide = NetShape {
             actor_width: 2 * small().n_hidden,
             ..small()
@@ -698,7 +698,7 @@ mod tests {
     /// Other sizes and groups: H 64 and 128 (n 8) with C8, and C4 at H 32.
     #[test]
     fn every_input_size_is_equivariant() {
-        let device = Device::default();
+        let device = Device::flex();
         let mut rng = AgentRng::seed_from_u64(3);
         let opts = CheckOptions {
             batch: 1,
@@ -728,7 +728,7 @@ mod tests {
 
     #[test]
     fn k_actions_per_state_score_like_one_at_a_time() {
-        let device = Device::default();
+        let device = Device::flex();
         let mut rng = AgentRng::seed_from_u64(5);
         let critic = build_critic(NetKind::Equivariant, small(), &mut rng, &device).unwrap();
         let (b, k) = (3, 4);
@@ -760,7 +760,7 @@ mod tests {
         use crate::algos::Agent;
         use crate::checkpoint::Checkpoints;
         use crate::testutil::fixed_batch;
-        let device = Device::default();
+        let device = Device::flex();
         for algo in ["cql", "iql", "bc"] {
             let cfg = crate::config::load_config("tiny", &[format!("algo={algo}")]).unwrap();
             let (b, h) = (cfg.train.batch_size, cfg.env.obs_size);
@@ -801,7 +801,7 @@ mod tests {
 
     #[test]
     fn same_seed_same_network() {
-        let device = Device::default();
+        let device = Device::flex();
         let build = |seed| {
             let mut rng = AgentRng::seed_from_u64(seed);
             build_value(NetKind::Equivariant, small(), &mut rng, &device).unwrap()
@@ -814,7 +814,7 @@ mod tests {
 
     #[test]
     fn kinds_are_reported_and_bad_shapes_refused() {
-        let device = Device::default();
+        let device = Device::flex();
         let mut rng = AgentRng::seed_from_u64(6);
         let shape = small();
         let actor = build_actor(

@@ -251,7 +251,7 @@ mod tests {
     /// state (1.4 G multiply–adds).
     #[test]
     fn encoder_flops_match_the_layers() {
-        let device = Device::default();
+        let device = Device::flex();
         let shape = NetShape::paper();
         let mut rng = AgentRng::seed_from_u64(0);
         let actor = build_actor(

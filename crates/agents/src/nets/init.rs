@@ -88,7 +88,7 @@ mod tests {
     /// Tolerances are 5 standard errors of the sample variance (≥ 4,608 weights).
     #[test]
     fn cnn_layers_follow_xavier_statistics() {
-        let device = Device::default();
+        let device = Device::flex();
         let mut rng = AgentRng::seed_from_u64(7);
         let ladder = [2, 16, 32, 64, 128, 256, 256, 128];
         for w in ladder.windows(2) {

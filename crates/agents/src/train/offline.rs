@@ -51,6 +51,7 @@ use crate::algos::Agent;
 use crate::batch::TensorBatch;
 use crate::checkpoint::Checkpoints;
 use crate::config::{RunConfig, name_of};
+use crate::device::device_label;
 use crate::error::AgentError;
 use crate::metrics::{MetricsWriter, TIME_WALL};
 use crate::run::{
@@ -147,13 +148,14 @@ impl TrainPlan {
                 config.train.batch_size
             ));
         }
+        let label = device_label(&device);
         let launch = Launch::prepare(
             &spec.run_dir,
             spec.start,
             !spec.skip_checksums,
             (threads, device),
             notes,
-            |notes| check_resumable(&spec.run_dir, &config, &dataset, threads, notes),
+            |notes| check_resumable(&spec.run_dir, &config, &dataset, (threads, &label), notes),
         )?;
         Ok(Self {
             spec,
@@ -237,7 +239,7 @@ fn check_resumable(
     run_dir: &Path,
     config: &RunConfig,
     dataset: &Dataset,
-    threads: usize,
+    (threads, device): (usize, &str),
     notes: &mut Vec<String>,
 ) -> Result<(), RunError> {
     // Extending (or shortening) a run is what resuming with --updates is for.
@@ -250,7 +252,13 @@ fn check_resumable(
             origin.fingerprint, now
         ));
     }
-    check_same_setup(run_dir, differences, (origin.threads, threads), notes)
+    check_same_setup(
+        run_dir,
+        differences,
+        (origin.threads, threads),
+        (&origin.device, device),
+        notes,
+    )
 }
 
 /// The loop's own state, saved in every checkpoint's `extra`.
@@ -349,6 +357,7 @@ impl<'a> Trainer<'a> {
             dataset_absolute: std::path::absolute(&plan.spec.dataset).ok(),
             fingerprint: fingerprint(&plan.dataset),
             threads: plan.launch.threads,
+            device: device_label(&plan.launch.device),
             notes: plan.launch.notes.clone(),
             version: env!("CARGO_PKG_VERSION").to_string(),
         };

@@ -87,6 +87,7 @@ use crate::algos::Agent;
 use crate::batch::TensorBatch;
 use crate::checkpoint::Checkpoints;
 use crate::config::{AlgoKind, RunConfig, load_config, name_of};
+use crate::device::device_label;
 use crate::dist::TanhGaussian;
 use crate::error::AgentError;
 use crate::eval::sim_env_config;
@@ -158,6 +159,9 @@ struct OnlineOrigin {
     /// Exact, so a resumed run compares thresholds bit for bit.
     threshold: Option<Exact>,
     threads: usize,
+    /// The device it trained on ([`crate::device::device_label`]).
+    #[serde(default = "crate::device::cpu_label")]
+    device: String,
     version: String,
 }
 
@@ -209,13 +213,14 @@ impl OnlinePlan {
         sim_env_config(&config.env).validate()?;
         let threads = resolve_threads(spec.threads)?;
         check_batch_fits(config.online.batch_size, config.env.obs_size)?;
+        let label = device_label(&device);
         let launch = Launch::prepare(
             &spec.run_dir,
             spec.start,
             true,
             (threads, device),
             Vec::new(),
-            |notes| check_resumable(&spec, &config, threads, notes),
+            |notes| check_resumable(&spec, &config, (threads, &label), notes),
         )?;
         Ok(Self {
             spec,
@@ -244,7 +249,7 @@ fn raised_reached_dir(dir: &Path, threshold: f64) -> PathBuf {
 fn check_resumable(
     spec: &OnlineSpec,
     config: &RunConfig,
-    threads: usize,
+    (threads, device): (usize, &str),
     notes: &mut Vec<String>,
 ) -> Result<(), RunError> {
     let dir = &spec.run_dir;
@@ -267,7 +272,13 @@ fn check_resumable(
             "threshold: saved {saved:?}, now {now:?} (a threshold can only be raised)"
         )),
     }
-    check_same_setup(dir, differences, (origin.threads, threads), notes)
+    check_same_setup(
+        dir,
+        differences,
+        (origin.threads, threads),
+        (&origin.device, device),
+        notes,
+    )
 }
 
 /// What the online loop is doing when it reports progress.
@@ -676,6 +687,7 @@ impl<'a> OnlineTrainer<'a> {
             overrides: plan.spec.overrides.clone(),
             threshold: plan.spec.threshold.map(Exact),
             threads: plan.launch.threads,
+            device: device_label(&plan.launch.device),
             version: env!("CARGO_PKG_VERSION").to_string(),
         };
         let log_path = dir.join(BUFFER_FILE);

@@ -54,6 +54,7 @@ pub(crate) fn check_same_setup(
     run_dir: &Path,
     differences: Vec<String>,
     (saved_threads, threads): (usize, usize),
+    (saved_device, device): (&str, &str),
     notes: &mut Vec<String>,
 ) -> Result<(), RunError> {
     if !differences.is_empty() {
@@ -66,6 +67,13 @@ pub(crate) fn check_same_setup(
         notes.push(format!(
             "the run was started with {saved_threads} threads and resumes with {threads}: \
              updates from here may differ in the last bits from an uninterrupted run"
+        ));
+    }
+    if saved_device != device {
+        notes.push(format!(
+            "the run was started on device {saved_device} and resumes on {device}: it \
+             continues, but no longer bitwise as an uninterrupted run (kernels and float \
+             order differ between devices)"
         ));
     }
     Ok(())

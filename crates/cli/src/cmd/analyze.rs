@@ -75,6 +75,9 @@ pub struct CriticArgs {
     /// Output folder: critic_analysis.csv, critic_analysis.png and .svg.
     #[arg(long)]
     pub out: PathBuf,
+    /// Where the networks run.
+    #[command(flatten)]
+    pub device: crate::DeviceArg,
 }
 
 /// Runs `equirl analyze …`.
@@ -114,7 +117,7 @@ const CRITIC_COLUMNS: &str = "critic prefers the expert's p: at data a / at gree
      slope (same, where the actor's p is wrong)";
 
 fn actor(args: &ActorArgs) -> Result<()> {
-    let device = Device::default();
+    let device = Device::flex();
     if !args.json {
         println!(
             "{:<48} {:>6} {}  {:>8} {:>7}  {CRITIC_COLUMNS}",
@@ -201,7 +204,7 @@ fn critic(args: &CriticArgs) -> Result<()> {
         max_transitions: args.max_transitions,
         rows_per_forward: args.batch,
     };
-    let device = Device::default();
+    let device = args.device.device();
     let mut results: Vec<(String, String, CriticAnalysis)> = Vec::new();
     for (i, dir) in dirs.iter().enumerate() {
         let loaded = load_checkpoint(dir, &device)

@@ -3,7 +3,6 @@
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result, bail};
-use burn::tensor::Device;
 use clap::{ArgGroup, Args, Subcommand, ValueEnum};
 use equirl_agents::run::RunError;
 use equirl_agents::train::StartMode;
@@ -136,6 +135,9 @@ pub struct SuboptimalArgs {
     /// Worker threads for training, evaluation and recording (0: one per core).
     #[arg(long, default_value_t = 0)]
     pub threads: usize,
+    /// Where the networks run.
+    #[command(flatten)]
+    pub device: crate::DeviceArg,
     /// Minari dataset id (default: equirl/<task>-sacfd-<level>-v0).
     #[arg(long)]
     pub dataset_id: Option<String>,
@@ -279,7 +281,7 @@ fn suboptimal(args: &SuboptimalArgs) -> Result<()> {
     let threshold = args.threshold()?;
     let limit = args.limit.limit()?;
     let _out = claim_out(&args.out, args.force)?;
-    let device = Device::default();
+    let device = args.device.device();
     let mut spec = args.spec(threshold)?;
     if let Some(from) = &args.from_run {
         OnlinePlan::new(spec.clone(), device.clone())

@@ -3,7 +3,6 @@
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result};
-use burn::tensor::Device;
 use clap::Args;
 use equirl_agents::eval::{EvalSettings, evaluate, record_episode, sim_env_config};
 use equirl_agents::load_checkpoint;
@@ -44,6 +43,9 @@ pub struct EvalArgs {
     /// Print the result as JSON (per-episode returns, lengths, successes).
     #[arg(long)]
     pub json: bool,
+    /// Where the networks run.
+    #[command(flatten)]
+    pub device: crate::DeviceArg,
 }
 
 /// The checkpoint folder `path` designates (see
@@ -55,7 +57,7 @@ pub(crate) fn checkpoint_dir(path: &Path) -> Result<PathBuf> {
 /// Runs `equirl eval`.
 pub fn run(args: &EvalArgs) -> Result<()> {
     let dir = checkpoint_dir(&args.checkpoint)?;
-    let device = Device::default();
+    let device = args.device.device();
     let loaded = load_checkpoint(&dir, &device)
         .with_context(|| format!("loading the checkpoint {}", dir.display()))?;
     let mut config = loaded.config.clone();

@@ -2,7 +2,6 @@
 //! equivariance) and `equirl bench agents` (cost of one update).
 
 use anyhow::{Context, Result};
-use burn::tensor::Device;
 use clap::{Args, ValueEnum};
 use equirl_agents::bench::{
     UpdateBench, UpdateTiming, bench_update, best, load_average, matmul_gflops,
@@ -75,6 +74,9 @@ pub struct NetsArgs {
     /// Seed of the check's random inputs (the networks use the config's seed).
     #[arg(long, value_parser = crate::toml_u64(), default_value_t = 0)]
     pub check_seed: u64,
+    /// Where the networks run.
+    #[command(flatten)]
+    pub device: crate::DeviceArg,
 }
 
 /// Prints each network of the algorithm with its parameter count and its
@@ -91,7 +93,7 @@ pub fn nets(args: &NetsArgs) -> Result<()> {
         seed: args.check_seed,
         ..CheckOptions::default()
     };
-    let reports = network_reports(&cfg, &options, &Device::default())
+    let reports = network_reports(&cfg, &options, &args.device.device())
         .context("building and checking the networks")?;
     println!(
         "{} networks: preset {}, H {}, n_hidden {}, group C{} (seed {})",
@@ -152,11 +154,14 @@ pub struct AgentsBenchArgs {
     /// e.g. `--set nets.critic=cnn` for an ablation.
     #[arg(long = "set", value_name = "KEY=VALUE")]
     pub set: Vec<String>,
+    /// Where the networks run.
+    #[command(flatten)]
+    pub device: crate::DeviceArg,
 }
 
 /// Measures and prints updates/s, wall and CPU seconds and GFLOP/s per configuration.
 pub fn bench_agents(args: &AgentsBenchArgs) -> Result<()> {
-    let device = Device::default();
+    let device = args.device.device();
     let threads = std::thread::available_parallelism().map_or(1, |n| n.get());
     println!(
         "one update = the algorithm's full update (every loss, backward, Adam steps, target \
@@ -168,6 +173,11 @@ pub fn bench_agents(args: &AgentsBenchArgs) -> Result<()> {
     println!(
         "FLOPs: convolutions and linear layers (multiply–add = 2) plus steerable filter \
          expansion; backward = 2× forward (1× for the input layer and the expansion)"
+    );
+    println!(
+        "device: {} ({})",
+        args.device.spec,
+        equirl_agents::device::device_label(&device)
     );
     let (wall, cpu) = matmul_gflops(2048, 3, &device).context("measuring the matmul rate")?;
     println!(

@@ -68,7 +68,7 @@ fn conv(args: &ConvArgs) -> Result<()> {
     let gspace = GSpace::new(group);
     let in_type = gspace.parse_type(&args.in_type).context("--in")?;
     let out_type = gspace.parse_type(&args.out_type).context("--out")?;
-    let device = Device::default();
+    let device = Device::flex();
     let layer = R2ConvConfig::new(in_type, out_type, args.kernel)
         .with_padding(args.padding)
         .with_stride(args.stride)
@@ -162,12 +162,15 @@ pub struct NnBenchArgs {
     /// Also time the smaller encoders (n_hidden 32 at 64 px, 16 at 32 px).
     #[arg(long, default_value_t = true, action = clap::ArgAction::Set)]
     pub small: bool,
+    /// Where the networks run.
+    #[command(flatten)]
+    pub device: crate::DeviceArg,
 }
 
 /// `equirl bench nn`: forward/backward time and throughput of the reference
 /// C8 encoders, and the time to build the paper actor.
 pub fn bench(args: &NnBenchArgs) -> Result<()> {
-    let device = Device::default();
+    let device = args.device.device();
     let (build, params) = time_paper_actor_build(&device).context("building the paper actor")?;
     println!(
         "paper actor (C8, n_hidden 64, 1 ρ1 + 8 trivial outputs): built in {:.3} s, {params} parameters",

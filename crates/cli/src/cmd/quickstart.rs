@@ -149,7 +149,8 @@ pub fn run(args: &QuickstartArgs) -> Result<()> {
     if args.force {
         clear(&args.out)?;
     }
-    let grid = Grid::new(quickstart_spec(args, task), "quickstart")?;
+    let grid =
+        Grid::new(quickstart_spec(args, task), "quickstart")?.with_device(args.exec.device.spec);
     let reused: Vec<String> = grid
         .cells
         .iter()

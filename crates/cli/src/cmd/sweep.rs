@@ -73,6 +73,10 @@ pub struct Execution {
     /// Print no progress bars (one line per finished run instead).
     #[arg(long)]
     pub quiet: bool,
+    /// Where the networks run.
+    /// Where the networks run.
+    #[command(flatten)]
+    pub device: crate::DeviceArg,
 }
 
 impl Execution {
@@ -129,7 +133,7 @@ fn grid_of(args: &SweepArgs) -> Result<Grid> {
     if let Some(root) = &args.root {
         spec.root = root.clone();
     }
-    Ok(Grid::new(spec, &args.spec.display().to_string())?)
+    Ok(Grid::new(spec, &args.spec.display().to_string())?.with_device(args.exec.device.spec))
 }
 
 /// Prints the outcome and fails when a cell failed.

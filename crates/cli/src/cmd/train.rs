@@ -8,7 +8,6 @@
 use std::path::PathBuf;
 
 use anyhow::{Context, Result, bail};
-use burn::tensor::Device;
 use clap::Args;
 use equirl_agents::run::RunSummary;
 use equirl_agents::train::{Phase, RunSpec, StartMode, TrainPlan, TrainProgress, train};
@@ -51,6 +50,9 @@ pub struct TrainArgs {
     /// threads give the same numbers.
     #[arg(long, default_value_t = 0)]
     pub threads: usize,
+    /// Where the networks run.
+    #[command(flatten)]
+    pub device: crate::DeviceArg,
     /// Continue the run in --out from its latest checkpoint (preset, dataset and
     /// overrides default to the run's own; flags given are appended).
     #[arg(long, conflicts_with = "force")]
@@ -135,7 +137,7 @@ impl TrainArgs {
 /// Runs `equirl train`.
 pub fn run(args: &TrainArgs) -> Result<()> {
     let spec = args.spec()?;
-    let plan = TrainPlan::new(spec, Device::default())
+    let plan = TrainPlan::new(spec, args.device.device())
         .context("preparing the training run")?
         .with_stop(stop_flag());
     for note in &plan.launch.notes {
@@ -208,6 +210,102 @@ fn print_summary(s: &RunSummary, plan: &TrainPlan) {
 #[cfg(test)]
 mod tests {
     use equirl_agents::run::{RunStatus, RunSummary};
+
+    /// A device this build lacks is refused when the command line is read,
+    /// naming the cargo feature that provides it.
+    #[test]
+    #[cfg(not(feature = "vulkan"))]
+    fn a_device_not_built_names_its_feature() {
+        let err = crate::run(["equirl", "train", "--out", "x", "--device", "vulkan"])
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("--features vulkan"), "{err}");
+        let err = crate::run(["equirl", "train", "--out", "x", "--device", "tpu"])
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("expected cpu, wgpu"), "{err}");
+    }
+
+    /// Trained on the GPU (wgpu: lavapipe in CI) for 20 updates of the tiny
+    /// preset, a run records its device and its checkpoint evaluates on the
+    /// CPU; resuming it on the CPU says it is no longer bitwise.
+    #[test]
+    #[cfg(feature = "wgpu")]
+    fn a_run_trained_on_the_gpu_evaluates_on_the_cpu() {
+        let dir = equirl_agents::testutil::empty_temp_dir("cli-gpu-train");
+        let (data, out) = (dir.join("bowl"), dir.join("run"));
+        let (data_s, out_s) = (data.to_str().unwrap(), out.to_str().unwrap());
+        crate::run([
+            "equirl",
+            "collect",
+            "expert",
+            "--task",
+            "block_in_bowl",
+            "--episodes",
+            "2",
+            "--obs-size",
+            "32",
+            "--threads",
+            "1",
+            "--out",
+            data_s,
+        ])
+        .unwrap();
+        crate::run([
+            "equirl",
+            "train",
+            "--preset",
+            "tiny",
+            "--algo",
+            "iql",
+            "--dataset",
+            data_s,
+            "--out",
+            out_s,
+            "--updates",
+            "20",
+            "--eval-every",
+            "20",
+            "--eval-episodes",
+            "2",
+            "--threads",
+            "1",
+            "--quiet",
+            "--device",
+            "wgpu",
+        ])
+        .unwrap();
+        let summary = RunSummary::read(&out).unwrap();
+        assert_eq!((summary.status, summary.step), (RunStatus::Complete, 20));
+        let origin = equirl_agents::run::RunOrigin::read(&out).unwrap();
+        assert_ne!(origin.device, "cpu", "{origin:?}");
+        crate::run([
+            "equirl",
+            "eval",
+            "--checkpoint",
+            out_s,
+            "--episodes",
+            "2",
+            "--threads",
+            "1",
+            "--device",
+            "cpu",
+            "--json",
+        ])
+        .unwrap();
+        let spec = equirl_agents::train::RunSpec::of_run_dir(&out).unwrap();
+        let plan =
+            equirl_agents::train::TrainPlan::new(spec, burn::tensor::Device::flex()).unwrap();
+        assert!(
+            plan.launch
+                .notes
+                .iter()
+                .any(|n| n.contains("no longer bitwise")),
+            "{:?}",
+            plan.launch.notes
+        );
+        let _ = std::fs::remove_dir_all(&dir);
+    }
 
     /// The real entry point end to end: collect a tiny dataset, train on it,
     /// refuse a second fresh start, resume a finished run, evaluate the

@@ -26,7 +26,6 @@ use std::sync::Arc;
 use std::sync::atomic::Ordering;
 use std::time::{Duration, Instant};
 
-use burn::tensor::Device;
 use equirl_agents::RunStatus;
 use equirl_agents::error::error_chain;
 use equirl_agents::io::write_atomic;
@@ -220,7 +219,7 @@ pub fn execute(
     });
 
     let stop = stop_flag();
-    let device = Device::default();
+    let device = grid.burn_device()?;
     let execute_cell =
         |_: usize, index: usize, report: &mut (dyn FnMut(CellProgress) + Send)| match &schedule
             .child_binary
@@ -286,6 +285,7 @@ fn run_child(
         .arg(spec_copy)
         .args(["--only-index", &index.to_string()])
         .args(["--threads", &threads.to_string()])
+        .args(["--device", &grid.device.to_string()])
         .arg("--worker")
         .stdin(Stdio::null())
         .stdout(Stdio::piped())
@@ -354,7 +354,7 @@ pub fn run_one(
         on_collected(&needed.path);
     }
     let parent_gone = Arc::clone(&stop);
-    let device = Device::default();
+    let device = grid.burn_device()?;
     let mut lines;
     let progress: &mut (dyn FnMut(&CellProgress) + Send) = match output {
         CellOutput::Callback(f) => f,

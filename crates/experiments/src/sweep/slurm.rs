@@ -60,8 +60,15 @@ pub fn write_slurm(
         "EQUIRL=\"${{EQUIRL:-{}}}\"\n",
         binary.display().to_string().replace('"', "\\\"")
     ));
+    // A GPU sweep names its device (ask the cluster for the GPU with
+    // `--slurm-opt gres=gpu:1`); a CPU one writes the script it always did.
+    let device = if grid.device.is_cpu() {
+        String::new()
+    } else {
+        format!(" --device {}", grid.device)
+    };
     text.push_str(&format!(
-        "exec \"$EQUIRL\" sweep {} --only-index \"$SLURM_ARRAY_TASK_ID\" --threads {threads} --quiet\n",
+        "exec \"$EQUIRL\" sweep {} --only-index \"$SLURM_ARRAY_TASK_ID\" --threads {threads}{device} --quiet\n",
         shell_quote(&copy.display().to_string())
     ));
     write_atomic(script, text.as_bytes())?;

@@ -384,7 +384,7 @@ fn an_interrupted_sweep_resumes_and_skips_finished_runs() {
     }
     let status = |i: usize| cell_status(&grid.cells[i]).unwrap();
     assert!((0..4).all(|i| status(i) == CellStatus::Pending));
-    let device = Device::default();
+    let device = Device::flex();
 
     // First sweep: cell 0 completes, cell 1 is interrupted at update 4; the
     // stop flag then keeps cells 2 and 3 from starting.

@@ -518,7 +518,7 @@ mod tests {
     }
 
     fn check_against_flex() {
-        let device = Device::default().autodiff();
+        let device = Device::flex().autodiff();
         for (i, g) in cases().into_iter().enumerate() {
             let (b, ci, h, w, co, k, s, p) =
                 (g.batch, g.c_in, g.h, g.w, g.c_out, g.k, g.stride, g.pad);
@@ -561,7 +561,7 @@ mod tests {
     fn max_pool_matches_flex() {
         use burn::tensor::module::max_pool2d as flex_max_pool2d;
         use burn::tensor::ops::MaxPoolOptions;
-        let device = Device::default().autodiff();
+        let device = Device::flex().autodiff();
         for (i, &(b, c, h, w, k, s)) in [
             (2, 3, 8, 8, 2, 2),
             (1, 2, 7, 5, 2, 2),
@@ -665,7 +665,7 @@ mod tests {
     /// Shapes the kernels do not take (f64 here) fall back to burn's own.
     #[test]
     fn other_dtypes_fall_back_to_burn() {
-        let device = Device::default();
+        let device = Device::flex();
         let x = Tensor::<4>::ones([1, 2, 4, 4], &device).cast(DType::F64);
         let wt = Tensor::<4>::ones([3, 2, 3, 3], &device).cast(DType::F64);
         let y = conv2d(x, wt, None, 1, 1);

@@ -45,7 +45,7 @@ fn spec(dir: &Path, algo: AlgoKind, extra: &[&str], start: StartMode) -> RunSpec
 }
 
 fn plan(spec: RunSpec) -> TrainPlan {
-    TrainPlan::new(spec, Device::default()).unwrap()
+    TrainPlan::new(spec, Device::flex()).unwrap()
 }
 
 fn quiet(_: &TrainProgress) {}
@@ -96,7 +96,7 @@ fn assert_same_checkpoint(a: &Path, b: &Path, what: &str) {
         "{what}"
     );
 
-    let device = Device::default();
+    let device = Device::flex();
     let continued: Vec<(Vec<_>, PathBuf)> = [a, b]
         .iter()
         .enumerate()
@@ -199,7 +199,7 @@ fn tiny_runs_write_the_documented_run_directory() {
         let csv = csv_without_time(&dir);
         let mut header = vec!["step".to_string()];
         header.extend(
-            columns(&Agent::new(cfg, &Device::default()).unwrap(), &[], &[])
+            columns(&Agent::new(cfg, &Device::flex()).unwrap(), &[], &[])
                 .iter()
                 .map(|c| c.to_string()),
         );
@@ -244,7 +244,7 @@ fn tiny_runs_write_the_documented_run_directory() {
             .unwrap();
         assert_eq!(checkpoint_step(&best_dir), Some(best.step));
         let loaded =
-            load_checkpoint(&dir.join("checkpoints/step-000000020"), &Device::default()).unwrap();
+            load_checkpoint(&dir.join("checkpoints/step-000000020"), &Device::flex()).unwrap();
         assert_eq!(loaded.agent.step(), 20);
         assert_eq!(&loaded.config, cfg);
         assert_eq!(&read_run_config(&dir).unwrap(), cfg);
@@ -267,7 +267,7 @@ fn tiny_runs_write_the_documented_run_directory() {
         assert_eq!(reports.last().unwrap().last_eval, Some(last));
 
         // A second fresh start is refused; --force replaces the run.
-        let e = TrainPlan::new(spec(&dir, algo, &[], StartMode::Fresh), Device::default())
+        let e = TrainPlan::new(spec(&dir, algo, &[], StartMode::Fresh), Device::flex())
             .unwrap_err()
             .to_string();
         assert!(e.contains("not empty") && e.contains("--resume"), "{e}");
@@ -380,7 +380,7 @@ fn config_and_dataset_must_agree() {
     let err = |extra: &[&str]| {
         TrainPlan::new(
             spec(&dir, AlgoKind::Bc, extra, StartMode::Fresh),
-            Device::default(),
+            Device::flex(),
         )
         .unwrap_err()
         .to_string()
@@ -415,7 +415,7 @@ fn config_and_dataset_must_agree() {
     // Start modes.
     let e = TrainPlan::new(
         spec(&dir, AlgoKind::Bc, &[], StartMode::Resume),
-        Device::default(),
+        Device::flex(),
     )
     .unwrap_err()
     .to_string();
@@ -429,7 +429,7 @@ fn config_and_dataset_must_agree() {
     train(&plan(short.clone()), &mut quiet).unwrap();
     short.start = StartMode::Resume;
     short.overrides.push("train.lr=3e-4".into());
-    let e = TrainPlan::new(short, Device::default())
+    let e = TrainPlan::new(short, Device::flex())
         .unwrap_err()
         .to_string();
     assert!(
@@ -441,7 +441,7 @@ fn config_and_dataset_must_agree() {
             dataset: dir.join("missing"),
             ..spec(&dir, AlgoKind::Bc, &[], StartMode::Replace)
         },
-        Device::default(),
+        Device::flex(),
     )
     .unwrap_err()
     .to_string();
@@ -546,7 +546,7 @@ fn a_non_finite_loss_stops_the_run_and_keeps_the_last_checkpoint() {
         "{message}"
     );
     assert_eq!(checkpoint, &last_good.display().to_string());
-    let loaded = load_checkpoint(&last_good, &Device::default()).unwrap();
+    let loaded = load_checkpoint(&last_good, &Device::flex()).unwrap();
     assert_eq!(loaded.agent.step(), *previous);
     let summary = RunSummary::read(&dir).unwrap();
     assert_eq!(summary.status, RunStatus::Diverged);

@@ -122,8 +122,7 @@ fn a_resumed_online_run_ends_identical_to_an_uninterrupted_one() {
     .unwrap();
     assert_eq!(stopped.status, OnlineStatus::Interrupted);
     assert_eq!(stopped.env_steps, 14);
-    let resumed =
-        OnlinePlan::new(OnlineSpec::of_run_dir(&split).unwrap(), Device::default()).unwrap();
+    let resumed = OnlinePlan::new(OnlineSpec::of_run_dir(&split).unwrap(), Device::flex()).unwrap();
     let b = train_online(&resumed, &mut quiet).unwrap();
 
     assert_eq!(without_times(a), without_times(b));
@@ -136,7 +135,7 @@ fn a_resumed_online_run_ends_identical_to_an_uninterrupted_one() {
     assert_eq!(la.file_name(), lb.file_name());
     assert_eq!(weight_tensors(&la), weight_tensors(&lb));
     assert_eq!(state_without_times(&la), state_without_times(&lb));
-    let device = Device::default();
+    let device = Device::flex();
     let continued = |dir: &Path| {
         let loaded = crate::checkpoint::load_checkpoint(dir, &device).unwrap();
         let (bs, h) = (loaded.config.online.batch_size, loaded.config.env.obs_size);
@@ -179,12 +178,12 @@ fn raising_the_threshold_continues_as_a_run_started_for_it() {
     assert_eq!((first.status, first.env_steps), (OnlineStatus::Reached, 20));
     let mut lower = OnlineSpec::of_run_dir(&raised).unwrap();
     lower.threshold = Some(low - 1.0);
-    let err = OnlinePlan::new(lower, Device::default()).unwrap_err();
+    let err = OnlinePlan::new(lower, Device::flex()).unwrap_err();
     assert!(err.to_string().contains("can only be raised"), "{err}");
 
     let mut higher = OnlineSpec::of_run_dir(&raised).unwrap();
     higher.threshold = Some(high);
-    let resumed = OnlinePlan::new(higher, Device::default()).unwrap();
+    let resumed = OnlinePlan::new(higher, Device::flex()).unwrap();
     assert!(
         resumed.launch.notes.iter().any(|n| n.contains("rises")),
         "{:?}",
@@ -223,10 +222,13 @@ fn a_raised_threshold_is_reached_by_a_later_policy() {
     .unwrap();
     let reached_low = first.reached.unwrap();
     assert!(reached_low.mean_return > higher_but_passed);
-    assert_eq!((first.status, reached_low.step), (OnlineStatus::Reached, 20));
+    assert_eq!(
+        (first.status, reached_low.step),
+        (OnlineStatus::Reached, 20)
+    );
     let mut raised = OnlineSpec::of_run_dir(&dir).unwrap();
     raised.threshold = Some(higher_but_passed);
-    let plan = OnlinePlan::new(raised, Device::default()).unwrap();
+    let plan = OnlinePlan::new(raised, Device::flex()).unwrap();
     assert!(
         plan.launch.notes.iter().any(|n| n.contains("later policy")),
         "{:?}",

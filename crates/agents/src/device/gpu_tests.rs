@@ -1,0 +1,119 @@
+//! The GPU path against Flex, on whatever adapter wgpu picks (in CI: Mesa's
+//! lavapipe, a CPU Vulkan driver). Built only with the `wgpu` feature.
+
+use burn::tensor::Device;
+
+use super::{Adapter, DeviceSpec};
+use crate::algos::Agent;
+use crate::config::AlgoKind;
+use crate::nets::check::{CheckOptions, network_reports};
+use crate::paths::param_values;
+use crate::testutil::{fixed_batch, tiny_config};
+
+/// Relative agreement asked of one update on the GPU against Flex.
+const UPDATE_TOLERANCE: f64 = 1e-3;
+
+fn gpu() -> Device {
+    DeviceSpec::Wgpu(Adapter::Default).device().unwrap()
+}
+
+fn kinds(kind: &str) -> Vec<String> {
+    ["actor", "critic", "value"]
+        .iter()
+        .map(|net| format!("nets.{net}={kind}"))
+        .collect()
+}
+
+/// Largest |a − b| over the largest |a| (at least 1e-6), per named tensor.
+fn worst_relative(a: &[(String, Vec<f32>)], b: &[(String, Vec<f32>)]) -> (f64, String) {
+    assert_eq!(a.len(), b.len());
+    let mut worst = (0.0, String::new());
+    for ((name, x), (_, y)) in a.iter().zip(b) {
+        let scale = x.iter().fold(1e-6f64, |m, v| m.max(v.abs() as f64));
+        let diff = x
+            .iter()
+            .zip(y)
+            .fold(0.0f64, |m, (p, q)| m.max((p - q).abs() as f64));
+        if diff / scale > worst.0 {
+            worst = (diff / scale, name.clone());
+        }
+    }
+    worst
+}
+
+/// For CQL, IQL and BC with equivariant and with CNN networks, the same
+/// agent (same seed, so the same initial weights, drawn on the host) makes
+/// one update on a fixed batch on each device: the losses and the updated
+/// weights agree to [`UPDATE_TOLERANCE`] relative.
+#[test]
+fn one_update_on_the_gpu_agrees_with_flex() {
+    let (cpu, gpu) = (Device::flex(), gpu());
+    for algo in [AlgoKind::Cql, AlgoKind::Iql, AlgoKind::Bc] {
+        for kind in ["equivariant", "cnn"] {
+            let overrides = kinds(kind);
+            let refs: Vec<&str> = overrides.iter().map(String::as_str).collect();
+            let cfg = tiny_config(algo, &refs);
+            let (b, h) = (cfg.train.batch_size, cfg.env.obs_size);
+            let mut on_cpu = Agent::new(&cfg, &cpu).unwrap();
+            let mut on_gpu = Agent::new(&cfg, &gpu).unwrap();
+            let before =
+                worst_relative(&param_values(on_cpu.actor()), &param_values(on_gpu.actor()));
+            assert_eq!(before.0, 0.0, "{algo:?} {kind}: initial weights differ");
+            let m_cpu = on_cpu.update(&fixed_batch(1, b, h, &cpu).0).unwrap();
+            let m_gpu = on_gpu.update(&fixed_batch(1, b, h, &gpu).0).unwrap();
+            for ((name, x), (_, y)) in m_cpu.iter().zip(m_gpu.iter()) {
+                let rel = (x - y).abs() / x.abs().max(1e-3);
+                eprintln!("{algo:?} {kind} {name}: cpu {x:.6e} gpu {y:.6e} rel {rel:.1e}");
+                assert!(
+                    rel <= UPDATE_TOLERANCE,
+                    "{algo:?} {kind} {name}: cpu {x} gpu {y} (relative {rel:.2e})"
+                );
+            }
+            let mut nets = vec![(
+                "actor",
+                param_values(on_cpu.actor()),
+                param_values(on_gpu.actor()),
+            )];
+            if let (Some(c), Some(g)) = (on_cpu.critic(), on_gpu.critic()) {
+                nets.push(("critic", param_values(c), param_values(g)));
+            }
+            for (net, a, g) in nets {
+                let (rel, tensor) = worst_relative(&a, &g);
+                eprintln!("{algo:?} {kind} {net} weights: worst relative {rel:.1e} ({tensor})");
+                assert!(
+                    rel <= UPDATE_TOLERANCE,
+                    "{algo:?} {kind} {net} weights after one update: {tensor} differs by \
+                     {rel:.2e} relative"
+                );
+            }
+        }
+    }
+}
+
+/// The tiny preset's equivariant networks are equivariant on the GPU to
+/// 1e-4 (relative to their outputs) at every rotation of C8 that maps the
+/// pixel grid to itself (multiples of 90°).
+#[test]
+fn equivariant_nets_are_equivariant_on_the_gpu() {
+    let device = gpu();
+    for algo in [AlgoKind::Cql, AlgoKind::Iql] {
+        let overrides = kinds("equivariant");
+        let refs: Vec<&str> = overrides.iter().map(String::as_str).collect();
+        let cfg = tiny_config(algo, &refs);
+        let options = CheckOptions {
+            batch: 2,
+            ..CheckOptions::default()
+        };
+        for net in network_reports(&cfg, &options, &device).unwrap() {
+            for degrees in [90, 180, 270] {
+                let e = net.error_at(degrees);
+                eprintln!("{algo:?} {} at {degrees}°: {e:?}", net.role);
+                assert!(
+                    e.max_rel <= 1e-4,
+                    "{algo:?} {} at {degrees}°: {e:?}",
+                    net.role
+                );
+            }
+        }
+    }
+}

@@ -32,6 +32,16 @@ impl GSpace {
 
     /// ℝ² with rotations and left–right mirrors D_N (e2cnn's
     /// `FlipRot2dOnR2(N)` with its default vertical mirror axis), N ≥ 1.
+    ///
+    /// The mirror is the reflection in the line at angle π/2 (x ↦ −x), which
+    /// on images reverses the columns, exactly as e2cnn's default
+    /// `axis = π/2` does. One difference of frame, invisible in parameter
+    /// counts and field types: e2cnn's 2-dim irreps represent that mirror by
+    /// diag(1, −1) (their first coordinate lies along the axis), ours by
+    /// diag(−1, 1), so that irrep (1, 1) acts on plane vectors (x, y) as
+    /// they are; the two are conjugate by a quarter turn, and [`crate::basis`]
+    /// maps e2cnn's kernels through it. A plane vector handed to e2cnn's
+    /// `irrep(1, 1)` must therefore be written (y, −x).
     pub fn flip_rot2d_on_r2(n: usize) -> Result<Self> {
         Ok(Self {
             group: Group::dihedral(n)?,
@@ -71,6 +81,23 @@ impl GSpace {
             Group::Dihedral(_) => IrrepId::dihedral(1, 1),
         };
         self.irrep(id)
+    }
+
+    /// The determinant representation g ↦ det g ∈ {±1}: a pseudo-scalar,
+    /// invariant under rotations and negated by mirrors. It is how a turn
+    /// about the axis normal to the plane transforms (an action's dθ): a
+    /// mirrored scene turns the other way. For C_N (no mirrors) it is the
+    /// trivial representation itself, so a C_N field type that uses it is
+    /// the same type as one written with `trivial`; for D_N it is irrep
+    /// (1, 0) (e2cnn's `irrep(1, 0)`: rotations act trivially, the mirror
+    /// by −1).
+    pub fn pseudoscalar_repr(&self) -> Representation {
+        match self.group {
+            Group::Cyclic(_) => self.trivial_repr(),
+            Group::Dihedral(_) => self
+                .irrep(IrrepId::dihedral(1, 0))
+                .expect("every D_N has irrep (1, 0)"),
+        }
     }
 
     /// Parses a field type such as `8xregular+3xtrivial+1xirrep1`
@@ -215,5 +242,54 @@ mod tests {
         assert!((x - 0.0).abs() < 1e-12 && (y - 1.0).abs() < 1e-12);
         let (x, y) = gs.act_on_point(GroupElement::flipped(0), 1.0, 2.0);
         assert_eq!((x, y), (-1.0, 2.0));
+    }
+
+    /// The pseudo-scalar acts by the determinant of each element's action on
+    /// the plane (−1 exactly for the mirrors), and is the trivial
+    /// representation itself for the cyclic groups.
+    #[test]
+    fn pseudoscalar_is_the_determinant_of_the_plane_action() {
+        for group in [
+            Group::Cyclic(4),
+            Group::Cyclic(8),
+            Group::Dihedral(1),
+            Group::Dihedral(4),
+            Group::Dihedral(8),
+        ] {
+            let gs = GSpace::new(group);
+            let rep = gs.pseudoscalar_repr();
+            assert_eq!(rep.size(), 1);
+            assert_eq!(rep.is_trivial(), !group.has_flips(), "{group}");
+            for g in group.elements() {
+                let (a, c) = gs.act_on_point(g, 1.0, 0.0);
+                let (b, d) = gs.act_on_point(g, 0.0, 1.0);
+                let det = a * d - b * c;
+                assert!((rep.matrix(g)[0] - det).abs() < 1e-12, "{group} {g}");
+                assert_eq!(det < 0.0, g.flip);
+            }
+        }
+        let d4 = GSpace::flip_rot2d_on_r2(4).unwrap();
+        assert_eq!(d4.pseudoscalar_repr().name(), "irrep1,0");
+        let c8 = GSpace::rot2d_on_r2(8).unwrap();
+        assert_eq!(c8.pseudoscalar_repr(), c8.trivial_repr());
+    }
+
+    /// Mirrors of images follow e2cnn's `FlipRot2dOnR2(N)` with its default
+    /// axis π/2: e2cnn reverses the rows and rotates by 2·axis = π, which is
+    /// the column reversal here (x ↦ −x, the mirror in the vertical axis).
+    #[test]
+    fn mirror_of_an_image_is_e2cnns_default_axis() {
+        let device = Device::default();
+        let gs = GSpace::flip_rot2d_on_r2(4).unwrap();
+        let h = 3;
+        let x = grid_tensor(h, &device);
+        let mirrored = values(
+            gs.transform_images(x.clone(), GroupElement::flipped(0))
+                .unwrap(),
+        );
+        // e2cnn: rows reversed, then rotated by π (= rows and columns reversed).
+        let e2cnn = values(x.flip([2]).flip([2, 3]));
+        assert_eq!(mirrored, e2cnn);
+        assert_eq!(mirrored, vec![2., 1., 0., 5., 4., 3., 8., 7., 6.]);
     }
 }

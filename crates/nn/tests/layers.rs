@@ -88,6 +88,23 @@ const E2CNN_COUNTS: &[(&str, &str, &str, usize, usize)] = &[
     ("C5", "1xregular+1xirrep2", "2xregular", 3, 86),
     ("D3", "2xregular+1xirrep1,1", "1xregular+1xirrep1,0", 5, 181),
     ("D5", "1xregular+1xirrep1,2", "2xregular", 3, 146),
+    // the side-view D4 nets: 5 input channels; the action's fields
+    // (p, dx, dy, dz, dθ) with dθ the pseudo-scalar irrep (1, 0).
+    ("D4", "5xtrivial", "8xregular", 3, 248),
+    (
+        "D4",
+        "8xregular",
+        "1xtrivial+1xirrep1,1+1xtrivial+1xirrep1,0",
+        1,
+        42,
+    ),
+    (
+        "D4",
+        "8xregular+1xtrivial+1xirrep1,1+1xtrivial+1xirrep1,0",
+        "8xregular",
+        1,
+        560,
+    ),
 ];
 
 #[test]
@@ -202,6 +219,14 @@ fn single_layers_are_equivariant() {
             "1xirrep1,1+1xirrep1,0+2xregular",
             5,
             2,
+        ),
+        // the D4 actor head: regular → (p, (dx, dy), dz, dθ) with dθ the pseudo-scalar
+        (
+            "D4",
+            "2xregular",
+            "1xtrivial+1xirrep1,1+1xtrivial+1xirrep1,0",
+            1,
+            0,
         ),
     ];
     let options = CheckOptions {

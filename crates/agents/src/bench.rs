@@ -279,7 +279,7 @@ pub fn synthetic_batch(b: usize, h: usize, seed: u64, device: &Device) -> Tensor
 ///
 /// `value` is the IQL value network's count (ignored otherwise).
 pub fn update_flops(agent: &Agent, config: &RunConfig, value: Option<NetFlops>) -> f64 {
-    let shape = NetShape::new(config.env.obs_size, &config.nets);
+    let shape = NetShape::of_run(config);
     let b = config.train.batch_size;
     let actor = agent.actor().flops(shape);
     let critic = agent.critic().map(|c| c.flops(shape)).unwrap_or_default();
@@ -326,7 +326,7 @@ pub fn bench_update(bench: &UpdateBench, device: &Device) -> Result<UpdateTiming
     let t = Instant::now();
     let mut agent = Agent::new(&config, device)?;
     let build_secs = t.elapsed().as_secs_f64();
-    let shape = NetShape::new(config.env.obs_size, &config.nets);
+    let shape = NetShape::of_run(&config);
     // The value network's counts only need its layer shapes, which a
     // throwaway copy of the same kind has (the agent keeps its own private).
     let value = match bench.algo {

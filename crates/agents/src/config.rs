@@ -119,6 +119,69 @@ pub struct EnvSection {
     pub max_steps: usize,
 }
 
+/// Which family of symmetry groups the equivariant networks use, with the
+/// order N from `nets.group_order`: the rotations C_N (the paper) or the
+/// rotations and mirrors D_N (the side-view / latent-symmetry experiment,
+/// Wang et al. 2023, with D4).
+///
+/// A kind next to the existing `group_order` rather than one `"D4"`-style
+/// key, so that every preset, config file and stored `config.json` written
+/// before it (which all have `group_order` and no `group`) still reads, as
+/// C_N, and `group_order` keeps meaning the number of rotations everywhere
+/// it is used (the `cn` rotation augmentation and `expand_cn` draw from
+/// C_N, which is D_N's rotation subgroup). The serialised form omits the
+/// default, so the config JSON of a C_N run is byte-for-byte what it was.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum GroupKind {
+    /// C_N: rotations by multiples of 2π/N (default).
+    #[default]
+    Cyclic,
+    /// D_N: those rotations and their compositions with the mirror x ↦ −x
+    /// (e2cnn's `FlipRot2dOnR2(N)`, reflection axis π/2).
+    Dihedral,
+}
+
+impl GroupKind {
+    /// The lower-case name used in configs.
+    pub fn name(self) -> &'static str {
+        match self {
+            GroupKind::Cyclic => "cyclic",
+            GroupKind::Dihedral => "dihedral",
+        }
+    }
+
+    fn is_cyclic(&self) -> bool {
+        *self == GroupKind::Cyclic
+    }
+}
+
+impl<'de> Deserialize<'de> for GroupKind {
+    /// `cyclic` or `dihedral`; anything else is an error that says so, and
+    /// for a group name such as `D4` also how to spell it here.
+    fn deserialize<D: serde::Deserializer<'de>>(deserializer: D) -> Result<Self, D::Error> {
+        let text = String::deserialize(deserializer)?;
+        match text.as_str() {
+            "cyclic" => Ok(GroupKind::Cyclic),
+            "dihedral" => Ok(GroupKind::Dihedral),
+            other => {
+                let hint = match other.trim().parse::<equirl_nn::Group>() {
+                    Ok(g) => format!(
+                        " (the order is nets.group_order: {g} is nets.group = \"{}\" with \
+                         nets.group_order = {}, or `equirl nets --group {g}`)",
+                        if g.has_flips() { "dihedral" } else { "cyclic" },
+                        g.rotation_order()
+                    ),
+                    Err(_) => String::new(),
+                };
+                Err(serde::de::Error::custom(format!(
+                    "unknown group kind `{other}`, expected `cyclic` or `dihedral`{hint}"
+                )))
+            }
+        }
+    }
+}
+
 /// Network sizes and, per network, equivariant or CNN.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -126,8 +189,15 @@ pub struct NetsConfig {
     /// Width n of the encoder's last layers, in regular fields for the equivariant
     /// nets (paper: 64); a multiple of 8. The CNN widths scale with it (see `nets`).
     pub n_hidden: usize,
-    /// Order N of the rotation group C_N (paper: 8).
+    /// Order N of the rotation group C_N (paper: 8); with `group =
+    /// "dihedral"` the number of rotations of D_N (the latent-symmetry
+    /// paper's D4: 4).
     pub group_order: usize,
+    /// `cyclic` (C_N, the paper; the default when absent) or `dihedral`
+    /// (D_N: the nets are also equivariant to mirrors, and an action's dθ
+    /// changes sign under them). See [`GroupKind`].
+    #[serde(default, skip_serializing_if = "GroupKind::is_cyclic")]
+    pub group: GroupKind,
     /// Actor kind (paper's Equi-*: `equivariant`).
     pub actor: NetKind,
     /// Critic kind (paper's Equi-*: `equivariant`, i.e. invariant Q).
@@ -147,6 +217,17 @@ pub struct NetsConfig {
     /// at a fraction of its cost (the critic and value keep n_hidden).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub actor_width: Option<usize>,
+}
+
+impl NetsConfig {
+    /// The group the equivariant networks are built for: C_N or D_N with N =
+    /// `group_order` (validated ≥ 1 by [`RunConfig::validate`]).
+    pub fn group(&self) -> equirl_nn::Group {
+        match self.group {
+            GroupKind::Cyclic => equirl_nn::Group::Cyclic(self.group_order),
+            GroupKind::Dihedral => equirl_nn::Group::Dihedral(self.group_order),
+        }
+    }
 }
 
 impl TrainConfig {
@@ -725,6 +806,45 @@ mod tests {
         assert_eq!((shape.actor().n_hidden, shape.n_hidden), (16, 8));
         let c = load_config("cpu", &["nets.actor_width=8".into()]).unwrap();
         assert_eq!(NetShape::new(32, &c.nets).actor().n_hidden, 8);
+    }
+
+    /// `nets.group` is optional: presets, config files and stored
+    /// config.json files written before it read as C_N, and the JSON of a
+    /// C_N run does not mention it (byte for byte what it was); `dihedral`
+    /// round-trips; anything else is an error, which for a group name says
+    /// how to spell it.
+    #[test]
+    fn the_group_kind_defaults_to_cyclic_and_round_trips() {
+        use equirl_nn::Group;
+        let c = load_config("paper", &[]).unwrap();
+        assert_eq!(c.nets.group, GroupKind::Cyclic);
+        assert_eq!(c.nets.group(), Group::Cyclic(8));
+        let json = c.to_json().unwrap();
+        assert!(!json.contains("\"group\""), "{json}");
+        assert_eq!(RunConfig::from_json(&json).unwrap(), c);
+        let d4 = load_config(
+            "paper",
+            &["nets.group=dihedral".into(), "nets.group_order=4".into()],
+        )
+        .unwrap();
+        assert_eq!(d4.nets.group(), Group::Dihedral(4));
+        assert_eq!(NetShape::of_run(&d4).group, Group::Dihedral(4));
+        let json = d4.to_json().unwrap();
+        assert!(json.contains("\"group\": \"dihedral\""), "{json}");
+        assert_eq!(RunConfig::from_json(&json).unwrap(), d4);
+        let e = override_error("nets.group=D4");
+        assert!(
+            e.contains("`D4`")
+                && e.contains("`cyclic` or `dihedral`")
+                && e.contains("nets.group_order = 4"),
+            "{e}"
+        );
+        let e = override_error("nets.group=mirror");
+        assert!(
+            e.contains("`mirror`") && e.contains("`cyclic` or `dihedral`"),
+            "{e}"
+        );
+        assert!(!e.contains("group_order ="), "{e}");
     }
 
     #[test]

@@ -97,7 +97,7 @@ mod tests {
             n_hidden: 8,
             critic_head: 8,
             actor_width: 8,
-            group_order: 8,
+            ..NetShape::paper()
         };
         let online = CnnValue::new(shape, &mut AgentRng::seed_from_u64(1), &device).unwrap();
         let target = CnnValue::new(shape, &mut AgentRng::seed_from_u64(2), &device)
@@ -130,7 +130,7 @@ mod tests {
             n_hidden: 8,
             critic_head: 8,
             actor_width: 8,
-            group_order: 8,
+            ..NetShape::paper()
         };
         let online = CnnValue::new(shape, &mut AgentRng::seed_from_u64(3), &device).unwrap();
         let mut target = CnnValue::new(shape, &mut AgentRng::seed_from_u64(4), &device).unwrap();

@@ -379,7 +379,7 @@ mod tests {
 
     fn critic(kind: NetKind, group_order: usize) -> Critic {
         let cfg = tiny_config(AlgoKind::Cql, &[&format!("nets.group_order={group_order}")]);
-        let shape = NetShape::new(cfg.env.obs_size, &cfg.nets);
+        let shape = NetShape::of_run(&cfg);
         build_critic(
             kind,
             shape,

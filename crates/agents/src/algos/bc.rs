@@ -140,7 +140,7 @@ mod tests {
     fn agent(extra: &[&str]) -> (Bc, RunConfig, Device) {
         let device = Device::default().autodiff();
         let cfg = tiny_config(AlgoKind::Bc, extra);
-        let shape = NetShape::new(cfg.env.obs_size, &cfg.nets);
+        let shape = NetShape::of_run(&cfg);
         let agent = Bc::new(&cfg, shape, AgentRng::seed_from_u64(cfg.seed), &device).unwrap();
         (agent, cfg, device)
     }

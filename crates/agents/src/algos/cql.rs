@@ -648,7 +648,7 @@ mod tests {
     fn agent(extra: &[&str]) -> (Cql, RunConfig, Device) {
         let device = Device::default().autodiff();
         let cfg = tiny_config(AlgoKind::Cql, extra);
-        let shape = NetShape::new(cfg.env.obs_size, &cfg.nets);
+        let shape = NetShape::of_run(&cfg);
         let agent = Cql::new(&cfg, shape, AgentRng::seed_from_u64(cfg.seed), &device).unwrap();
         (agent, cfg, device)
     }

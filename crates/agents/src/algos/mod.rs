@@ -213,7 +213,7 @@ impl Agent {
     pub fn new(config: &RunConfig, device: &Device) -> Result<Self, AgentError> {
         let device = device.clone().autodiff();
         let rng = AgentRng::seed_from_u64(config.seed);
-        let shape = NetShape::new(config.env.obs_size, &config.nets);
+        let shape = NetShape::of_run(config);
         Ok(match config.algo {
             AlgoKind::Cql => Agent::Cql(Box::new(cql::Cql::new(config, shape, rng, &device)?)),
             AlgoKind::Iql => Agent::Iql(Box::new(iql::Iql::new(config, shape, rng, &device)?)),

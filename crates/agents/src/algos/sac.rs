@@ -502,7 +502,7 @@ mod tests {
     fn agent(algo: AlgoKind, extra: &[&str]) -> (Sac, RunConfig, Device) {
         let device = Device::default().autodiff();
         let cfg = tiny_config(algo, extra);
-        let shape = NetShape::new(cfg.env.obs_size, &cfg.nets);
+        let shape = NetShape::of_run(&cfg);
         let agent = Sac::new(&cfg, shape, AgentRng::seed_from_u64(cfg.seed), &device).unwrap();
         (agent, cfg, device)
     }

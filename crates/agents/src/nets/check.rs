@@ -4,17 +4,25 @@
 //! tensors and hands it to `equirl_nn::check_equivariance_multi`, which
 //! compares f(g·x) with g·f(x) for every element of the check group:
 //!
-//! - actor: observation (2 trivial fields) → mean (trivial + ρ1 + 2 trivial,
-//!   network action order) and log-std (5 trivial): π(gs) = gπ(s);
+//! - actor: observation (C trivial fields) → mean (the action's fields in
+//!   network order: trivial + ρ1 + trivial + pseudo-scalar, see
+//!   [`action_type`]) and log-std (5 trivial): π(gs) = gπ(s);
 //! - greedy action tanh(mean), typed like the mean;
-//! - critic: (observation, K actions per state, each trivial + ρ1 + 2
-//!   trivial) → both heads' Q values (2K trivial), through `encode` and
+//! - critic: (observation, K actions per state, each typed like the mean)
+//!   → both heads' Q values (2K trivial), through `encode` and
 //!   `q_from_features`: Q(gs, ga) = Q(s, a);
 //! - value: observation → V (1 trivial): V(gs) = V(s).
 //!
-//! The check group is always C8, whatever the network's group order, so the
-//! 90° (exact on the pixel grid) and 45° (interpolated) errors are reported
-//! for every network; a CNN is measured the same way and shows how far from
+//! A group element moves the observation's pixels (a quarter turn is
+//! `numpy.rot90`, the mirror reverses the columns) and acts on an action by
+//! its field types: (dx, dy) by the 2 × 2 matrix of the plane, dθ by the
+//! sign of the element (−1 for the mirrors), p and dz not at all.
+//!
+//! The check group depends only on the family of the network's group
+//! ([`check_group`]): C8 for C_N networks, whatever N, and D8 for D_N ones,
+//! so the 90° rotations and the grid-aligned mirrors (exact pixel
+//! permutations) and the 45° elements (interpolated) are reported for every
+//! network; a CNN is measured the same way and shows how far from
 //! equivariant it is. Networks must live on `device` without autodiff.
 //!
 //! Errors are relative to the outputs ([`ErrorScale::Output`], nn's
@@ -29,24 +37,37 @@ use burn::module::Module;
 use burn::tensor::{Device, Tensor};
 use equirl_nn::check::ElementError;
 use equirl_nn::{
-    CheckOptions, EquivarianceReport, FieldType, GSpace, GeometricTensor, GroupElement, InputSpec,
-    check_equivariance_multi,
+    CheckOptions, EquivarianceReport, FieldType, GSpace, GeometricTensor, Group, GroupElement,
+    InputSpec, check_equivariance_multi,
 };
 
 use super::equi::action_type;
 use super::{
-    ACTION_DIM, Actor, ActorStd, Critic, CriticFeatures, NetShape, OBS_CHANNELS, Value,
-    build_actor, build_critic, build_value,
+    ACTION_DIM, Actor, ActorStd, Critic, CriticFeatures, NetShape, Value, build_actor,
+    build_critic, build_value,
 };
 use crate::config::{AlgoKind, NetKind, RunConfig};
 use crate::error::AgentError;
 use crate::rng::AgentRng;
 
-/// Order of the rotation group every check uses (45° steps).
+/// Rotation order of the group every check uses (45° steps).
 pub const CHECK_GROUP_ORDER: usize = 8;
 
-fn check_gspace() -> GSpace {
-    GSpace::rot2d_on_r2(CHECK_GROUP_ORDER).expect("C8 exists")
+/// The group the networks of group `group` are checked over: C8 for C_N,
+/// D8 for D_N. Both contain every element of C4, C8 and D4, and their 45°
+/// rotations show what an interpolated rotation does to a network (a C8
+/// network is equivariant to them up to interpolation, a C4 or D4 one is
+/// not designed to be).
+pub fn check_group(group: Group) -> Group {
+    if group.has_flips() {
+        Group::Dihedral(CHECK_GROUP_ORDER)
+    } else {
+        Group::Cyclic(CHECK_GROUP_ORDER)
+    }
+}
+
+fn check_gspace(shape: NetShape) -> GSpace {
+    GSpace::new(check_group(shape.group))
 }
 
 fn nn_error(what: &'static str) -> impl Fn(equirl_nn::NnError) -> AgentError {
@@ -56,10 +77,10 @@ fn nn_error(what: &'static str) -> impl Fn(equirl_nn::NnError) -> AgentError {
     }
 }
 
-fn obs_input(obs_size: usize) -> InputSpec {
+fn obs_input(shape: NetShape) -> InputSpec {
     InputSpec {
-        ty: FieldType::trivial(check_gspace(), OBS_CHANNELS),
-        size: obs_size,
+        ty: FieldType::trivial(check_gspace(shape), shape.in_channels),
+        size: shape.obs_size,
     }
 }
 
@@ -83,15 +104,16 @@ fn pixel(x: Tensor<2>, ty: &FieldType, scale: ErrorScale) -> equirl_nn::Result<G
     GeometricTensor::new(x.reshape([b, c, 1, 1]), ty.clone())
 }
 
-/// π(gs) = gπ(s) for mean and log-std together.
+/// π(gs) = gπ(s) for mean and log-std together, on observations of
+/// `shape` (its side, channels and group).
 pub fn check_actor(
     actor: &Actor,
-    obs_size: usize,
+    shape: NetShape,
     scale: ErrorScale,
     options: &CheckOptions,
     device: &Device,
 ) -> Result<EquivarianceReport, AgentError> {
-    let gs = check_gspace();
+    let gs = check_gspace(shape);
     let out_type = action_type(gs)? + FieldType::trivial(gs, ACTION_DIM);
     check_equivariance_multi(
         |mut xs| {
@@ -102,7 +124,7 @@ pub fn check_actor(
                 scale,
             )
         },
-        &[obs_input(obs_size)],
+        &[obs_input(shape)],
         options,
         device,
     )
@@ -110,19 +132,20 @@ pub fn check_actor(
 }
 
 /// The greedy action tanh(mean) transforms like the action. Exact at 90°
-/// (ρ1 of a quarter turn permutes and negates components, which commutes
-/// with tanh); at 45° the squashing itself breaks it.
+/// and under the grid-aligned mirrors (their action on the fields permutes
+/// and negates components, which commutes with tanh); at 45° the squashing
+/// itself breaks it.
 pub fn check_greedy(
     actor: &Actor,
-    obs_size: usize,
+    shape: NetShape,
     scale: ErrorScale,
     options: &CheckOptions,
     device: &Device,
 ) -> Result<EquivarianceReport, AgentError> {
-    let out_type = action_type(check_gspace())?;
+    let out_type = action_type(check_gspace(shape))?;
     check_equivariance_multi(
         |mut xs| pixel(actor.greedy(xs.remove(0).into_tensor()), &out_type, scale),
-        &[obs_input(obs_size)],
+        &[obs_input(shape)],
         options,
         device,
     )
@@ -133,20 +156,20 @@ pub fn check_greedy(
 /// per state on one encoding (the `q_from_features` path CQL uses).
 pub fn check_critic(
     critic: &Critic,
-    obs_size: usize,
+    shape: NetShape,
     actions_per_state: usize,
     scale: ErrorScale,
     options: &CheckOptions,
     device: &Device,
 ) -> Result<EquivarianceReport, AgentError> {
-    let gs = check_gspace();
+    let gs = check_gspace(shape);
     let k = actions_per_state.max(1);
     let one = action_type(gs)?;
     let reprs = (0..k).flat_map(|_| one.reprs().iter().cloned()).collect();
     let actions_type = FieldType::new(gs, reprs).map_err(nn_error("actions"))?;
     let out_type = FieldType::trivial(gs, 2 * k);
     let inputs = [
-        obs_input(obs_size),
+        obs_input(shape),
         InputSpec {
             ty: actions_type,
             size: 1,
@@ -175,19 +198,19 @@ pub fn check_critic(
 /// V(gs) = V(s).
 pub fn check_value(
     value: &Value,
-    obs_size: usize,
+    shape: NetShape,
     scale: ErrorScale,
     options: &CheckOptions,
     device: &Device,
 ) -> Result<EquivarianceReport, AgentError> {
-    let out_type = FieldType::trivial(check_gspace(), 1);
+    let out_type = FieldType::trivial(check_gspace(shape), 1);
     check_equivariance_multi(
         |mut xs| {
             let v = value.forward(xs.remove(0).into_tensor());
             let b = v.dims()[0];
             pixel(v.reshape([b, 1]), &out_type, scale)
         },
-        &[obs_input(obs_size)],
+        &[obs_input(shape)],
         options,
         device,
     )
@@ -199,17 +222,53 @@ pub fn check_value(
 /// # Panics
 /// If the report has no element at that angle.
 pub fn error_at(report: &EquivarianceReport, degrees: usize) -> &ElementError {
+    error_of(report, element_at(degrees, false))
+}
+
+/// The measured error of the mirror composed after the rotation by
+/// `degrees` (a multiple of 45°): `flip·rot`, i.e. rotate, then x ↦ −x.
+///
+/// # Panics
+/// If the report has no such element (a cyclic check group has none).
+pub fn mirror_error_at(report: &EquivarianceReport, degrees: usize) -> &ElementError {
+    error_of(report, element_at(degrees, true))
+}
+
+fn element_at(degrees: usize, flip: bool) -> GroupElement {
     let step = 360 / CHECK_GROUP_ORDER;
     assert!(
         degrees.is_multiple_of(step),
         "error_at: {degrees}° is not a multiple of {step}°"
     );
-    let g = GroupElement::rotation(degrees / step % CHECK_GROUP_ORDER);
+    GroupElement {
+        flip,
+        rotation: degrees / step % CHECK_GROUP_ORDER,
+    }
+}
+
+/// The measured error of element `g`.
+///
+/// # Panics
+/// If the report has no entry for `g`.
+pub fn error_of(report: &EquivarianceReport, g: GroupElement) -> &ElementError {
     report
         .errors
         .iter()
         .find(|e| e.element == g)
-        .unwrap_or_else(|| panic!("error_at: no element at {degrees}° in the report"))
+        .unwrap_or_else(|| panic!("error_of: no element {g} in the {} report", report.group))
+}
+
+/// The largest `max_rel` over the report's elements that are mirrors
+/// (`mirrors`) or rotations (`!mirrors`) and grid-exact (`exact`) or
+/// interpolated (`!exact`); `None` when there are none (the mirrors of a
+/// cyclic check group).
+pub fn worst_error(report: &EquivarianceReport, mirrors: bool, exact: bool) -> Option<f64> {
+    report
+        .errors
+        .iter()
+        .filter(|e| e.element.flip == mirrors && e.exact == exact)
+        .map(|e| e.max_rel)
+        .reduce(f64::max)
 }
 
 /// One network of an algorithm with its size and measured equivariance.
@@ -223,7 +282,8 @@ pub struct NetworkReport {
     pub params: usize,
     /// What the check compares (output types, actions per state).
     pub checked: String,
-    /// Errors per element of C8, relative to the outputs.
+    /// Errors per element of the check group ([`check_group`]: C8 or D8),
+    /// relative to the outputs.
     pub report: EquivarianceReport,
     /// The same, relative to the outputs' spread over the batch.
     pub spread: EquivarianceReport,
@@ -256,6 +316,17 @@ impl NetworkReport {
     pub fn spread_error_at(&self, degrees: usize) -> &ElementError {
         error_at(&self.spread, degrees)
     }
+
+    /// The error of the mirror after the rotation by `degrees`, relative to
+    /// the outputs (the check group must be dihedral).
+    pub fn mirror_error_at(&self, degrees: usize) -> &ElementError {
+        mirror_error_at(&self.report, degrees)
+    }
+
+    /// The check group.
+    pub fn group(&self) -> Group {
+        self.report.group
+    }
 }
 
 /// Builds every network `config`'s algorithm trains — the same networks,
@@ -269,8 +340,18 @@ pub fn network_reports(
     options: &CheckOptions,
     device: &Device,
 ) -> Result<Vec<NetworkReport>, AgentError> {
-    let shape = NetShape::new(config.env.obs_size, &config.nets);
-    let h = shape.obs_size;
+    network_reports_for(config, NetShape::of_run(config), options, device)
+}
+
+/// [`network_reports`] for networks of another `shape` than the run's own
+/// (e.g. [`NetShape::with_in_channels`] for the side view's 5 channels);
+/// the algorithm, its std parameterisation and the seed come from `config`.
+pub fn network_reports_for(
+    config: &RunConfig,
+    shape: NetShape,
+    options: &CheckOptions,
+    device: &Device,
+) -> Result<Vec<NetworkReport>, AgentError> {
     let mut rng = AgentRng::seed_from_u64(config.seed);
     // IQL and BC learn a state-independent std; the SAC-based algorithms
     // (CQL, and any other) predict it.
@@ -289,10 +370,10 @@ pub fn network_reports(
     let (kind, params) = (actor.kind(), actor.num_params());
     let mut out = vec![
         NetworkReport::new("actor", kind, params, "mean + log-std".into(), |scale| {
-            check_actor(&actor, h, scale, options, device)
+            check_actor(&actor, shape, scale, options, device)
         })?,
         NetworkReport::new("actor greedy", kind, params, "tanh(mean)".into(), |scale| {
-            check_greedy(&actor, h, scale, options, device)
+            check_greedy(&actor, shape, scale, options, device)
         })?,
     ];
     drop(actor);
@@ -309,7 +390,7 @@ pub fn network_reports(
         critic.kind(),
         critic.num_params(),
         format!("Q1, Q2 of {k} action(s) per state"),
-        |scale| check_critic(&critic, h, k, scale, options, device),
+        |scale| check_critic(&critic, shape, k, scale, options, device),
     )?);
     drop(critic);
     if config.algo == AlgoKind::Iql {
@@ -319,7 +400,7 @@ pub fn network_reports(
             value.kind(),
             value.num_params(),
             "V".into(),
-            |scale| check_value(&value, h, scale, options, device),
+            |scale| check_value(&value, shape, scale, options, device),
         )?);
     }
     Ok(out)
@@ -375,5 +456,39 @@ mod tests {
         );
         let s = reports[2].spread_error_at(90).max_rel;
         assert!(s > 1e-1, "{}", reports[2].spread);
+    }
+
+    /// D4 networks with the side view's 5 channels are checked over D8:
+    /// exact (to float precision) at the quarter turns and the four
+    /// grid-aligned mirrors, i.e. every element of D4.
+    #[test]
+    fn dihedral_reports_cover_the_mirrors() {
+        let device = Device::default();
+        let overrides = [
+            "algo=iql".to_string(),
+            "nets.group=dihedral".into(),
+            "nets.group_order=4".into(),
+        ];
+        let cfg = load_config("tiny", &overrides).unwrap();
+        let shape = NetShape::of_run(&cfg).with_in_channels(5);
+        let options = CheckOptions {
+            batch: 2,
+            ..CheckOptions::default()
+        };
+        let reports = network_reports_for(&cfg, shape, &options, &device).unwrap();
+        assert_eq!(reports.len(), 4);
+        for r in &reports {
+            assert_eq!(r.group(), Group::Dihedral(8));
+            assert_eq!(r.report.errors.len(), 16);
+            for report in [&r.report, &r.spread] {
+                for mirrors in [false, true] {
+                    let worst = worst_error(report, mirrors, true).unwrap();
+                    assert!(worst < 1e-4, "{} {mirrors}\n{report}", r.role);
+                }
+            }
+            assert!(r.mirror_error_at(90).exact && !r.mirror_error_at(45).exact);
+        }
+        assert_eq!(check_group(Group::Cyclic(4)), Group::Cyclic(8));
+        assert!(worst_error(&reports[0].report, true, false).is_some());
     }
 }

@@ -5,7 +5,9 @@
 //! reference's: encoder 1,277,584; IQL actor = encoder + Linear(128 → 5) + 5
 //! log-stds = 1,278,234; critic = encoder + 2 × ([128 ‖ 5] → 128 → 1) =
 //! 1,312,146; value = encoder + 128 → 128 → 1 = 1,294,225. The CQL actor's head
-//! is Linear(128 → 10) (means and log-stds).
+//! is Linear(128 → 10) (means and log-stds). With the side view's 5 input
+//! channels instead of 2 only the first convolution grows, by 3 · 9 · 16 =
+//! 432 weights: IQL actor 1,278,666, critic 1,312,578, value 1,294,657.
 
 use burn::module::{Module, Param};
 use burn::nn::conv::Conv2d;
@@ -15,13 +17,12 @@ use burn::tensor::activation::relu;
 use burn::tensor::{Device, Tensor};
 
 use super::init::{conv3x3, linear};
-use super::{
-    ACTION_DIM, ActorOutput, ActorStd, NetShape, OBS_CHANNELS, cnn_widths, encoder_layout,
-};
+use super::{ACTION_DIM, ActorOutput, ActorStd, NetShape, cnn_widths, encoder_layout};
 use crate::error::AgentError;
 use crate::rng::AgentRng;
 
-/// Convolutional encoder: `[B, 2, H, H] → [B, 2n]` (a 1 × 1 map, flattened).
+/// Convolutional encoder: `[B, C, H, H] → [B, 2n]` (a 1 × 1 map, flattened),
+/// C = [`NetShape::in_channels`].
 #[derive(Module, Debug)]
 pub struct CnnEncoder {
     convs: Vec<Conv2d>,
@@ -35,7 +36,11 @@ pub struct CnnEncoder {
 impl CnnEncoder {
     /// An encoder for `shape`, following [`encoder_layout`]'s rule.
     pub fn new(shape: NetShape, rng: &mut AgentRng, device: &Device) -> Result<Self, AgentError> {
-        let specs = encoder_layout(shape.obs_size, OBS_CHANNELS, cnn_widths(shape.n_hidden))?;
+        let specs = encoder_layout(
+            shape.obs_size,
+            shape.in_channels,
+            cnn_widths(shape.n_hidden),
+        )?;
         let convs = specs
             .iter()
             .map(|s| conv3x3(s.in_width, s.out_width, s.padding, rng, device))
@@ -54,7 +59,7 @@ impl CnnEncoder {
     }
 
     /// # Shapes
-    /// - obs: `[B, 2, H, H]`
+    /// - obs: `[B, C, H, H]`
     /// - output: `[B, 2n]`
     pub fn forward(&self, obs: Tensor<4>) -> Tensor<2> {
         let mut x = obs;
@@ -151,7 +156,7 @@ impl CnnActor {
     }
 
     /// # Shapes
-    /// - obs: `[B, 2, H, H]`
+    /// - obs: `[B, C, H, H]`
     /// - output: mean and log_std `[B, 5]`
     pub fn forward(&self, obs: Tensor<4>) -> ActorOutput {
         let out = self.head.forward(self.encoder.forward(obs));
@@ -234,7 +239,7 @@ impl CnnValue {
     }
 
     /// # Shapes
-    /// - obs: `[B, 2, H, H]`
+    /// - obs: `[B, C, H, H]`
     /// - output: `[B]`
     pub fn forward(&self, obs: Tensor<4>) -> Tensor<1> {
         let v = self
@@ -279,6 +284,50 @@ mod tests {
         )
         .unwrap();
         assert_eq!(sac_actor.num_params(), 1_277_584 + 128 * 10 + 10);
+
+        // The side view's 5 channels grow only the first convolution, by
+        // 3 channels × 9 taps × 16 filters.
+        let side = shape.with_in_channels(5);
+        let learned = ActorStd::Learned { init: -1.0 };
+        let count = |net: usize| net - 432;
+        let actor = build_actor(NetKind::Cnn, side, learned, &mut rng, &device).unwrap();
+        assert_eq!(count(actor.num_params()), 1_278_234);
+        let critic = build_critic(NetKind::Cnn, side, &mut rng, &device).unwrap();
+        assert_eq!(count(critic.num_params()), 1_312_146);
+        let value = build_value(NetKind::Cnn, side, &mut rng, &device).unwrap();
+        assert_eq!(count(value.num_params()), 1_294_225);
+    }
+
+    /// Any number of input channels: the nets take `[B, C, H, H]`.
+    #[test]
+    fn cnns_take_any_number_of_input_channels() {
+        let device = Device::default();
+        let mut rng = AgentRng::seed_from_u64(2);
+        for c in [1, 5] {
+            let shape = NetShape {
+                obs_size: 16,
+                n_hidden: 8,
+                critic_head: 8,
+                actor_width: 8,
+                ..NetShape::paper()
+            }
+            .with_in_channels(c);
+            let obs = rng.uniform([2, c, 16, 16], 0.0, 0.3, &device);
+            let actor = build_actor(
+                NetKind::Cnn,
+                shape,
+                ActorStd::StateDependent,
+                &mut rng,
+                &device,
+            )
+            .unwrap();
+            assert_eq!(actor.forward(obs.clone()).mean.dims(), [2, 5]);
+            let critic = build_critic(NetKind::Cnn, shape, &mut rng, &device).unwrap();
+            let actions = rng.uniform([2, 5], -1.0, 1.0, &device);
+            assert_eq!(critic.forward(obs.clone(), actions).0.dims(), [2]);
+            let value = build_value(NetKind::Cnn, shape, &mut rng, &device).unwrap();
+            assert_eq!(value.forward(obs).dims(), [2]);
+        }
     }
 
     #[test]
@@ -290,7 +339,7 @@ mod tests {
             n_hidden: 8,
             critic_head: 8,
             actor_width: 8,
-            group_order: 8,
+            ..NetShape::paper()
         };
         let critic = super::super::Critic::Cnn(CnnCritic::new(shape, &mut rng, &device).unwrap());
         let obs = rng.uniform([3, 2, 32, 32], 0.0, 0.3, &device);
@@ -332,7 +381,7 @@ mod tests {
             n_hidden: 8,
             critic_head: 8,
             actor_width: 8,
-            group_order: 8,
+            ..NetShape::paper()
         };
         let a = CnnValue::new(shape, &mut AgentRng::seed_from_u64(5), &device).unwrap();
         let b = CnnValue::new(shape, &mut AgentRng::seed_from_u64(5), &device).unwrap();

@@ -1,23 +1,44 @@
-//! The steerable C_N networks of the paper (SPEC §3), built from `equirl-nn`.
+//! The steerable networks of the paper (SPEC §3) for C_N, and the same
+//! networks for D_N (the latent-symmetry paper's side-view experiment, Wang
+//! et al. 2023, with D4), built from `equirl-nn`.
 //!
-//! - Encoder: 3 × 3 R2Convs from the 2 trivial input channels through n/8,
-//!   n/4, n/2, n, 2n, n, n regular fields (ReLU, max-pools), following
-//!   [`encoder_layout`]'s rule like the CNN, to a 1 × 1 map of n regular fields.
+//! - Encoder: 3 × 3 R2Convs from the C trivial input channels
+//!   ([`NetShape::in_channels`]: 2 top-down, 5 side view) through n/8, n/4,
+//!   n/2, n, 2n, n, n regular fields (ReLU, max-pools), following
+//!   [`encoder_layout`]'s rule like the CNN, to a 1 × 1 map of n regular
+//!   fields. A regular field has |G| channels: 8 for C8 and for D4.
 //! - Actor: encoder → 1 × 1 R2Conv to the action fields (p, (dx, dy), dz, dθ)
-//!   = trivial + ρ1 + 2 trivial, in network action order, so the output needs
-//!   no reassembly; the SAC/CQL actor adds 5 trivial log-std fields, the
-//!   IQL/BC actor keeps a learnable state-independent log-std instead.
+//!   = trivial + ρ1 + trivial + pseudo-scalar ([`action_type`]), in network
+//!   action order, so the output needs no reassembly; the SAC/CQL actor adds
+//!   5 trivial log-std fields, the IQL/BC actor keeps a learnable
+//!   state-independent log-std instead.
 //! - Critic: one encoder shared by twin heads; each head takes
-//!   `encoder type + action type` (the action entered as the same trivial +
-//!   ρ1 + 2 trivial fields), 1 × 1 R2Conv → n regular, ReLU, group pooling,
-//!   1 × 1 R2Conv → 1 trivial: an invariant Q.
+//!   `encoder type + action type` (the action entered as the same fields),
+//!   1 × 1 R2Conv → n regular, ReLU, group pooling, 1 × 1 R2Conv → 1
+//!   trivial: an invariant Q.
 //! - Value: own encoder, 1 × 1 R2Conv n regular → n regular, ReLU, 1 × 1 → 1
 //!   trivial: an invariant V.
+//!
+//! The action's fields: (dx, dy) is a plane vector, the standard irrep ρ1
+//! (C_N's irrep 1, D_N's (1, 1)); p and dz are invariant; dθ, a turn about
+//! the vertical axis, is invariant under rotations but changes sign under a
+//! mirror (a mirrored scene turns the other way), the pseudo-scalar
+//! [`GSpace::pseudoscalar_repr`]: the trivial irrep for C_N, irrep (1, 0)
+//! for D_N. Typing dθ as trivial for D_N (as the authors' offline-RL code
+//! did) would build a net that is not equivariant under mirrors: its dθ
+//! could not follow a mirrored scene.
 //!
 //! Field types are stated on the layers, so equivariance follows from
 //! construction; the tests measure it. At the paper preset (H 128, n 64, C8)
 //! the parameter counts equal the reference exactly: encoder 1,112,536, IQL
 //! actor 1,112,864, SAC actor 1,113,184, critic 1,178,970, value 1,145,433.
+//! D4 at the same sizes with the side view's 5 input channels (e2cnn 0.2.3
+//! gives the same for the same field types, `tools/e2cnn_param_counts.py`):
+//! encoder 1,112,680, IQL actor 1,113,007, SAC actor 1,113,327, critic
+//! 1,179,114, value 1,145,577: C8's plus 144 in the first layer (5 input
+//! channels instead of 2; a D4 and a C8 regular field both have 8 channels
+//! and the same number of basis filters between them), and the actors one
+//! less, as dθ, a pseudo-scalar, has no bias.
 //!
 //! Coefficients use e2cnn's generalised He initialisation, each layer seeded
 //! from the agent's generator ([`R2ConvConfig::seed`]), so a network is a pure
@@ -28,11 +49,11 @@
 use burn::module::{Module, Param};
 use burn::tensor::{Device, Tensor};
 use equirl_nn::{
-    EquivariantLayer, FieldType, GSpace, GeometricTensor, GroupPooling, NnError, PointwiseMaxPool,
-    R2Conv, R2ConvConfig, ReLU, SequentialModule,
+    EquivariantLayer, FieldType, GSpace, GeometricTensor, Group, GroupPooling, NnError,
+    PointwiseMaxPool, R2Conv, R2ConvConfig, ReLU, SequentialModule,
 };
 
-use super::{ACTION_DIM, ActorOutput, ActorStd, NetShape, OBS_CHANNELS, encoder_layout};
+use super::{ACTION_DIM, ActorOutput, ActorStd, NetShape, encoder_layout};
 use crate::error::AgentError;
 use crate::rng::AgentRng;
 
@@ -42,22 +63,34 @@ pub fn equi_widths(n: usize) -> [usize; 7] {
     [n / 8, n / 4, n / 2, n, 2 * n, n, n]
 }
 
-/// The rotation group C_N a network of `shape` is equivariant to.
+/// The group (C_N or D_N) a network of `shape` is equivariant to.
 pub fn net_gspace(shape: NetShape) -> Result<GSpace, AgentError> {
-    GSpace::rot2d_on_r2(shape.group_order).map_err(nn_error("the group of nets.group_order"))
+    match shape.group {
+        Group::Cyclic(n) => {
+            GSpace::rot2d_on_r2(n).map_err(nn_error("the group of nets.group_order"))
+        }
+        Group::Dihedral(n) => GSpace::flip_rot2d_on_r2(n)
+            .map_err(nn_error("the group of nets.group and nets.group_order")),
+    }
 }
 
 /// The field type of an action in network order (p, dx, dy, dz, dθ):
-/// trivial + ρ1 + 2 trivial, so a `[B, 5]` action tensor is a 1 × 1 map of
-/// this type as it stands.
+/// trivial + ρ1 + trivial + pseudo-scalar, so a `[B, 5]` action tensor is a
+/// 1 × 1 map of this type as it stands. For C_N the pseudo-scalar is the
+/// trivial representation (trivial + ρ1 + 2 trivial); for D_N it is irrep
+/// (1, 0), so dθ changes sign under a mirror (see the module docs).
 pub fn action_type(gspace: GSpace) -> Result<FieldType, AgentError> {
     let rho1 = gspace
         .standard_repr()
         .map_err(nn_error("the action's (dx, dy) field"))?;
     if rho1.size() != 2 {
+        let groups = match gspace.group() {
+            Group::Cyclic(_) => "C_N with N ≥ 3",
+            Group::Dihedral(_) => "D_N with N ≥ 3",
+        };
         return Err(AgentError::Shape {
             what: "the action's (dx, dy) field (nets.group_order)".into(),
-            expected: "a 2-dimensional rotation irrep, i.e. C_N with N ≥ 3".into(),
+            expected: format!("a 2-dimensional rotation irrep, i.e. {groups}"),
             got: format!(
                 "{}'s `{}` of size {}",
                 gspace.group(),
@@ -67,7 +100,7 @@ pub fn action_type(gspace: GSpace) -> Result<FieldType, AgentError> {
         });
     }
     let t = gspace.trivial_repr();
-    FieldType::new(gspace, vec![t.clone(), rho1, t.clone(), t])
+    FieldType::new(gspace, vec![t.clone(), rho1, t, gspace.pseudoscalar_repr()])
         .map_err(nn_error("the action field type"))
 }
 
@@ -107,8 +140,8 @@ fn conv1x1(
         .map_err(nn_error(what))
 }
 
-/// Steerable encoder: `[B, 2, H, H]` (2 trivial fields) → a 1 × 1 map of n
-/// regular fields, flattened to `[B, n·N]`.
+/// Steerable encoder: `[B, C, H, H]` (C trivial fields) → a 1 × 1 map of n
+/// regular fields, flattened to `[B, n·|G|]`.
 #[derive(Module, Debug)]
 pub struct EquiEncoder {
     net: SequentialModule,
@@ -120,7 +153,11 @@ impl EquiEncoder {
     /// An encoder for `shape`, following [`encoder_layout`]'s rule.
     pub fn new(shape: NetShape, rng: &mut AgentRng, device: &Device) -> Result<Self, AgentError> {
         let gs = net_gspace(shape)?;
-        let specs = encoder_layout(shape.obs_size, OBS_CHANNELS, equi_widths(shape.n_hidden))?;
+        let specs = encoder_layout(
+            shape.obs_size,
+            shape.in_channels,
+            equi_widths(shape.n_hidden),
+        )?;
         if let Some(bad) = specs.iter().find(|s| s.out_width == 0) {
             return Err(AgentError::Shape {
                 what: "equivariant encoder width (nets.n_hidden)".into(),
@@ -131,7 +168,7 @@ impl EquiEncoder {
                 ),
             });
         }
-        let in_type = FieldType::trivial(gs, OBS_CHANNELS);
+        let in_type = FieldType::trivial(gs, shape.in_channels);
         let mut layers: Vec<EquivariantLayer> = Vec::with_capacity(3 * specs.len());
         let mut ty = in_type.clone();
         for spec in &specs {
@@ -169,11 +206,11 @@ impl EquiEncoder {
     }
 
     /// # Shapes
-    /// - obs: `[B, 2, H, H]`
-    /// - output: `[B, n·N]` (the 1 × 1 map of n regular fields)
+    /// - obs: `[B, C, H, H]`
+    /// - output: `[B, n·|G|]` (the 1 × 1 map of n regular fields)
     ///
     /// # Panics
-    /// If `obs` does not have 2 channels or a side this encoder reduces to 1 × 1.
+    /// If `obs` does not have C channels or a side this encoder reduces to 1 × 1.
     pub fn forward(&self, obs: Tensor<4>) -> Tensor<2> {
         let x = expect_ok(
             GeometricTensor::new(obs, self.in_type.clone()),
@@ -254,7 +291,7 @@ impl EquiActor {
     }
 
     /// # Shapes
-    /// - obs: `[B, 2, H, H]`
+    /// - obs: `[B, C, H, H]`
     /// - output: mean and log_std `[B, 5]`
     pub fn forward(&self, obs: Tensor<4>) -> ActorOutput {
         let features = self.encoder.forward(obs);
@@ -424,7 +461,7 @@ impl EquiValue {
     }
 
     /// # Shapes
-    /// - obs: `[B, 2, H, H]`
+    /// - obs: `[B, C, H, H]`
     /// - output: `[B]`
     pub fn forward(&self, obs: Tensor<4>) -> Tensor<1> {
         let v = on_pixels(
@@ -459,7 +496,7 @@ mod tests {
     use crate::nets::check::{check_actor, check_critic, check_greedy, check_value, error_at};
     use crate::nets::{Actor, Critic, Value, build_actor, build_critic, build_value};
     use burn::module::Module;
-    use equirl_nn::CheckOptions;
+    use equirl_nn::{CheckOptions, GroupElement};
 
     const TOL: f64 = 1e-4;
 
@@ -469,7 +506,7 @@ mod tests {
             n_hidden: 16,
             critic_head: 16,
             actor_width: 16,
-            group_order: 8,
+            ..NetShape::paper()
         }
     }
 
@@ -550,9 +587,9 @@ mod tests {
         for std in [ActorStd::StateDependent, ActorStd::Learned { init: -1.0 }] {
             let actor = build_actor(NetKind::Equivariant, small(), std, &mut rng, &device).unwrap();
             for scale in [Output, Spread] {
-                let report = check_actor(&actor, 32, scale, &options(), &device).unwrap();
+                let report = check_actor(&actor, small(), scale, &options(), &device).unwrap();
                 assert!(report.max_exact_rel() < TOL, "{std:?} {scale:?}\n{report}");
-                let greedy = check_greedy(&actor, 32, scale, &options(), &device).unwrap();
+                let greedy = check_greedy(&actor, small(), scale, &options(), &device).unwrap();
                 assert!(greedy.max_exact_rel() < TOL, "{std:?} {scale:?}\n{greedy}");
                 assert!(error_at(&report, 90).exact && !error_at(&report, 45).exact);
             }
@@ -572,7 +609,7 @@ mod tests {
                 assert!((a[1] - b[1]).abs() > 1e-6, "(dx, dy) did not move: {a:?}");
             }
             let cnn = build_actor(NetKind::Cnn, small(), std, &mut rng, &device).unwrap();
-            let report = check_actor(&cnn, 32, Output, &options(), &device).unwrap();
+            let report = check_actor(&cnn, small(), Output, &options(), &device).unwrap();
             assert!(report.max_exact_rel() > 1e-2, "CNN\n{report}");
         }
     }
@@ -585,10 +622,10 @@ mod tests {
         let value = build_value(NetKind::Equivariant, small(), &mut rng, &device).unwrap();
         for scale in [Output, Spread] {
             for k in [1, 4] {
-                let report = check_critic(&critic, 32, k, scale, &options(), &device).unwrap();
+                let report = check_critic(&critic, small(), k, scale, &options(), &device).unwrap();
                 assert!(report.max_exact_rel() < TOL, "K = {k} {scale:?}\n{report}");
             }
-            let report = check_value(&value, 32, scale, &options(), &device).unwrap();
+            let report = check_value(&value, small(), scale, &options(), &device).unwrap();
             assert!(report.max_exact_rel() < TOL, "{scale:?}\n{report}");
         }
 
@@ -612,10 +649,10 @@ mod tests {
         let v = values(value.forward(obs));
         assert!((v[0] - v[1]).abs() > 1e-7, "{v:?}");
         let cnn = build_critic(NetKind::Cnn, small(), &mut rng, &device).unwrap();
-        let report = check_critic(&cnn, 32, 2, Spread, &options(), &device).unwrap();
+        let report = check_critic(&cnn, small(), 2, Spread, &options(), &device).unwrap();
         assert!(report.max_exact_rel() > 1e-2, "CNN\n{report}");
         let cnn = build_value(NetKind::Cnn, small(), &mut rng, &device).unwrap();
-        let report = check_value(&cnn, 32, Spread, &options(), &device).unwrap();
+        let report = check_value(&cnn, small(), Spread, &options(), &device).unwrap();
         assert!(report.max_exact_rel() > 1e-2, "CNN\n{report}");
     }
 
@@ -638,7 +675,7 @@ mod tests {
             2 * extra * (8 * n + 7)
         );
         for k in [1, 4] {
-            let report = check_critic(&critic, 32, k, Spread, &options(), &device).unwrap();
+            let report = check_critic(&critic, small(), k, Spread, &options(), &device).unwrap();
             assert!(report.max_exact_rel() < TOL, "K = {k}\n{report}");
         }
     }
@@ -666,7 +703,7 @@ mod tests {
                 build_actor(NetKind::Equivariant, small(), std, &mut rng, &device).unwrap();
             assert_eq!(a.num_params(), b.num_params());
             assert!(a.num_params() > 2 * narrow.num_params());
-            let report = check_actor(&a, 32, Spread, &options(), &device).unwrap();
+            let report = check_actor(&a, small(), Spread, &options(), &device).unwrap();
             assert!(report.max_exact_rel() < TOL, "{report}");
         }
         let critic = |shape| {
@@ -710,18 +747,19 @@ mod tests {
                 n_hidden,
                 critic_head: n_hidden,
                 actor_width: n_hidden,
-                group_order,
+                group: Group::Cyclic(group_order),
+                ..NetShape::paper()
             };
             let kind = NetKind::Equivariant;
             let std = ActorStd::StateDependent;
             let actor = build_actor(kind, shape, std, &mut rng, &device).unwrap();
-            let r = check_actor(&actor, obs_size, Output, &opts, &device).unwrap();
+            let r = check_actor(&actor, shape, Output, &opts, &device).unwrap();
             assert!(r.max_exact_rel() < TOL, "{shape:?}\n{r}");
             let critic = build_critic(kind, shape, &mut rng, &device).unwrap();
-            let r = check_critic(&critic, obs_size, 2, Output, &opts, &device).unwrap();
+            let r = check_critic(&critic, shape, 2, Output, &opts, &device).unwrap();
             assert!(r.max_exact_rel() < TOL, "{shape:?}\n{r}");
             let value = build_value(kind, shape, &mut rng, &device).unwrap();
-            let r = check_value(&value, obs_size, Output, &opts, &device).unwrap();
+            let r = check_value(&value, shape, Output, &opts, &device).unwrap();
             assert!(r.max_exact_rel() < TOL, "{shape:?}\n{r}");
         }
     }
@@ -754,15 +792,21 @@ mod tests {
 
     /// An equivariant agent saved and loaded mid-run continues exactly: the
     /// steerable coefficients round-trip, the constant bases are rebuilt, and
-    /// the filter caches of the loaded targets start empty.
+    /// the filter caches of the loaded targets start empty. The D4 IQL agent
+    /// (actor, critic and value over D4) reads its group back from the
+    /// checkpoint's config.json.
     #[test]
     fn equivariant_agents_resume_exactly() {
         use crate::algos::Agent;
         use crate::checkpoint::Checkpoints;
         use crate::testutil::fixed_batch;
         let device = Device::default();
-        for algo in ["cql", "iql", "bc"] {
-            let cfg = crate::config::load_config("tiny", &[format!("algo={algo}")]).unwrap();
+        let d4 = ["nets.group=dihedral", "nets.group_order=4"];
+        for (algo, extra) in [("cql", &[][..]), ("iql", &[]), ("bc", &[]), ("iql", &d4)] {
+            let mut overrides = vec![format!("algo={algo}")];
+            overrides.extend(extra.iter().map(|s| s.to_string()));
+            let cfg = crate::config::load_config("tiny", &overrides).unwrap();
+            let algo = format!("{algo}-{}", cfg.nets.group());
             let (b, h) = (cfg.train.batch_size, cfg.env.obs_size);
             let data: Vec<_> = (0..4)
                 .map(|i| fixed_batch(40 + i, b, h, &device).0)
@@ -799,6 +843,240 @@ mod tests {
         }
     }
 
+    /// D4 at 32 px, n 8, with the side view's 5 input channels.
+    fn d4_side() -> NetShape {
+        NetShape {
+            obs_size: 32,
+            n_hidden: 8,
+            critic_head: 8,
+            actor_width: 8,
+            group: Group::Dihedral(4),
+            ..NetShape::paper()
+        }
+        .with_in_channels(5)
+    }
+
+    /// The grid-exact elements of the D8 check group are exactly D4's: the
+    /// quarter turns and the four mirrors (after 0°, 90°, 180°, 270°).
+    fn assert_exact_elements_are_d4(report: &equirl_nn::EquivarianceReport) {
+        let exact: Vec<GroupElement> = report
+            .errors
+            .iter()
+            .filter(|e| e.exact)
+            .map(|e| e.element)
+            .collect();
+        let d4: Vec<GroupElement> = Group::Dihedral(4)
+            .elements()
+            .into_iter()
+            .map(|g| GroupElement {
+                flip: g.flip,
+                rotation: 2 * g.rotation,
+            })
+            .collect();
+        assert_eq!(report.group, Group::Dihedral(8));
+        assert_eq!(exact, d4);
+    }
+
+    /// Each of (p, dx, dy, dz, dθ) times ±1: how a mirror acts on an action.
+    fn signs(rows: usize, s: [f32; 5], device: &Device) -> Tensor<2> {
+        Tensor::<1>::from_floats(s, device)
+            .unsqueeze_dim::<2>(0)
+            .repeat_dim(0, rows)
+    }
+
+    /// π(g·s) = g·π(s) for every g in D4, to float precision, with 5 input
+    /// channels; by hand: a mirrored image (columns reversed) gives the
+    /// greedy action (p, −dx, dy, dz, −dθ), a quarter turn (p, −dy, dx, dz,
+    /// dθ); the CNN fails the same check.
+    #[test]
+    fn d4_actors_are_equivariant_under_every_element() {
+        let device = Device::default();
+        let mut rng = AgentRng::seed_from_u64(11);
+        let shape = d4_side();
+        for std in [ActorStd::StateDependent, ActorStd::Learned { init: -1.0 }] {
+            let actor = build_actor(NetKind::Equivariant, shape, std, &mut rng, &device).unwrap();
+            for scale in [Output, Spread] {
+                let report = check_actor(&actor, shape, scale, &options(), &device).unwrap();
+                assert!(report.max_exact_rel() < TOL, "{std:?} {scale:?}\n{report}");
+                assert_exact_elements_are_d4(&report);
+                let greedy = check_greedy(&actor, shape, scale, &options(), &device).unwrap();
+                assert!(greedy.max_exact_rel() < TOL, "{std:?} {scale:?}\n{greedy}");
+            }
+            let x = rng.uniform([2, 5, 32, 32], -1.0, 1.0, &device);
+            let mirrored = x.clone().flip([3]);
+            let turned = x.clone().flip([3]).swap_dims(2, 3);
+            let a = values(actor.greedy(x));
+            let (m, t) = (values(actor.greedy(mirrored)), values(actor.greedy(turned)));
+            for s in 0..2 {
+                let (a, m, t) = (
+                    &a[s * 5..s * 5 + 5],
+                    &m[s * 5..s * 5 + 5],
+                    &t[s * 5..s * 5 + 5],
+                );
+                let want_m = [a[0], -a[1], a[2], a[3], -a[4]];
+                let want_t = [a[0], -a[2], a[1], a[3], a[4]];
+                for (got, want) in [(m, want_m), (t, want_t)] {
+                    for (x, y) in got.iter().zip(want) {
+                        assert!((x - y).abs() < 1e-5, "{got:?} vs {want:?}");
+                    }
+                }
+                // Not vacuous: dx and dθ are not 0, so their signs were tested.
+                assert!(a[1].abs() > 1e-6 && a[4].abs() > 1e-6, "{a:?}");
+            }
+        }
+        let cnn = build_actor(
+            NetKind::Cnn,
+            shape,
+            ActorStd::StateDependent,
+            &mut rng,
+            &device,
+        )
+        .unwrap();
+        let report = check_actor(&cnn, shape, Output, &options(), &device).unwrap();
+        let mirror = crate::nets::check::worst_error(&report, true, true).unwrap();
+        assert!(mirror > 1e-2, "CNN\n{report}");
+    }
+
+    /// Q(g·s, g·a) = Q(s, a) and V(g·s) = V(s) for every g in D4, to float
+    /// precision, with 5 input channels. Q of a mirrored state with its
+    /// action mirrored as the field types say (dx and dθ negated) is Q of
+    /// the original; with dθ left as it was (typed trivial, as the authors'
+    /// offline-RL code did) it is not. The CNNs fail the same checks.
+    #[test]
+    fn d4_critic_and_value_are_invariant_under_every_element() {
+        let device = Device::default();
+        let mut rng = AgentRng::seed_from_u64(12);
+        let shape = d4_side();
+        let critic = build_critic(NetKind::Equivariant, shape, &mut rng, &device).unwrap();
+        let value = build_value(NetKind::Equivariant, shape, &mut rng, &device).unwrap();
+        for scale in [Output, Spread] {
+            for k in [1, 3] {
+                let report = check_critic(&critic, shape, k, scale, &options(), &device).unwrap();
+                assert!(report.max_exact_rel() < TOL, "K = {k} {scale:?}\n{report}");
+                assert_exact_elements_are_d4(&report);
+            }
+            let report = check_value(&value, shape, scale, &options(), &device).unwrap();
+            assert!(report.max_exact_rel() < TOL, "{scale:?}\n{report}");
+            assert_exact_elements_are_d4(&report);
+        }
+
+        let obs = rng.uniform([3, 5, 32, 32], 0.0, 0.3, &device);
+        let actions = rng.uniform([3, 5], -1.0, 1.0, &device);
+        let mirrored = obs.clone().flip([3]);
+        let q = values(critic.forward(obs.clone(), actions.clone()).0);
+        let mirror_action = actions.clone() * signs(3, [1., -1., 1., 1., -1.], &device);
+        let q_m = values(critic.forward(mirrored.clone(), mirror_action).0);
+        let dtheta_kept = actions * signs(3, [1., -1., 1., 1., 1.], &device);
+        let q_kept = values(critic.forward(mirrored.clone(), dtheta_kept).0);
+        let scale = q.iter().fold(0f32, |m, x| m.max(x.abs())).max(1e-3);
+        for s in 0..3 {
+            assert!((q[s] - q_m[s]).abs() < 1e-5 * scale, "{q:?} vs {q_m:?}");
+        }
+        let moved = (0..3)
+            .map(|s| (q[s] - q_kept[s]).abs())
+            .fold(0f32, f32::max);
+        assert!(moved > 1e-6, "dθ's sign does not reach Q: {q:?} {q_kept:?}");
+        let (v, v_m) = (values(value.forward(obs)), values(value.forward(mirrored)));
+        for (a, b) in v.iter().zip(&v_m) {
+            assert!((a - b).abs() < 1e-5 * a.abs().max(1e-3), "{v:?} vs {v_m:?}");
+        }
+
+        let cnn = build_critic(NetKind::Cnn, shape, &mut rng, &device).unwrap();
+        let report = check_critic(&cnn, shape, 2, Spread, &options(), &device).unwrap();
+        let mirror = crate::nets::check::worst_error(&report, true, true).unwrap();
+        assert!(mirror > 1e-2, "CNN\n{report}");
+        let cnn = build_value(NetKind::Cnn, shape, &mut rng, &device).unwrap();
+        let report = check_value(&cnn, shape, Spread, &options(), &device).unwrap();
+        let mirror = crate::nets::check::worst_error(&report, true, true).unwrap();
+        assert!(mirror > 1e-2, "CNN\n{report}");
+    }
+
+    /// D4 nets with 5 input channels save to SafeTensors (as checkpoints
+    /// do) and load into a differently initialised net of the same shape,
+    /// which then computes exactly what the saved one did.
+    #[test]
+    fn d4_nets_round_trip_through_their_weights_file() {
+        use burn::store::{ModuleSnapshot, SafetensorsStore};
+        let device = Device::default();
+        let shape = d4_side();
+        let dir = crate::testutil::empty_temp_dir("equi-d4-weights");
+        let obs = AgentRng::seed_from_u64(0).uniform([2, 5, 32, 32], 0.0, 0.3, &device);
+        let actions = AgentRng::seed_from_u64(1).uniform([2, 5], -1.0, 1.0, &device);
+        fn round_trip<M: Module>(saved: &M, fresh: M, path: &std::path::Path) -> M {
+            let mut store = SafetensorsStore::from_file(path).overwrite(true);
+            saved.save_into(&mut store).unwrap();
+            let mut loaded = fresh;
+            let result = loaded
+                .load_from(&mut SafetensorsStore::from_file(path))
+                .unwrap();
+            assert!(result.unused.is_empty(), "{:?}", result.unused);
+            loaded
+        }
+        let kind = NetKind::Equivariant;
+        let std = ActorStd::Learned { init: -1.0 };
+        let net = |seed| AgentRng::seed_from_u64(seed);
+        let a = build_actor(kind, shape, std, &mut net(2), &device).unwrap();
+        let b = build_actor(kind, shape, std, &mut net(3), &device).unwrap();
+        let before = values(b.forward(obs.clone()).mean);
+        let b = round_trip(&a, b, &dir.join("actor.safetensors"));
+        let want = values(a.forward(obs.clone()).mean);
+        assert_eq!(values(b.forward(obs.clone()).mean), want);
+        assert_ne!(before, want);
+        let a = build_critic(kind, shape, &mut net(2), &device).unwrap();
+        let b = build_critic(kind, shape, &mut net(3), &device).unwrap();
+        let b = round_trip(&a, b, &dir.join("critic.safetensors"));
+        let (qa, qb) = (
+            a.forward(obs.clone(), actions.clone()),
+            b.forward(obs.clone(), actions),
+        );
+        assert_eq!(values(qa.0), values(qb.0));
+        assert_eq!(values(qa.1), values(qb.1));
+        let a = build_value(kind, shape, &mut net(2), &device).unwrap();
+        let b = build_value(kind, shape, &mut net(3), &device).unwrap();
+        let b = round_trip(&a, b, &dir.join("value.safetensors"));
+        assert_eq!(values(a.forward(obs.clone())), values(b.forward(obs)));
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    /// The latent-symmetry paper's side-view nets at the paper preset's
+    /// sizes: D4, H 128, n 64, 5 input channels. e2cnn 0.2.3 gives the same
+    /// counts for the same field types (`tools/e2cnn_param_counts.py`). Only
+    /// the first layer differs from C8's with 2 channels (+144): a D4 and a
+    /// C8 regular field both have 8 channels, and their bases between
+    /// regular fields have the same dimensions at every kernel size used.
+    #[test]
+    fn d4_side_view_parameter_counts_match_e2cnn() {
+        let device = Device::default();
+        let shape = NetShape {
+            group: Group::Dihedral(4),
+            ..NetShape::paper()
+        }
+        .with_in_channels(5);
+        let mut rng = AgentRng::seed_from_u64(0);
+        let kind = NetKind::Equivariant;
+        let encoder = EquiEncoder::new(shape, &mut rng, &device).unwrap();
+        assert_eq!(encoder.num_params(), 1_112_680);
+        let learned = ActorStd::Learned { init: -1.0 };
+        let iql_actor = build_actor(kind, shape, learned, &mut rng, &device).unwrap();
+        let sac_actor =
+            build_actor(kind, shape, ActorStd::StateDependent, &mut rng, &device).unwrap();
+        let critic = build_critic(kind, shape, &mut rng, &device).unwrap();
+        let value = build_value(kind, shape, &mut rng, &device).unwrap();
+        assert_eq!(iql_actor.num_params(), 1_113_007);
+        assert_eq!(sac_actor.num_params(), 1_113_327);
+        assert_eq!(critic.num_params(), 1_179_114);
+        assert_eq!(value.num_params(), 1_145_577);
+        // The action head's types: dθ is the pseudo-scalar, the only field
+        // without a bias besides (dx, dy).
+        let Actor::Equivariant(a) = &iql_actor else {
+            unreachable!()
+        };
+        assert_eq!(
+            a.head().out_type().to_string(),
+            "1xtrivial+1xirrep1,1+1xtrivial+1xirrep1,0"
+        );
+    }
+
     #[test]
     fn same_seed_same_network() {
         let device = Device::default();
@@ -831,7 +1109,7 @@ mod tests {
         assert!(matches!(critic, Critic::Cnn(_)));
         // C2 has no 2-dimensional irrep for (dx, dy).
         let c2 = NetShape {
-            group_order: 2,
+            group: Group::Cyclic(2),
             ..shape
         };
         let e = build_critic(NetKind::Equivariant, c2, &mut rng, &device)

@@ -17,7 +17,7 @@
 use equirl_nn::{EquivariantLayer, R2Conv};
 
 use super::{
-    Actor, Critic, NetShape, OBS_CHANNELS, Value, cnn_widths, encoder_layout,
+    Actor, Critic, NetShape, Value, cnn_widths, encoder_layout,
     equi::{EquiEncoder, equi_widths},
 };
 use crate::config::NetKind;
@@ -74,15 +74,15 @@ fn dense(d_in: usize, d_out: usize) -> f64 {
 }
 
 /// Encoder forward FLOPs per state and those of its first layer, with
-/// channels = widths × `multiplier` (1 for the CNN, N for regular fields).
+/// channels = widths × `multiplier` (1 for the CNN, |G| for regular fields).
 fn encoder_per_state(shape: NetShape, widths: [usize; 7], multiplier: usize) -> (f64, f64) {
-    let Ok(specs) = encoder_layout(shape.obs_size, OBS_CHANNELS, widths) else {
+    let Ok(specs) = encoder_layout(shape.obs_size, shape.in_channels, widths) else {
         return (0.0, 0.0);
     };
     let (mut side, mut total, mut first) = (shape.obs_size, 0.0, 0.0);
     for (i, s) in specs.iter().enumerate() {
         let c_in = if i == 0 {
-            OBS_CHANNELS
+            shape.in_channels
         } else {
             s.in_width * multiplier
         };
@@ -102,7 +102,7 @@ fn encoder_per_state(shape: NetShape, widths: [usize; 7], multiplier: usize) -> 
 /// Features an encoder of `kind` outputs.
 fn feature_width(kind: NetKind, shape: NetShape) -> usize {
     match kind {
-        NetKind::Equivariant => shape.n_hidden * shape.group_order,
+        NetKind::Equivariant => shape.n_hidden * shape.group.order(),
         NetKind::Cnn => cnn_widths(shape.n_hidden)[6],
     }
 }
@@ -110,7 +110,7 @@ fn feature_width(kind: NetKind, shape: NetShape) -> usize {
 fn encoder_for(kind: NetKind, shape: NetShape) -> (f64, f64) {
     match kind {
         NetKind::Equivariant => {
-            encoder_per_state(shape, equi_widths(shape.n_hidden), shape.group_order)
+            encoder_per_state(shape, equi_widths(shape.n_hidden), shape.group.order())
         }
         NetKind::Cnn => encoder_per_state(shape, cnn_widths(shape.n_hidden), 1),
     }
@@ -182,7 +182,7 @@ impl Critic {
         let head = match kind {
             // [features ‖ action] → h regular → group pooling → 1 (h = critic_head).
             NetKind::Equivariant => {
-                dense(f + a, shape.critic_head * shape.group_order) + dense(shape.critic_head, 1)
+                dense(f + a, shape.critic_head * shape.group.order()) + dense(shape.critic_head, 1)
             }
             // [features ‖ action] → 2h → 1.
             NetKind::Cnn => {
@@ -280,7 +280,7 @@ mod tests {
             n_hidden: 16,
             critic_head: 16,
             actor_width: 16,
-            group_order: 8,
+            ..NetShape::paper()
         };
         let cnn = build_critic(NetKind::Cnn, small, &mut rng, &device).unwrap();
         let f = cnn.flops(small);

@@ -4,13 +4,14 @@
 //! an algorithm holds an [`Actor`], a [`Critic`] and a [`Value`] and never
 //! knows which kind it has: the paper's ablations (equivariant actor + CNN
 //! critic and the reverse) are configurations, not code. Each enum has an
-//! `Equivariant` variant (steerable C_N networks built on `equirl-nn`, see
-//! [`equi`]) and a `Cnn` variant (the baselines, see [`cnn`]) with the same
+//! `Equivariant` variant (steerable C_N or D_N networks built on
+//! `equirl-nn`, see [`equi`]; `nets.group` and `nets.group_order` pick the
+//! group) and a `Cnn` variant (the baselines, see [`cnn`]) with the same
 //! methods; `nets.{actor,critic,value}` picks one per network.
 //!
 //! # Interfaces
 //!
-//! - Actor: `forward(obs [B, 2, H, H]) -> ActorOutput { mean [B, 5], log_std [B, 5] }`
+//! - Actor: `forward(obs [B, C, H, H]) -> ActorOutput { mean [B, 5], log_std [B, 5] }`
 //!   in network action order (p, dx, dy, dz, dθ). The SAC/CQL actor predicts
 //!   the log-std from the state; the IQL/BC actor has a learnable
 //!   state-independent log-std ([`ActorStd`]).
@@ -20,6 +21,10 @@
 //!   its 1 + 30 actions.
 //! - Value: `forward(obs) -> [B]`.
 //!
+//! The observation has C = [`NetShape::in_channels`] channels: 2 for the
+//! top-down view (depth, holding flag), 5 for the side view (R, G, B, depth,
+//! holding flag); each enters the equivariant nets as a trivial field.
+//!
 //! # Encoder shape rule (both kinds)
 //!
 //! At H = 128 the encoder is four (conv k3 p1, ReLU, max-pool 2) stages
@@ -27,7 +32,7 @@
 //! conv k3 p0 + ReLU (→ 1 × 1). For H = 8·2^s with s < 4 the *first* 4 − s
 //! pooled stages are dropped (the narrowest ones), so the map still ends at
 //! 1 × 1 and the wide, parameter-heavy layers are unchanged; the first kept
-//! stage takes the 2 input channels. [`encoder_layout`] implements the rule
+//! stage takes the C input channels. [`encoder_layout`] implements the rule
 //! for any width ladder, so the equivariant encoder (widths in regular
 //! fields: n/8, n/4, n/2, n, 2n, n, n) and the CNN (n/4, n/2, n, 2n, 4n, 4n,
 //! 2n channels) follow it identically.
@@ -40,8 +45,9 @@ pub(crate) mod init;
 
 use burn::module::Module;
 use burn::tensor::{Device, Tensor};
+use equirl_nn::Group;
 
-use crate::config::{NetKind, NetsConfig};
+use crate::config::{NetKind, NetsConfig, RunConfig};
 use crate::error::AgentError;
 use crate::rng::AgentRng;
 
@@ -51,7 +57,8 @@ pub use equi::{EquiActor, EquiCritic, EquiEncoder, EquiQHead, EquiValue};
 /// Number of action components (p, dx, dy, dz, dθ).
 pub const ACTION_DIM: usize = 5;
 
-/// Number of observation channels (depth, holding flag).
+/// Number of channels of the top-down observation (depth, holding flag),
+/// which [`NetShape::new`] gives the networks.
 pub const OBS_CHANNELS: usize = 2;
 
 /// Number of pooled (conv, pool) stages for an observation side `h`:
@@ -85,6 +92,13 @@ pub fn encoder_layout(
         expected: "8·2^s pixels with s ≤ 4".into(),
         got: h.to_string(),
     })?;
+    if in_width == 0 {
+        return Err(AgentError::Shape {
+            what: "observation channels".into(),
+            expected: "at least 1".into(),
+            got: "0".into(),
+        });
+    }
     let mut specs = Vec::with_capacity(3 + stages);
     let mut prev = in_width;
     let mut push = |out: usize, padding: usize, pool: bool| {
@@ -136,7 +150,7 @@ pub struct ActorOutput {
 /// A critic's per-state encoding, to be scored against one or many actions.
 ///
 /// A plain `[B, F]` tensor: the equivariant critic's 1 × 1 map of n regular
-/// fields flattens to `[B, n·N]` (the critic that made it knows the field
+/// fields flattens to `[B, n·|G|]` (the critic that made it knows the field
 /// type), so both kinds share this type.
 #[derive(Debug, Clone)]
 pub struct CriticFeatures {
@@ -196,7 +210,8 @@ pub(crate) fn features_with_actions(features: &CriticFeatures, actions: Tensor<2
     reason = "burn's Module derive has no Box<T> impl, and an agent holds a handful of networks"
 )]
 pub enum Actor {
-    /// C_N-equivariant actor: (dx, dy) rotates with the scene, the rest is invariant.
+    /// C_N- or D_N-equivariant actor: (dx, dy) rotates (and mirrors) with the
+    /// scene, dθ changes sign under mirrors, p and dz are invariant.
     Equivariant(EquiActor),
     /// Plain CNN actor.
     Cnn(CnnActor),
@@ -206,7 +221,7 @@ impl Actor {
     /// Means and log-stds of the pre-tanh Gaussian.
     ///
     /// # Shapes
-    /// - obs: `[B, 2, H, H]`
+    /// - obs: `[B, C, H, H]`
     /// - output: mean and log_std `[B, 5]`
     pub fn forward(&self, obs: Tensor<4>) -> ActorOutput {
         match self {
@@ -236,7 +251,7 @@ impl Actor {
     reason = "burn's Module derive has no Box<T> impl, and an agent holds a handful of networks"
 )]
 pub enum Critic {
-    /// Invariant critic: Q(g·s, g·a) = Q(s, a) for every g in C_N.
+    /// Invariant critic: Q(g·s, g·a) = Q(s, a) for every g in C_N or D_N.
     Equivariant(EquiCritic),
     /// Plain CNN critic.
     Cnn(CnnCritic),
@@ -246,8 +261,8 @@ impl Critic {
     /// Encodes each state once.
     ///
     /// # Shapes
-    /// - obs: `[B, 2, H, H]`
-    /// - output: `[B, F]` (`F` = n·N fields' channels for the equivariant
+    /// - obs: `[B, C, H, H]`
+    /// - output: `[B, F]` (`F` = n·|G|, the n regular fields' channels for the equivariant
     ///   critic, 2n for the CNN)
     pub fn encode(&self, obs: Tensor<4>) -> CriticFeatures {
         let tensor = match self {
@@ -282,7 +297,7 @@ impl Critic {
     /// Both heads for one action per state.
     ///
     /// # Shapes
-    /// - obs: `[B, 2, H, H]`, actions: `[B, 5]`
+    /// - obs: `[B, C, H, H]`, actions: `[B, 5]`
     /// - output: `(q1, q2)`, each `[B]`
     pub fn forward(&self, obs: Tensor<4>, actions: Tensor<2>) -> (Tensor<1>, Tensor<1>) {
         let features = self.encode(obs);
@@ -305,7 +320,7 @@ impl Critic {
     reason = "burn's Module derive has no Box<T> impl, and an agent holds a handful of networks"
 )]
 pub enum Value {
-    /// Invariant value network: V(g·s) = V(s) for every g in C_N.
+    /// Invariant value network: V(g·s) = V(s) for every g in C_N or D_N.
     Equivariant(EquiValue),
     /// Plain CNN value network.
     Cnn(CnnValue),
@@ -315,7 +330,7 @@ impl Value {
     /// V(s).
     ///
     /// # Shapes
-    /// - obs: `[B, 2, H, H]`
+    /// - obs: `[B, C, H, H]`
     /// - output: `[B]`
     pub fn forward(&self, obs: Tensor<4>) -> Tensor<1> {
         match self {
@@ -333,11 +348,16 @@ impl Value {
     }
 }
 
-/// Observation side and widths every network of a run shares.
+/// Observation size, widths and group every network of a run shares.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct NetShape {
     /// Observation side H.
     pub obs_size: usize,
+    /// Observation channels, each a trivial (invariant) field of the
+    /// equivariant nets: 2 for the top-down view (depth, holding flag), 5 for
+    /// the side view (R, G, B, depth, holding flag). [`NetShape::new`] gives
+    /// [`OBS_CHANNELS`]; [`NetShape::with_in_channels`] sets another count.
+    pub in_channels: usize,
     /// Width n (`nets.n_hidden`).
     pub n_hidden: usize,
     /// Width of the critic's Q heads in the same units as n: regular fields
@@ -347,8 +367,10 @@ pub struct NetShape {
     /// Width of the actor's encoder and head in the same units as n
     /// (`nets.actor_width`, n when unset).
     pub actor_width: usize,
-    /// Group order N (`nets.group_order`), used by the equivariant nets.
-    pub group_order: usize,
+    /// The symmetry group of the equivariant nets, C_N or D_N
+    /// (`nets.group` and `nets.group_order`; see [`NetsConfig::group`]).
+    /// The CNNs ignore it.
+    pub group: Group,
 }
 
 impl NetShape {
@@ -357,21 +379,42 @@ impl NetShape {
     pub(crate) fn paper() -> Self {
         Self {
             obs_size: 128,
+            in_channels: OBS_CHANNELS,
             n_hidden: 64,
             critic_head: 64,
             actor_width: 64,
-            group_order: 8,
+            group: Group::Cyclic(8),
         }
     }
 
-    /// The shape of a run's networks.
+    /// The shape of networks for `obs_size`-pixel observations of
+    /// [`OBS_CHANNELS`] channels and the sizes and group of `nets`.
     pub fn new(obs_size: usize, nets: &NetsConfig) -> Self {
         Self {
             obs_size,
+            in_channels: OBS_CHANNELS,
             n_hidden: nets.n_hidden,
             critic_head: nets.critic_head_width.unwrap_or(nets.n_hidden),
             actor_width: nets.actor_width.unwrap_or(nets.n_hidden),
-            group_order: nets.group_order,
+            group: nets.group(),
+        }
+    }
+
+    /// The shape of a run's networks: every agent, checkpoint load and
+    /// check builds its nets from this, so the observation's channel count
+    /// is set here once (today always [`OBS_CHANNELS`]; a run whose view has
+    /// more channels appends `.with_in_channels(…)` from its config).
+    pub fn of_run(config: &RunConfig) -> Self {
+        Self::new(config.env.obs_size, &config.nets)
+    }
+
+    /// The same shape for observations of `channels` channels (≥ 1), e.g. 5
+    /// for the side view's R, G, B, depth and holding flag.
+    #[must_use]
+    pub fn with_in_channels(self, channels: usize) -> Self {
+        Self {
+            in_channels: channels,
+            ..self
         }
     }
 

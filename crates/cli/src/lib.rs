@@ -38,7 +38,7 @@ pub struct DeviceArg {
     /// Where the networks run: cpu (burn's Flex, the default), wgpu[:N|:cpu],
     /// vulkan[:N|:cpu] or cuda[:N]; the GPU ones need equirl built with the
     /// cargo feature of that name. Environments always run on CPU threads.
-    #[arg(long = "device", default_value = "cpu", value_parser = device_arg)]
+    #[arg(id = "device", long = "device", default_value = "cpu", value_parser = device_arg)]
     pub spec: equirl_agents::device::DeviceSpec,
 }
 

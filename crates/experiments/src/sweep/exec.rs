@@ -280,12 +280,18 @@ fn run_child(
             .open(&log_path)
     };
     let log = open_log().map_err(|e| format!("cannot open the log {}: {e}", log_path.display()))?;
+    // A CPU sweep's children get the arguments they always did.
+    let device = if grid.device.is_cpu() {
+        Vec::new()
+    } else {
+        vec!["--device".to_string(), grid.device.to_string()]
+    };
     let mut child = Command::new(binary)
         .arg("sweep")
         .arg(spec_copy)
         .args(["--only-index", &index.to_string()])
         .args(["--threads", &threads.to_string()])
-        .args(["--device", &grid.device.to_string()])
+        .args(&device)
         .arg("--worker")
         .stdin(Stdio::null())
         .stdout(Stdio::piped())

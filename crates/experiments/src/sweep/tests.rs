@@ -723,8 +723,12 @@ fn the_experiment_specs_expand() {
             if preset == "paper" {
                 let longer = if name == "optimal" { 200_000 } else { 300_000 };
                 assert_eq!((cnn_cql.updates, equi.updates), (longer, 100_000), "{name}");
-            } else {
+            } else if name == "optimal" || name == "augmented_8x" {
                 assert_eq!(cnn_cql.updates, equi.updates, "{name}");
+            } else {
+                // Sub-optimal data: the paper's 3x for CNN-CQL (its curves
+                // are still flat at Equi-CQL's 4000 here).
+                assert_eq!((cnn_cql.updates, equi.updates), (12_000, 4000), "{name}");
             }
             if name == "augmented_8x" {
                 assert!(

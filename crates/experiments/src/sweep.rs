@@ -66,7 +66,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::suboptimal::{Level, RecordSpec, record_suboptimal};
 use equirl_agents::checkpoint::Checkpoints;
-use equirl_agents::config::{AlgoKind, NetKind, RunConfig, TaskKind, load_config};
+use equirl_agents::config::{AlgoKind, GroupKind, NetKind, RunConfig, TaskKind, load_config};
 use equirl_agents::error::{AgentError, ConfigError};
 use equirl_agents::eval::sim_env_config;
 use equirl_agents::lock::DirLock;
@@ -354,8 +354,9 @@ impl SweepSpec {
 /// (directory-style name, the paper's label). Fully equivariant runs are
 /// `equi_<algo>` ("Equi CQL"), CNN runs `<algo>` ("Non-Equi CQL"), the
 /// ablations `equi_<algo>_cnn_actor` ("Equi CQL w/ Non-Equi Actor") and
-/// `equi_<algo>_cnn_critic` ("Equi CQL w/ Non-Invar Critic"); the C_N-expanded
-/// batch baseline adds `_<N>x`, no augmentation `_noaug`.
+/// `equi_<algo>_cnn_critic` ("Equi CQL w/ Non-Invar Critic"); equivariant
+/// nets over D_N add `_d<N>` (" (D4)"), the C_N-expanded batch baseline
+/// `_<N>x`, no augmentation `_noaug`.
 pub fn infer_variant(config: &RunConfig) -> (String, String) {
     let algo = config.algo.name();
     let upper = algo.to_uppercase();
@@ -377,6 +378,16 @@ pub fn infer_variant(config: &RunConfig) -> (String, String) {
             format!("Equi {upper} w/ Non-Invar Critic"),
         ),
     };
+    // A D_N run (the side-view experiment's D4) is a column of its own; C_N
+    // runs keep the names they always had.
+    let any_equi = equi(nets.actor)
+        || (config.algo != AlgoKind::Bc && equi(nets.critic))
+        || (config.algo == AlgoKind::Iql && equi(nets.value));
+    if nets.group == GroupKind::Dihedral && any_equi {
+        let g = nets.group();
+        name.push_str(&format!("_{}", g.to_string().to_lowercase()));
+        label.push_str(&format!(" ({g})"));
+    }
     if config.augment.expand_cn {
         let n = nets.group_order;
         name.push_str(&format!("_{n}x"));

@@ -536,6 +536,22 @@ fn runs_outside_a_sweep_get_the_paper_column_names() {
             "bc_noaug",
             "Non-Equi BC (no aug.)",
         ),
+        (
+            "iql",
+            "equivariant",
+            "equivariant",
+            &["nets.group=dihedral", "nets.group_order=4"][..],
+            "equi_iql_d4",
+            "Equi IQL (D4)",
+        ),
+        (
+            "cql",
+            "cnn",
+            "cnn",
+            &["nets.group=dihedral", "nets.group_order=4"][..],
+            "cql",
+            "Non-Equi CQL",
+        ),
     ];
     for (algo, actor, critic, extra, name, label) in cases {
         let mut o = vec![

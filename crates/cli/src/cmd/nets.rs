@@ -7,8 +7,9 @@ use clap::{Args, ValueEnum};
 use equirl_agents::bench::{
     UpdateBench, UpdateTiming, bench_update, best, load_average, matmul_gflops,
 };
-use equirl_agents::config::{AlgoKind, NetKind, load_config};
-use equirl_agents::nets::check::network_reports;
+use equirl_agents::config::{AlgoKind, GroupKind, NetKind, load_config};
+use equirl_agents::nets::NetShape;
+use equirl_agents::nets::check::{NetworkReport, check_group, network_reports_for, worst_error};
 use equirl_nn::CheckOptions;
 
 /// An algorithm on the command line.
@@ -35,7 +36,7 @@ impl From<AlgoArg> for AlgoKind {
 /// A network kind on the command line.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
 pub enum KindArg {
-    /// Steerable C_N networks.
+    /// Steerable C_N or D_N networks.
     Equivariant,
     /// Plain CNNs.
     Cnn,
@@ -75,46 +76,102 @@ pub struct NetsArgs {
     /// Seed of the check's random inputs (the networks use the config's seed).
     #[arg(long, value_parser = crate::toml_u64(), default_value_t = 0)]
     pub check_seed: u64,
+    /// Symmetry group of the equivariant networks, `C<N>` or `D<N>` (e.g. C8,
+    /// D4): sets `nets.group` and `nets.group_order` before any `--set`.
+    #[arg(long, value_name = "GROUP")]
+    pub group: Option<String>,
+    /// Observation channels the networks are built for (default: the run's, 2
+    /// for the top-down view; the side view has 5: R, G, B, depth, holding flag).
+    #[arg(long, value_name = "C")]
+    pub in_channels: Option<usize>,
+}
+
+/// The `nets.group` / `nets.group_order` overrides for a `C<N>` or `D<N>` name.
+fn group_overrides(name: &str) -> Result<[String; 2]> {
+    let group: equirl_nn::Group = name.parse().context("--group")?;
+    let kind = if group.has_flips() {
+        GroupKind::Dihedral
+    } else {
+        GroupKind::Cyclic
+    };
+    Ok([
+        format!("nets.group={}", kind.name()),
+        format!("nets.group_order={}", group.rotation_order()),
+    ])
 }
 
 /// Prints each network of the algorithm with its parameter count and its
-/// equivariance error at 90° and 45°.
+/// equivariance error at 90° and 45° (and, for D_N networks, the worst over
+/// the grid-aligned mirrors), then the error of every element of the check
+/// group (C8, or D8 for D_N networks, so every element of C4, C8 and D4).
 pub fn nets(args: &NetsArgs) -> Result<()> {
     let mut overrides = Vec::new();
     if let Some(a) = args.algo {
         overrides.push(format!("algo={}", AlgoKind::from(a).name()));
     }
+    if let Some(g) = &args.group {
+        overrides.extend(group_overrides(g)?);
+    }
     overrides.extend(args.set.iter().cloned());
     let cfg = load_config(&args.preset, &overrides).context("--preset / --set")?;
+    let mut shape = NetShape::of_run(&cfg);
+    if let Some(c) = args.in_channels {
+        if c == 0 {
+            anyhow::bail!("--in-channels: at least 1 channel");
+        }
+        shape = shape.with_in_channels(c);
+    }
     let options = CheckOptions {
         batch: args.batch.max(2),
         seed: args.check_seed,
         ..CheckOptions::default()
     };
-    let reports = network_reports(&cfg, &options, &Device::default())
+    let reports = network_reports_for(&cfg, shape, &options, &Device::default())
         .context("building and checking the networks")?;
+    let check = check_group(shape.group);
     println!(
-        "{} networks: preset {}, H {}, n_hidden {}, group C{} (seed {})",
+        "{} networks: preset {}, H {}, {} input channels, n_hidden {}, group {} (seed {})",
         cfg.algo.name(),
         args.preset,
-        cfg.env.obs_size,
+        shape.obs_size,
+        shape.in_channels,
         cfg.nets.n_hidden,
-        cfg.nets.group_order,
+        shape.group,
         cfg.seed
     );
     println!(
-        "error = max|f(g·x) − g·f(x)| / max|g·f(x)| over {} inputs; \"vs spread\": the same with \
-         every output minus its batch mean (so a constant part cannot hide the error); 90°: \
-         random inputs, exact pixel permutation; 45°: smooth disk-faded inputs, bilinear rotation",
-        options.batch
+        "error = max|f(g·x) − g·f(x)| / max|g·f(x)| over {} inputs, g in {check}; \"vs spread\": \
+         the same with every output minus its batch mean (so a constant part cannot hide the \
+         error); 90°{}: random inputs, exact pixel permutation; 45°: smooth disk-faded inputs, \
+         bilinear rotation",
+        options.batch,
+        if check.has_flips() {
+            " and mirrors (columns reversed, after a rotation by a multiple of 90°)"
+        } else {
+            ""
+        }
     );
+    let mirrors = check.has_flips();
+    // The mirrors after a multiple of 90° (exact); those after 45° err as
+    // the 45° rotation does (the mirror itself is exact): see per element.
+    let mirror_head = if mirrors {
+        format!(" {:>10} {:>14}", "mirrors", "mirrors spread")
+    } else {
+        String::new()
+    };
     println!(
-        "{:<13} {:<12} {:>10} {:>10} {:>10} {:>11} {:>11}  output checked",
+        "{:<13} {:<12} {:>10} {:>10} {:>10} {:>11} {:>11}{mirror_head}  output checked",
         "network", "kind", "params", "90°", "45°", "90° spread", "45° spread"
     );
     for r in &reports {
+        let mirror_cols = if mirrors {
+            let worst = |report| worst_error(report, true, true).unwrap_or(f64::NAN);
+            format!(" {:>10.2e} {:>14.2e}", worst(&r.report), worst(&r.spread))
+        } else {
+            String::new()
+        };
         println!(
-            "{:<13} {:<12} {:>10} {:>10.2e} {:>10.2e} {:>11.2e} {:>11.2e}  {}",
+            "{:<13} {:<12} {:>10} {:>10.2e} {:>10.2e} {:>11.2e} {:>11.2e}{mirror_cols}  {}",
             r.role,
             kind_name(r.kind),
             r.params,
@@ -125,7 +182,38 @@ pub fn nets(args: &NetsArgs) -> Result<()> {
             r.checked
         );
     }
+    print_elements(&reports);
     Ok(())
+}
+
+/// One row per element of the check group, one column per network: the
+/// error relative to the outputs / to their spread.
+fn print_elements(reports: &[NetworkReport]) {
+    let Some(first) = reports.first() else {
+        return;
+    };
+    println!(
+        "per element (flip·rotK: rotate by K·45°, then mirror x ↦ −x), error vs outputs / vs spread:"
+    );
+    let mut head = format!("{:<12} {:>6} {:<6}", "element", "angle", "grid");
+    for r in reports {
+        head.push_str(&format!(" {:>21}", r.role));
+    }
+    println!("{head}");
+    for (i, e) in first.report.errors.iter().enumerate() {
+        let mut row = format!(
+            "{:<12} {:>5.0}° {:<6}",
+            e.element.to_string(),
+            first.group().angle(e.element).to_degrees(),
+            if e.exact { "exact" } else { "interp" }
+        );
+        for r in reports {
+            let (a, b) = (&r.report.errors[i], &r.spread.errors[i]);
+            debug_assert_eq!(a.element, e.element);
+            row.push_str(&format!(" {:>10.2e}/{:<10.2e}", a.max_rel, b.max_rel));
+        }
+        println!("{}", row.trim_end());
+    }
 }
 
 /// Arguments of `bench agents`.
@@ -271,6 +359,41 @@ mod tests {
         );
         let err = fails("nets.actr=cnn");
         assert!(err.contains("nets.actr"), "{err}");
+        // D4 (the side-view experiment) with 5 input channels, by either spelling.
+        crate::run([
+            "equirl",
+            "nets",
+            "--preset",
+            "tiny",
+            "--algo",
+            "iql",
+            "--group",
+            "D4",
+            "--in-channels",
+            "5",
+        ])
+        .unwrap();
+        crate::run([
+            "equirl",
+            "nets",
+            "--preset",
+            "tiny",
+            "--algo",
+            "bc",
+            "--set",
+            "nets.group=dihedral",
+            "--set",
+            "nets.group_order=4",
+        ])
+        .unwrap();
+        let err = fails("nets.group=D4");
+        assert!(
+            err.contains("`D4`") && err.contains("dihedral") && err.contains("group_order = 4"),
+            "{err}"
+        );
+        let args = ["equirl", "nets", "--preset", "tiny", "--group", "X4"];
+        let err = format!("{:#}", crate::run(args).unwrap_err());
+        assert!(err.contains("--group") && err.contains("X4"), "{err}");
         crate::run([
             "equirl",
             "bench",

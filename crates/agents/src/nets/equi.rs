@@ -1040,10 +1040,11 @@ mod tests {
 
     /// The latent-symmetry paper's side-view nets at the paper preset's
     /// sizes: D4, H 128, n 64, 5 input channels. e2cnn 0.2.3 gives the same
-    /// counts for the same field types (`tools/e2cnn_param_counts.py`). Only
-    /// the first layer differs from C8's with 2 channels (+144): a D4 and a
-    /// C8 regular field both have 8 channels, and their bases between
-    /// regular fields have the same dimensions at every kernel size used.
+    /// counts for the same field types (`tools/e2cnn_param_counts.py`). Next
+    /// to C8's with 2 channels, the first layer has 144 more (a D4 and a C8
+    /// regular field both have 8 channels, and their bases between regular
+    /// fields have the same dimensions at every kernel size used), and the
+    /// actors' heads one less: dθ, a pseudo-scalar, gets no bias.
     #[test]
     fn d4_side_view_parameter_counts_match_e2cnn() {
         let device = Device::default();

@@ -111,6 +111,7 @@ mod tests {
                 size: h,
                 depth: (0..h * h).map(|i| (i + k) as f32 * 0.02).collect(),
                 holding: k == 2,
+                rgb: None,
             })
             .collect();
         let bytes = encode_gif(&frames, 3).unwrap();

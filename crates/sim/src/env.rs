@@ -9,7 +9,8 @@ use crate::gripper::{FingerModel, Gripper, GripperState, wrap_angle};
 use crate::layout::SceneLayout;
 use crate::render::{self, MAX_SIZE, MIN_SIZE, View};
 use crate::scene::Scene;
-use crate::spaces::{Action, Observation};
+use crate::side_view::{self, Palette, Prop, RgbdImage, SideCamera, colours};
+use crate::spaces::{Action, ObsView, Observation};
 use crate::tasks::{self, GRIPPER_START, TaskKind, TaskObjects, WORKSPACE};
 use rapier3d::prelude::RigidBodyHandle;
 
@@ -22,6 +23,11 @@ pub struct EnvConfig {
     pub task: TaskKind,
     /// Observation side H in pixels (default: 128, the paper's; at least 24).
     pub obs_size: usize,
+    /// The camera (default: top-down, the paper's main setting; `"side"` is the appendix's
+    /// fixed RGB-D camera, [`crate::side_view`]). Left out of the serialized config when
+    /// top-down, so top-down configs and dataset metadata read as before.
+    #[serde(skip_serializing_if = "ObsView::is_top_down")]
+    pub view: ObsView,
     /// Radians turned per unit of dθ (default: π/8, the paper's text; the authors' code used π/4).
     pub drot: f32,
     /// Time limit in env steps (default: 50); reaching it truncates the episode.
@@ -47,6 +53,7 @@ impl Default for EnvConfig {
         Self {
             task: TaskKind::BlockInBowl,
             obs_size: 128,
+            view: ObsView::TopDown,
             drot: std::f32::consts::FRAC_PI_8,
             max_steps: 50,
             finger_model: FingerModel::Dynamic,
@@ -130,7 +137,7 @@ impl EnvConfig {
 pub struct Info {
     /// The task's success test holds.
     pub success: bool,
-    /// The gripper holds an object (the observation's channel 1).
+    /// The gripper holds an object (the observation's last channel: 1 top-down, 4 side).
     pub holding: bool,
     /// Env steps taken in this episode (0 after reset).
     pub episode_step: u32,
@@ -158,6 +165,8 @@ struct Live {
     gripper: Gripper,
     objects: TaskObjects,
     graspable: Vec<RigidBodyHandle>,
+    /// The side view's colours of the scene's bodies.
+    palette: Palette,
     step: u32,
     done: bool,
     success: bool,
@@ -238,11 +247,13 @@ impl Env {
         );
         let gripper = Gripper::insert(&mut scene, layout.gripper, self.config.finger_model);
         let graspable = objects.graspable();
+        let palette = side_palette(&objects, &gripper);
         self.live = Some(Live {
             scene,
             gripper,
             objects,
             graspable,
+            palette,
             step: 0,
             done: false,
             success: false,
@@ -313,27 +324,81 @@ impl Env {
         self.live.as_ref().expect("environment used before reset")
     }
 
-    /// The current observation (rendered now).
+    /// The current observation (rendered now) in the configured view.
     ///
     /// # Panics
     /// If called before the first reset.
     pub fn observe(&self) -> Observation {
-        let (view, hidden) = self.view();
-        let live = self.live();
-        let mut depth = render::render_depth_vec(&live.scene, &view, &hidden);
-        self.paint_fingers(&view, &mut depth);
-        Observation {
-            size: self.config.obs_size,
-            depth,
-            holding: self.holding(),
+        match self.config.view {
+            ObsView::TopDown => {
+                let (view, hidden) = self.view();
+                let live = self.live();
+                let mut depth = render::render_depth_vec(&live.scene, &view, &hidden);
+                self.paint_fingers(&view, &mut depth);
+                Observation {
+                    size: self.config.obs_size,
+                    depth,
+                    holding: self.holding(),
+                    rgb: None,
+                }
+            }
+            ObsView::Side => {
+                let image = self.render_side(true);
+                Observation {
+                    size: self.config.obs_size,
+                    depth: image.depth,
+                    holding: self.holding(),
+                    rgb: Some(image.rgb),
+                }
+            }
         }
     }
 
-    /// Renders the current depth image into `out` (`H·H`).
+    /// Renders the current depth image of the configured view into `out` (`H·H`).
     pub fn render_into(&self, out: &mut [f32]) {
-        let (view, hidden) = self.view();
-        render::render_depth(&self.live().scene, &view, &hidden, out);
-        self.paint_fingers(&view, out);
+        match self.config.view {
+            ObsView::TopDown => {
+                let (view, hidden) = self.view();
+                render::render_depth(&self.live().scene, &view, &hidden, out);
+                self.paint_fingers(&view, out);
+            }
+            ObsView::Side => out.copy_from_slice(&self.render_side(true).depth),
+        }
+    }
+
+    /// The side camera at this env's observation size.
+    pub fn side_camera(&self) -> SideCamera {
+        SideCamera::new(self.config.obs_size)
+    }
+
+    /// The current side-view image (whatever the configured view), with the drawn-only palm
+    /// and wrist when `with_hand` is set.
+    ///
+    /// # Panics
+    /// If called before the first reset.
+    pub fn render_side(&self, with_hand: bool) -> RgbdImage {
+        let live = self.live();
+        let props: Vec<Prop> = if with_hand {
+            live.gripper
+                .visual_boxes(&live.scene)
+                .into_iter()
+                .map(|(pose, half_extents)| Prop {
+                    pose,
+                    half_extents,
+                    colour: colours::GRIPPER,
+                })
+                .collect()
+        } else {
+            Vec::new()
+        };
+        side_view::render(&live.scene, &self.side_camera(), &live.palette, &props)
+    }
+
+    /// The side view's depth image by ray casting ([`crate::raycast::raycast_side_depth`]:
+    /// colliders only, so without the palm and wrist), for testing the side rasteriser
+    /// against `render_side(false)`.
+    pub fn raycast_side_depth(&self) -> Vec<f32> {
+        crate::raycast::raycast_side_depth(&self.live().scene, &self.side_camera())
     }
 
     /// The gripper-centred view and the gripper's bodies, which the heightmap leaves out.
@@ -398,5 +463,38 @@ impl Env {
             objects,
             drawer_extension,
         }
+    }
+}
+
+/// The side view's colours: cubes red (and green: block stacking's cube B), bowl blue,
+/// cabinet dark and drawer light wood with a metal handle, gripper pads dark grey.
+fn side_palette(objects: &TaskObjects, gripper: &Gripper) -> Palette {
+    let mut bodies = vec![
+        (gripper.fingers[0], colours::GRIPPER),
+        (gripper.fingers[1], colours::GRIPPER),
+    ];
+    let mut colliders = Vec::new();
+    match objects {
+        TaskObjects::Bowl { cube, bowl } => {
+            bodies.extend([(*cube, colours::CUBE_RED), (*bowl, colours::BOWL_BLUE)]);
+        }
+        TaskObjects::Stacking { cubes } => {
+            bodies.extend([
+                (cubes[0], colours::CUBE_RED),
+                (cubes[1], colours::CUBE_GREEN),
+            ]);
+        }
+        TaskObjects::Drawer(d) => {
+            bodies.extend([
+                (d.cabinet, colours::CABINET_WOOD),
+                (d.drawer, colours::HANDLE_METAL),
+            ]);
+            colliders.push((d.drawer_box, colours::DRAWER_WOOD));
+        }
+    }
+    Palette {
+        table: colours::TABLE,
+        bodies,
+        colliders,
     }
 }

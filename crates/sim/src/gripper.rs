@@ -24,6 +24,18 @@ pub const PAD_CENTRE_Z: f32 = 0.01;
 pub const OFFSET_CLOSED: f32 = 0.005;
 /// Pad-centre distance from the grasp point when fully open, m (an inner gap of 9 cm).
 pub const OFFSET_OPEN: f32 = 0.05;
+/// Half extents of the palm the side view draws (m): the physics palm has no collider, but a
+/// camera sees the hand. A bar across the pads' full travel (local y), as thick as a pad is
+/// wide, sitting on the pads' tops.
+pub const PALM_HALF: [f32; 3] = [0.0125, OFFSET_OPEN + PAD_HALF[1], 0.01];
+/// Height of the drawn palm's centre above the grasp point (m): its underside at the pads'
+/// tops.
+pub const PALM_CENTRE_Z: f32 = PAD_CENTRE_Z + PAD_HALF[2] + PALM_HALF[2];
+/// Half extents of the wrist the side view draws above the palm (m): a 4 cm square post,
+/// 8 cm tall, standing in for the arm's last link.
+pub const WRIST_HALF: [f32; 3] = [0.02, 0.02, 0.04];
+/// Height of the drawn wrist's centre above the grasp point (m).
+pub const WRIST_CENTRE_Z: f32 = PALM_CENTRE_Z + PALM_HALF[2] + WRIST_HALF[2];
 /// Contact distance under which a pad counts as touching an object for the holding flag (m).
 pub const HOLD_TOLERANCE: f32 = 0.0005;
 /// Mass of one dynamic finger (kg).
@@ -219,6 +231,18 @@ impl Gripper {
             open_ratio: self.open_ratio(scene),
             ..self.state
         }
+    }
+
+    /// The boxes a camera sees of the hand besides the pads (which are colliders): the palm
+    /// and the wrist above it, as (world pose of the centre, half extents), following the
+    /// palm body's current pose.
+    pub fn visual_boxes(&self, scene: &Scene) -> [(Pose, [f32; 3]); 2] {
+        let palm = *scene.world.bodies[self.palm].position();
+        let at = |z: f32| palm * Pose::from_translation(Vector::new(0.0, 0.0, z));
+        [
+            (at(PALM_CENTRE_Z), PALM_HALF),
+            (at(WRIST_CENTRE_Z), WRIST_HALF),
+        ]
     }
 
     /// Measured pad-centre offsets from the grasp point (m), along the closing axis.

@@ -16,6 +16,12 @@
 //!   metres) and `holding`; [`Observation::to_channels`] gives the `2 × H × H` layout of
 //!   docs/conventions.md, [`Observation::depth_u8`] / [`render::encode_depth`] the reference
 //!   8-bit encoding (u8 = clip(depth, 0, 0.32) · 255 / 0.4).
+//! - [`ObsView`]: `EnvConfig::view`, `"top-down"` (default, the above) or `"side"`, the
+//!   appendix's fixed RGB-D camera ([`side_view`], docs/side_view.md): then
+//!   `Observation::rgb` is `Some` (3·H·H, channel-major, in [0, 1]), `depth` is the distance
+//!   along the optical axis (m) and [`Observation::write_channels`] writes
+//!   [`Observation::channels`] = 5 planes: R, G, B, depth, holding.
+//!   [`Observation::crop`] / [`Observation::centre_crop`] cut windows of any observation.
 //! - [`ExpertPlanner`]: `planner.act(&env) -> Action` (or [`ExpertPlanner::act_on`] with a
 //!   [`SceneLayout`]); [`RandomPolicy`] for uniform random actions.
 //! - [`VecEnv`]: N envs on a thread pool, `reset(base_seed)`, `step(&[Action]) -> VecStep`
@@ -29,8 +35,9 @@
 //!   covered by each object, depths equal up to rounding (< 0.2 mm, on tilted surfaces).
 //!   `reset_to` accepts any layout `env.layout()` returns (rounding slack
 //!   [`layout::LAYOUT_TOLERANCE`] on the drawer extension and the opening is clamped).
-//! - [`render`]: the rasteriser, usable on any [`scene::Scene`]; [`mod@bench`]: the speed figures
-//!   printed by `equirl bench sim`.
+//! - [`render`]: the heightmap rasteriser and [`side_view`] the side-view renderer, usable on
+//!   any [`scene::Scene`]; [`raycast`] their ray-cast oracles; [`mod@bench`]: the speed
+//!   figures printed by `equirl bench sim`.
 //!
 //! # Cost
 //! An env step is 16 physics sub-steps of 1/240 s (10 moving the palm, 6 for the fingers),
@@ -74,6 +81,7 @@ pub mod planners;
 pub mod raycast;
 pub mod render;
 pub mod scene;
+pub mod side_view;
 pub mod spaces;
 pub mod tasks;
 pub mod vector;
@@ -83,7 +91,7 @@ pub use error::SimError;
 pub use gripper::{FingerModel, GripperState};
 pub use layout::{ObjectPose, SceneLayout};
 pub use planners::{ExpertPlanner, RandomPolicy};
-pub use spaces::{Action, Observation};
+pub use spaces::{Action, ObsView, Observation};
 pub use tasks::TaskKind;
 pub use vector::{
     Episode, PolicyInput, VecEnv, VecStep, expert_policy, run_episodes, stack_observations,

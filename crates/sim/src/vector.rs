@@ -71,12 +71,16 @@ pub struct VecStep {
     pub final_info: Vec<Option<Info>>,
 }
 
-/// Observations stacked as `N × 2 × H × H` (docs/conventions.md layout).
+/// Observations stacked as `N × C × H × H` (docs/conventions.md layout; `C` =
+/// [`Observation::channels`]: 2 top-down, 5 side view).
+///
+/// # Panics
+/// If the observations differ in size or view.
 pub fn stack_observations(obs: &[Observation]) -> Vec<f32> {
     let Some(first) = obs.first() else {
         return Vec::new();
     };
-    let per = 2 * first.size * first.size;
+    let per = first.channels() * first.size * first.size;
     let mut out = vec![0.0; per * obs.len()];
     for (o, chunk) in obs.iter().zip(out.chunks_mut(per)) {
         o.write_channels(chunk);

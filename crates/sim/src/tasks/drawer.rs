@@ -42,6 +42,9 @@ pub struct Drawer {
     pub cabinet: RigidBodyHandle,
     /// The sliding drawer (with the handle's colliders).
     pub drawer: RigidBodyHandle,
+    /// The drawer body's box collider (its other colliders are the handle bar and
+    /// standoffs), which the side view colours apart from the handle.
+    pub drawer_box: ColliderHandle,
 }
 
 /// Drawer centre in the cabinet frame when closed.
@@ -150,7 +153,11 @@ pub fn build(scene: &mut Scene, cabinet_pose: &ObjectPose, extension: f32) -> Dr
         .contacts_enabled(false);
     world.insert_impulse_joint(cabinet, drawer, slide);
     scene.blockers = vec![cabinet_box, drawer_box];
-    Drawer { cabinet, drawer }
+    Drawer {
+        cabinet,
+        drawer,
+        drawer_box,
+    }
 }
 
 /// Handle-bar centre in the world for a cabinet pose and drawer extension (m).

@@ -1,10 +1,12 @@
-//! Simulator throughput: env steps per second with the expert policy, rendering included.
+//! Simulator throughput: env steps per second with the expert policy, rendering included
+//! (in the base configuration's view: the top-down heightmap or the side RGB-D camera).
 //! The cli prints these figures (`equirl bench sim`); nothing here asserts a speed.
 
 use std::time::Instant;
 
 use crate::SimError;
 use crate::env::EnvConfig;
+use crate::spaces::ObsView;
 use crate::tasks::TaskKind;
 use crate::vector::{VecEnv, expert_policy, run_episodes};
 
@@ -15,6 +17,8 @@ pub struct BenchRow {
     pub task: TaskKind,
     /// Observation side H.
     pub obs_size: usize,
+    /// The view rendered every step.
+    pub view: ObsView,
     /// Worker threads.
     pub threads: usize,
     /// Env steps taken.
@@ -70,6 +74,7 @@ pub fn bench_sim(
                 let row = BenchRow {
                     task,
                     obs_size,
+                    view: config.view,
                     threads,
                     steps: eps.iter().map(|e| e.len()).sum(),
                     seconds: start.elapsed().as_secs_f64(),

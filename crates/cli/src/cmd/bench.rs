@@ -2,7 +2,7 @@
 
 use anyhow::{Context, Result};
 use clap::{Args, Subcommand};
-use equirl_sim::EnvConfig;
+use equirl_sim::{EnvConfig, ObsView, SimError};
 
 /// Benchmarks, one per crate.
 #[derive(Debug, Subcommand)]
@@ -32,6 +32,9 @@ pub struct SimBenchArgs {
     /// Finger model: dynamic or kinematic.
     #[arg(long, default_value = "dynamic")]
     pub finger_model: String,
+    /// Camera rendered every step: top-down (depth heightmap) or side (RGB-D).
+    #[arg(long, default_value = "top-down", value_parser = |s: &str| s.parse::<ObsView>().map_err(|e: SimError| e.to_string()))]
+    pub view: ObsView,
 }
 
 /// Runs a bench subcommand.
@@ -42,16 +45,18 @@ pub fn run(cmd: BenchCommand) -> Result<()> {
             let finger_model = args.finger_model.parse().context("--finger-model")?;
             let base = EnvConfig {
                 finger_model,
+                view: args.view,
                 ..EnvConfig::default()
             };
             println!(
-                "{:<16} {:>5} {:>8} {:>8} {:>10} {:>14}",
-                "task", "px", "threads", "steps", "steps/s", "steps/s/thread"
+                "{:<16} {:>8} {:>5} {:>8} {:>8} {:>10} {:>14}",
+                "task", "view", "px", "threads", "steps", "steps/s", "steps/s/thread"
             );
             equirl_sim::bench::bench_sim(&base, &args.sizes, args.episodes, threads, |r| {
                 println!(
-                    "{:<16} {:>5} {:>8} {:>8} {:>10.0} {:>14.0}",
+                    "{:<16} {:>8} {:>5} {:>8} {:>8} {:>10.0} {:>14.0}",
                     r.task.name(),
+                    r.view.name(),
                     r.obs_size,
                     r.threads,
                     r.steps,

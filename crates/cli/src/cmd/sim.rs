@@ -5,16 +5,18 @@ use std::path::{Path, PathBuf};
 use anyhow::{Context, Result, bail};
 use clap::{Args, Subcommand, ValueEnum};
 use equirl_sim::{
-    EnvConfig, ExpertPlanner, FingerModel, Observation, PolicyInput, RandomPolicy, SimError,
-    TaskKind, VecEnv, expert_policy, run_episodes,
+    EnvConfig, ExpertPlanner, FingerModel, ObsView, Observation, PolicyInput, RandomPolicy,
+    SimError, TaskKind, VecEnv, expert_policy, run_episodes,
 };
+use png::ColorType::{Grayscale as Gray, Rgb};
 
 /// Simulator commands.
 #[derive(Debug, Subcommand)]
 pub enum SimCommand {
     /// Play episodes with a policy and print success rate, lengths, return and speed.
     Rollout(RolloutArgs),
-    /// Play one episode and write its observations as 8-bit PNGs plus a montage.
+    /// Play one episode and write its observations as 8-bit PNGs plus a montage (side view:
+    /// a colour and a depth PNG per observation).
     Render(RenderArgs),
 }
 
@@ -59,6 +61,11 @@ impl EnvArgs {
         config.validate().context("environment options")?;
         Ok(config)
     }
+}
+
+/// Parses a view name (`top-down`, `side`).
+fn parse_view(s: &str) -> Result<ObsView, String> {
+    s.parse().map_err(|e: SimError| e.to_string())
 }
 
 /// Parses radians, or `pi/N` / `pi`.
@@ -112,6 +119,9 @@ pub struct RenderArgs {
     /// Expert steps to take after the reset (the episode may end earlier).
     #[arg(long, default_value_t = 4)]
     pub steps: usize,
+    /// Camera: top-down (the gripper-centred heightmap) or side (the fixed RGB-D camera).
+    #[arg(long, default_value = "top-down", value_parser = parse_view)]
+    pub view: ObsView,
     /// Output folder (created if missing).
     #[arg(long)]
     pub out: PathBuf,
@@ -247,7 +257,10 @@ fn rollout(args: &RolloutArgs) -> Result<()> {
 }
 
 fn render(args: &RenderArgs) -> Result<()> {
-    let config = args.env.config()?;
+    let config = EnvConfig {
+        view: args.view,
+        ..args.env.config()?
+    };
     std::fs::create_dir_all(&args.out)
         .with_context(|| format!("creating {}", args.out.display()))?;
     let mut env = equirl_sim::Env::new(config.clone())?;
@@ -263,45 +276,107 @@ fn render(args: &RenderArgs) -> Result<()> {
             break;
         }
     }
-    for (i, f) in frames.iter().enumerate() {
-        let path = args.out.join(format!("{}_step{i:03}.png", config.task));
-        write_gray_png(&path, f.size, f.size, &f.depth_u8())?;
+    let task = config.task;
+    match config.view {
+        ObsView::TopDown => {
+            let images: Vec<Vec<u8>> = frames.iter().map(Observation::depth_u8).collect();
+            for (i, image) in images.iter().enumerate() {
+                let path = args.out.join(format!("{task}_step{i:03}.png"));
+                write_png(&path, config.obs_size, config.obs_size, Gray, image)?;
+            }
+            let (w, h, montage) = montage(&images, config.obs_size, 1);
+            let path = args.out.join(format!("{task}_montage.png"));
+            write_png(&path, w, h, Gray, &montage)?;
+        }
+        ObsView::Side => {
+            let (near, far) = depth_range(&frames);
+            let colour: Vec<Vec<u8>> = frames.iter().map(rgb_u8).collect();
+            for (i, (f, image)) in frames.iter().zip(&colour).enumerate() {
+                let stem = format!("{task}_side_step{i:03}");
+                let (s, path) = (f.size, args.out.join(format!("{stem}_rgb.png")));
+                write_png(&path, s, s, Rgb, image)?;
+                let path = args.out.join(format!("{stem}_depth.png"));
+                write_png(&path, s, s, Gray, &depth_gray(&f.depth, near, far))?;
+            }
+            let (w, h, montage) = montage(&colour, config.obs_size, 3);
+            let path = args.out.join(format!("{task}_side_montage.png"));
+            write_png(&path, w, h, Rgb, &montage)?;
+            println!(
+                "depth PNGs: white = {near:.3} m, black = {far:.3} m along the optical axis \
+                 (linear; the episode's nearest and farthest depths)"
+            );
+        }
     }
-    let (w, h, montage) = montage(&frames);
-    let path = args.out.join(format!("{}_montage.png", config.task));
-    write_gray_png(&path, w, h, &montage)?;
     println!(
-        "wrote {} observations and a montage to {}",
+        "wrote {} {} observations and a montage to {}",
         frames.len(),
+        config.view,
         args.out.display()
     );
     Ok(())
 }
 
-/// Tiles the frames' 8-bit depth images in a grid with 2 px white gaps.
-fn montage(frames: &[Observation]) -> (usize, usize, Vec<u8>) {
-    let s = frames[0].size;
-    let cols = (frames.len() as f64).sqrt().ceil() as usize;
-    let rows = frames.len().div_ceil(cols);
+/// The nearest and farthest depth over the frames (for a common grey scale).
+fn depth_range(frames: &[Observation]) -> (f32, f32) {
+    let all = frames.iter().flat_map(|f| f.depth.iter().copied());
+    let (lo, hi) = all.fold((f32::INFINITY, f32::NEG_INFINITY), |(lo, hi), d| {
+        (lo.min(d), hi.max(d))
+    });
+    (lo, hi.max(lo + 1e-6))
+}
+
+/// Depths as 8-bit grey, `near` white to `far` black.
+fn depth_gray(depth: &[f32], near: f32, far: f32) -> Vec<u8> {
+    depth
+        .iter()
+        .map(|&d| (255.0 * (far - d) / (far - near)).round().clamp(0.0, 255.0) as u8)
+        .collect()
+}
+
+/// A side-view observation's colour as interleaved 8-bit RGB.
+fn rgb_u8(f: &Observation) -> Vec<u8> {
+    let n = f.size * f.size;
+    let rgb = f
+        .rgb
+        .as_deref()
+        .expect("a side-view observation has colour");
+    (0..3 * n)
+        .map(|k| (rgb[(k % 3) * n + k / 3] * 255.0).round().clamp(0.0, 255.0) as u8)
+        .collect()
+}
+
+/// Tiles `size × size` images of `channels` interleaved bytes per pixel in a grid with 2 px
+/// white gaps.
+fn montage(images: &[Vec<u8>], size: usize, channels: usize) -> (usize, usize, Vec<u8>) {
+    let s = size;
+    let cols = (images.len() as f64).sqrt().ceil() as usize;
+    let rows = images.len().div_ceil(cols);
     let gap = 2;
     let (w, h) = (cols * s + (cols - 1) * gap, rows * s + (rows - 1) * gap);
-    let mut out = vec![255u8; w * h];
-    for (i, f) in frames.iter().enumerate() {
+    let mut out = vec![255u8; w * h * channels];
+    for (i, image) in images.iter().enumerate() {
         let (r0, c0) = ((i / cols) * (s + gap), (i % cols) * (s + gap));
-        for (r, line) in f.depth_u8().chunks(s).enumerate() {
-            out[(r0 + r) * w + c0..(r0 + r) * w + c0 + s].copy_from_slice(line);
+        for (r, line) in image.chunks(s * channels).enumerate() {
+            let at = ((r0 + r) * w + c0) * channels;
+            out[at..at + s * channels].copy_from_slice(line);
         }
     }
     (w, h, out)
 }
 
-/// Writes an 8-bit grayscale PNG atomically (NAME.tmp, then rename).
-fn write_gray_png(path: &Path, width: usize, height: usize, pixels: &[u8]) -> Result<()> {
+/// Writes an 8-bit PNG (grey or RGB) atomically (NAME.tmp, then rename).
+fn write_png(
+    path: &Path,
+    width: usize,
+    height: usize,
+    color: png::ColorType,
+    pixels: &[u8],
+) -> Result<()> {
     let tmp = path.with_extension("png.tmp");
     let file =
         std::fs::File::create(&tmp).with_context(|| format!("creating {}", tmp.display()))?;
     let mut encoder = png::Encoder::new(std::io::BufWriter::new(file), width as u32, height as u32);
-    encoder.set_color(png::ColorType::Grayscale);
+    encoder.set_color(color);
     encoder.set_depth(png::BitDepth::Eight);
     let mut writer = encoder
         .write_header()

@@ -568,7 +568,7 @@ class _Target:
         self.net.eval()
 
 
-def worker_agents(threads, preset, algos, updates, kind="equivariant", device="cpu"):
+def worker_agents(threads, preset, algos, updates, kind="equivariant", device="cpu", emit=None):
     torch, dev = _torch_setup(threads, device)
     import math
 
@@ -710,18 +710,21 @@ def worker_agents(threads, preset, algos, updates, kind="equivariant", device="c
         else:
             raise SystemExit(f"unknown algo {algo}")
         results[algo] = {"params": params, "ms": _time_ms(update, updates, sync)}
+        if emit:  # what is done so far, in case a later algorithm runs out of time
+            emit(results)
     return results
 
 
 def worker_main(spec):
     spec = json.loads(spec)
+    emit = lambda res: print(RESULT_TAG + json.dumps(res), flush=True)
     if spec["task"] == "encoder":
         res = worker_encoder(spec["threads"], spec["n"], spec["size"], spec["iters"], spec["batch"],
                              spec.get("device", "cpu"))
     else:
         res = worker_agents(spec["threads"], spec["preset"], spec["algos"], spec["updates"],
-                            spec.get("kind", "equivariant"), spec.get("device", "cpu"))
-    print(RESULT_TAG + json.dumps(res), flush=True)
+                            spec.get("kind", "equivariant"), spec.get("device", "cpu"), emit)
+    emit(res)
 
 
 # --------------------------------------------------------------------------
@@ -765,9 +768,11 @@ def torch_worker(spec, threads, budget, limit):
     if OMP_WAIT_POLICY != "default":
         env["OMP_WAIT_POLICY"] = OMP_WAIT_POLICY
     out, err = run_bounded([sys.executable, __file__, "--worker", json.dumps(spec)], env, budget, limit)
-    for line in out.splitlines():
-        if line.startswith(RESULT_TAG):
-            return json.loads(line[len(RESULT_TAG):]), None
+    # The worker prints its results so far after each algorithm: the last line is the most complete
+    # (a worker stopped by its timeout still gives the algorithms it finished, and the error).
+    found = [line for line in out.splitlines() if line.startswith(RESULT_TAG)]
+    if found:
+        return json.loads(found[-1][len(RESULT_TAG):]), err
     return None, err or "no result printed"
 
 
@@ -888,7 +893,7 @@ def main():
         sys.exit(f"equirl binary not found at {args.equirl} (set --equirl or EQUIRL; this script builds nothing)")
     device_args = ["--device", args.equirl_device] if args.equirl_device else []
     budget = Budget(args.total_timeout)
-    rows, notes, records = [], [], []
+    rows, notes, records, raw = [], [], [], []
     devices = {"torch": set(), "equirl": set()}
 
     def add(what, t, pt, eq, **record):
@@ -952,6 +957,7 @@ def main():
                                     "--kind", ",".join(kinds), "--updates", str(updates)] + device_args,
                                    equirl_env(t), budget, args.call_timeout)
             eq = parse_bench_agents(out)
+            raw.append(dict(preset=preset, threads=t, equirl_bench_agents_stdout=out))
             if err:
                 notes.append(f"equirl bench agents {preset}, {t} thread(s): {err}")
             if equirl_device_line(out):
@@ -1007,7 +1013,7 @@ def main():
     if args.json:
         doc = dict(argv=sys.argv, torch=torch.__version__, torch_device=tdev, torch_devices=sorted(devices["torch"]),
                    equirl=args.equirl, equirl_device=args.equirl_device, equirl_devices=sorted(devices["equirl"]),
-                   omp_wait_policy=OMP_WAIT_POLICY, rows=records, notes=notes)
+                   omp_wait_policy=OMP_WAIT_POLICY, rows=records, notes=notes, raw=raw)
         Path(args.json).write_text(json.dumps(doc, indent=1) + "\n")
 
 

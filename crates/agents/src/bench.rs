@@ -14,7 +14,7 @@ use std::time::Instant;
 use burn::module::Module;
 use burn::tensor::Device;
 
-use crate::algos::Agent;
+use crate::algos::{Agent, Readback};
 use crate::batch::{BatchSlices, TensorBatch};
 use crate::config::{AlgoKind, NetKind, RunConfig, load_config};
 use crate::error::AgentError;
@@ -59,6 +59,11 @@ pub struct UpdateTiming {
     pub wall_secs: Vec<f64>,
     /// Process CPU seconds (user + system, all threads) of each timed update.
     pub cpu_secs: Vec<f64>,
+    /// On a GPU, wall seconds per update of as many updates queued back to
+    /// back with deferred readback ([`Readback::Deferred`], as a GPU
+    /// training loop runs them) and read back at the end; `None` on the CPU,
+    /// where it is the same as `wall_secs`.
+    pub queued_secs: Option<f64>,
     /// FLOPs of one update ([`update_flops`]).
     pub flops: f64,
     /// The 1-, 5- and 15-minute load averages when the measurement ended.
@@ -361,6 +366,19 @@ pub fn bench_update(bench: &UpdateBench, device: &Device) -> Result<UpdateTiming
         wall_secs.push(t.elapsed().as_secs_f64());
         cpu_secs.push(clock.elapsed_secs()?);
     }
+    let queued_secs = match Readback::for_device(device) {
+        Readback::Checked => None,
+        Readback::Deferred => {
+            let t = Instant::now();
+            let pending = (0..n)
+                .map(|_| agent.update_with(&batch, Readback::Deferred))
+                .collect::<Result<Vec<_>, _>>()?;
+            for p in pending {
+                p.read()?;
+            }
+            Some(t.elapsed().as_secs_f64() / n as f64)
+        }
+    };
     Ok(UpdateTiming {
         bench: bench.clone(),
         config,
@@ -369,6 +387,7 @@ pub fn bench_update(bench: &UpdateBench, device: &Device) -> Result<UpdateTiming
         warmup_secs,
         wall_secs,
         cpu_secs,
+        queued_secs,
         flops,
         load_average: load_average(),
     })

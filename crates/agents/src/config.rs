@@ -261,6 +261,33 @@ pub struct TrainConfig {
     pub log_every: u64,
     /// Write a checkpoint every this many updates (default: 1000, with each evaluation).
     pub checkpoint_every: u64,
+    /// When the offline loop reads each update's losses back and checks them
+    /// (default `auto`: every update on the CPU, at the log, evaluation and
+    /// checkpoint boundaries on a GPU; docs/gpu.md). Left out of the
+    /// serialized config when `auto`.
+    #[serde(default, skip_serializing_if = "ReadbackMode::is_auto")]
+    pub readback: ReadbackMode,
+}
+
+/// `train.readback`: when a training loop reads its updates' scalars back.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum ReadbackMode {
+    /// `checked` on the CPU, `deferred` on a GPU.
+    #[default]
+    Auto,
+    /// Every update, before its optimizer steps (a refused update changes nothing).
+    Checked,
+    /// At the log, evaluation and checkpoint boundaries only (no update waits
+    /// for the device; a non-finite loss is found at the next boundary).
+    Deferred,
+}
+
+impl ReadbackMode {
+    /// Whether this is the default, `auto`.
+    pub fn is_auto(&self) -> bool {
+        *self == ReadbackMode::Auto
+    }
 }
 
 /// Batch augmentation (SPEC §4: on by default for every method).

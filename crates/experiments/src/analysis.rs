@@ -566,17 +566,15 @@ mod tests {
         let all: Vec<usize> = (0..buffer.len()).collect();
         let device = Device::flex().autodiff();
         let batch = TensorBatch::from_data(&buffer.gather(&all).unwrap(), &device).unwrap();
-        let Agent::Bc(bc) = &mut agent else {
-            unreachable!("a BC config builds a BC agent")
-        };
-        let m = bc.update(&batch).unwrap();
+        assert!(matches!(agent, Agent::Bc(_)), "a BC config builds a BC agent");
+        let m = agent.update(&batch).unwrap();
         let bc_mse = equirl_agents::testutil::metric(&m, "bc/mse");
         assert!(
             (fit.mean_mse() - bc_mse).abs() < 1e-5,
             "{fit:?} vs {bc_mse}"
         );
         for _ in 0..150 {
-            bc.update(&batch).unwrap();
+            agent.update(&batch).unwrap();
         }
         let trained = actor_fit(&agent.policy(), None, &dataset, 64).unwrap();
         assert!(

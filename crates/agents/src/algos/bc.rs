@@ -11,7 +11,9 @@
 use burn::tensor::{Device, Tensor};
 use serde::{Deserialize, Serialize};
 
-use super::{LazyMetrics, Trained, UpdateMetrics, checked_losses, mean_of, update_scalars};
+use super::{
+    LazyMetrics, PendingScalars, Readback, Trained, Update, checked_losses, mean_of, update_scalars,
+};
 use crate::batch::TensorBatch;
 use crate::checkpoint::{PartReader, PartWriter};
 use crate::config::RunConfig;
@@ -110,17 +112,27 @@ impl Bc {
         })
     }
 
+}
+
+impl Update for Bc {
     /// One BC update; nothing changes on a non-finite loss.
-    pub fn update(&mut self, batch: &TensorBatch) -> Result<UpdateMetrics, AgentError> {
+    fn update_with(
+        &mut self,
+        batch: &TensorBatch,
+        readback: Readback,
+    ) -> Result<PendingScalars, AgentError> {
         let step = self.step + 1;
         let dist = TanhGaussian::new(self.actor.net.forward(batch.obs.clone()));
         let (loss, metrics) = actor_loss(&dist, batch.actions.clone(), self.cfg.loss);
-        let losses = checked_losses(vec![("losses/actor", loss.clone())], step)?;
+        let losses = checked_losses(vec![("losses/actor", loss.clone())], step, readback)?;
         self.actor.step(loss.backward());
         self.step = step;
-        Ok(update_scalars(losses, metrics, &[], METRICS))
+        Ok(update_scalars(step, losses, metrics, &[], METRICS))
     }
 
+}
+
+impl Bc {
     pub(crate) fn save_parts(&self, w: &mut PartWriter) -> Result<(), AgentError> {
         self.actor.save(w, "actor")
     }

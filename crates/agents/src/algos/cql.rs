@@ -30,8 +30,8 @@ use serde::{Deserialize, Serialize};
 
 use super::sac::{SoftActorCritic, actor_loss, alpha_loss};
 use super::{
-    LazyMetrics, LogScalar, Trained, UpdateMetrics, checked_losses, constant, greedy_data_mse,
-    mean_of, min_q, update_scalars,
+    LazyMetrics, LogScalar, PendingScalars, Readback, Trained, Update,
+    checked_losses, constant, greedy_data_mse, mean_of, min_q, update_scalars,
 };
 use crate::batch::TensorBatch;
 use crate::checkpoint::{PartReader, PartWriter};
@@ -335,14 +335,21 @@ impl Cql {
         self.nets.alpha()
     }
 
+}
+
+impl Update for Cql {
     /// One CQL update (see the module docs); nothing changes on a non-finite loss.
-    pub fn update(&mut self, batch: &TensorBatch) -> Result<UpdateMetrics, AgentError> {
+    fn update_with(
+        &mut self,
+        batch: &TensorBatch,
+        readback: Readback,
+    ) -> Result<PendingScalars, AgentError> {
         let step = self.step + 1;
         let rng_before = self.rng.clone();
         let cfg = self.cfg.clone();
         let b = batch.len();
         let device = batch.obs.device();
-        let alpha = self.alpha();
+        let alpha = self.nets.alpha_tensor();
         let obs = batch.obs.clone();
         // Every draw first, in the order the module docs give (π at s, π at
         // s', the sampled actions), so the passes below can run side by side
@@ -363,7 +370,14 @@ impl Cql {
             || {
                 rayon::join(
                     || nets.critic.online.net.encode(obs.clone()),
-                    || nets.next_state_target(batch, noise_next, alpha, cfg.backup_entropy),
+                    || {
+                        nets.next_state_target(
+                            batch,
+                            noise_next,
+                            alpha.clone(),
+                            cfg.backup_entropy,
+                        )
+                    },
                 )
             },
         );
@@ -379,14 +393,14 @@ impl Cql {
         // in turn, as both pass through the critic's heads.
         let actor_loss = if step <= cfg.bc_steps {
             let bc = dist_s.action_log_likelihood(batch.actions.clone());
-            actor_loss(alpha, log_pi, bc)
+            actor_loss(alpha.clone(), log_pi, bc)
         } else {
             let (qp1, qp2) = nets
                 .critic
                 .online
                 .net
                 .q_from_features(&features.detach(), a_pi);
-            actor_loss(alpha, log_pi, min_q(qp1, qp2))
+            actor_loss(alpha.clone(), log_pi, min_q(qp1, qp2))
         };
         let [(q1, s1), (q2, s2)] = self.score_sampled_actions(
             &features,
@@ -443,17 +457,29 @@ impl Cql {
         // A refused update leaves the agent as it was, its random stream included.
         let losses = self
             .rng
-            .rewind_on_err(rng_before, checked_losses(losses, step))?;
+            .rewind_on_err(rng_before, checked_losses(losses, step, readback))?;
         self.nets.step(alpha_loss, actor_loss, critic_loss);
         if let (Some(ap), Some(l)) = (self.log_alpha_prime.as_mut(), lagrange) {
             ap.step(l.backward());
         }
         self.step = step;
-        let mut extra = vec![("alpha", alpha)];
-        extra.extend(alpha_prime.map(|ap| ("lagrange/alpha_prime", ap)));
-        Ok(update_scalars(losses, metrics, &extra, self.metric_names()))
+        metrics.push(("alpha", alpha));
+        // α' is read on the host (only with the Lagrange term, off by default).
+        let extra: Vec<_> = alpha_prime
+            .map(|ap| ("lagrange/alpha_prime", ap))
+            .into_iter()
+            .collect();
+        Ok(update_scalars(
+            step,
+            losses,
+            metrics,
+            &extra,
+            self.metric_names(),
+        ))
     }
+}
 
+impl Cql {
     /// The random draws of the sampled actions for a batch of `b` states, in
     /// order: the uniform actions, then the two policies' noise.
     fn draw_sampled_actions(&mut self, b: usize) -> SampleDraws {

@@ -30,8 +30,8 @@ use burn::tensor::{Device, Tensor};
 use serde::{Deserialize, Serialize};
 
 use super::{
-    CriticPair, LazyMetrics, Trained, UpdateMetrics, checked_losses, constant, greedy_data_mse,
-    mean_of, min_q, update_scalars,
+    CriticPair, LazyMetrics, PendingScalars, Readback, Trained, Update, checked_losses, constant,
+    greedy_data_mse, mean_of, min_q, update_scalars,
 };
 use crate::batch::TensorBatch;
 use crate::checkpoint::{PartReader, PartWriter};
@@ -252,8 +252,15 @@ impl Iql {
         })
     }
 
+}
+
+impl Update for Iql {
     /// One IQL update (see the module docs); nothing changes on a non-finite loss.
-    pub fn update(&mut self, batch: &TensorBatch) -> Result<UpdateMetrics, AgentError> {
+    fn update_with(
+        &mut self,
+        batch: &TensorBatch,
+        readback: Readback,
+    ) -> Result<PendingScalars, AgentError> {
         let step = self.step + 1;
         let obs = batch.obs.clone();
         let actions = batch.actions.clone();
@@ -324,6 +331,7 @@ impl Iql {
                 ("losses/actor", actor_loss.clone()),
             ],
             step,
+            readback,
         )?;
 
         // The three backward passes and optimizer steps, side by side.
@@ -342,9 +350,12 @@ impl Iql {
             self.value_target = Some(soft_update(&self.value.net, target, self.tau));
         }
         self.step = step;
-        Ok(update_scalars(losses, metrics, &[], METRICS))
+        Ok(update_scalars(step, losses, metrics, &[], METRICS))
     }
 
+}
+
+impl Iql {
     pub(crate) fn save_parts(&self, w: &mut PartWriter) -> Result<(), AgentError> {
         self.actor.save(w, "actor")?;
         self.critic.save(w)?;

@@ -6,10 +6,11 @@
 //! the scalars worth logging; its `update` only sequences them: target
 //! quantities without autodiff, every loss from the pre-update networks, a
 //! finiteness check of every loss (`checked_losses`), then one Adam step per
-//! network and the soft target update, and the scalars read back in the
-//! agent's metric order (`update_scalars`). Nothing is changed when a loss
-//! is not finite, so a training loop can stop with the last good state
-//! intact. SAC, SACfD and CQL share their networks and the SAC half of the
+//! network and the soft target update, and the scalars in the agent's metric
+//! order (`update_scalars`). Nothing is changed when a loss is not finite,
+//! so a training loop can stop with the last good state intact. On a GPU a
+//! loop defers the check and every read ([`Readback::Deferred`]) to its log
+//! boundaries, so that no update waits for the device. SAC, SACfD and CQL share their networks and the SAC half of the
 //! update (`sac::SoftActorCritic`).
 //!
 //! A training loop ([`crate::train`](mod@crate::train)) drives an agent as: sample a batch → augment →
@@ -28,7 +29,7 @@ use burn::tensor::{Device, Gradients, Tensor};
 
 use crate::batch::TensorBatch;
 use crate::checkpoint::{PartReader, PartWriter};
-use crate::config::{AlgoKind, RunConfig};
+use crate::config::{AlgoKind, ReadbackMode, RunConfig};
 use crate::dist::TanhGaussian;
 use crate::error::AgentError;
 use crate::nets::{Actor, Critic, NetShape};
@@ -71,26 +72,144 @@ pub(crate) fn check_finite(losses: &UpdateMetrics, step: u64) -> Result<(), Agen
     }
 }
 
-/// Reads an update's losses back — the update's one wait for its
-/// scalars — and refuses a non-finite one before any optimizer step, so a
-/// refused update changes no weight.
-pub(crate) fn checked_losses(losses: LazyMetrics, step: u64) -> Result<UpdateMetrics, AgentError> {
-    let losses = read_metrics(losses);
-    check_finite(&losses, step)?;
-    Ok(losses)
+/// When an update's losses are read back to the host and checked finite.
+///
+/// On the CPU a read costs nothing (Flex computes eagerly), so every update
+/// is checked before its optimizer steps and a refused update changes no
+/// weight. On a GPU each read is a wait for the device to drain its queue,
+/// which stops the host from queueing the next update while the device runs
+/// this one, so a training loop defers the reads ([`PendingScalars`]) to its
+/// log, evaluation and checkpoint boundaries.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Readback {
+    /// Read and check the losses before the optimizer steps (the CPU's way).
+    Checked,
+    /// Read nothing: the steps are applied and the scalars come back lazily.
+    Deferred,
 }
 
-/// What an update returns: its losses, then the metrics it gathered (read
-/// back now), then `extra` (host-side values), in the order of `names`.
+impl Readback {
+    /// What a training loop on `device` uses: [`Readback::Checked`] on the
+    /// CPU (Flex), [`Readback::Deferred`] on a GPU.
+    pub fn for_device(device: &Device) -> Self {
+        if crate::device::is_flex(device) {
+            Readback::Checked
+        } else {
+            Readback::Deferred
+        }
+    }
+
+    /// A run's readback: `train.readback`, `auto` resolved for `device`.
+    pub fn of_run(mode: ReadbackMode, device: &Device) -> Self {
+        match mode {
+            ReadbackMode::Auto => Self::for_device(device),
+            ReadbackMode::Checked => Readback::Checked,
+            ReadbackMode::Deferred => Readback::Deferred,
+        }
+    }
+}
+
+/// The losses of an update before its optimizer steps: read and checked
+/// now, or left on the device.
+pub(crate) enum Losses {
+    /// Read back and finite.
+    Read(UpdateMetrics),
+    /// Not read yet ([`Readback::Deferred`]).
+    Lazy(LazyMetrics),
+}
+
+/// Applies `readback` to an update's losses: [`Readback::Checked`] reads
+/// them back — the update's one wait for its scalars — and refuses a
+/// non-finite one before any optimizer step, so a refused update changes no
+/// weight.
+pub(crate) fn checked_losses(
+    losses: LazyMetrics,
+    step: u64,
+    readback: Readback,
+) -> Result<Losses, AgentError> {
+    match readback {
+        Readback::Checked => {
+            let losses = read_metrics(losses);
+            check_finite(&losses, step)?;
+            Ok(Losses::Read(losses))
+        }
+        Readback::Deferred => Ok(Losses::Lazy(losses)),
+    }
+}
+
+/// One algorithm's gradient update (each algorithm file implements it).
+pub(crate) trait Update {
+    /// One update on `batch`, its losses read back and checked when
+    /// `readback` says ([`Readback`]); on a refused (non-finite) checked
+    /// update nothing is changed.
+    fn update_with(
+        &mut self,
+        batch: &TensorBatch,
+        readback: Readback,
+    ) -> Result<PendingScalars, AgentError>;
+
+    /// A checked update, its scalars read back (the algorithms' own tests;
+    /// [`Agent::update`] is the same for any algorithm).
+    #[cfg(test)]
+    fn update(&mut self, batch: &TensorBatch) -> Result<UpdateMetrics, AgentError> {
+        self.update_with(batch, Readback::Checked)?.read()
+    }
+}
+
+/// An update's scalars, not necessarily read back yet: its losses, the
+/// metrics it gathered, in the order of the agent's metric names.
+/// [`read`](Self::read) waits for the device and checks the losses (again
+/// for a checked update: a no-op).
+pub struct PendingScalars {
+    step: u64,
+    losses: Losses,
+    metrics: LazyMetrics,
+    /// Host-side values (read before the update).
+    extra: Vec<(&'static str, f64)>,
+    names: &'static [&'static str],
+}
+
+impl PendingScalars {
+    /// The update these scalars belong to (1-based).
+    pub fn step(&self) -> u64 {
+        self.step
+    }
+
+    /// The scalars as host values, in the agent's metric order; a deferred
+    /// update's non-finite loss is [`AgentError::NonFiniteLoss`] here (its
+    /// optimizer steps, and those of any update after it, were applied).
+    pub fn read(self) -> Result<UpdateMetrics, AgentError> {
+        let mut scalars = match self.losses {
+            Losses::Read(losses) => losses,
+            Losses::Lazy(losses) => {
+                let losses = read_metrics(losses);
+                check_finite(&losses, self.step)?;
+                losses
+            }
+        };
+        scalars.extend(read_metrics(self.metrics));
+        scalars.extend(self.extra);
+        Ok(in_metric_order(scalars, self.names))
+    }
+}
+
+/// What an update returns: its losses, then the metrics it gathered, then
+/// `extra` (host-side values), in the order of `names`, read back when the
+/// caller asks.
 pub(crate) fn update_scalars(
-    mut losses: UpdateMetrics,
+    step: u64,
+    losses: Losses,
     metrics: LazyMetrics,
     extra: &[(&'static str, f64)],
-    names: &[&str],
-) -> UpdateMetrics {
-    losses.extend(read_metrics(metrics));
-    losses.extend_from_slice(extra);
-    in_metric_order(losses, names)
+    names: &'static [&'static str],
+) -> PendingScalars {
+    PendingScalars {
+        step,
+        losses,
+        metrics,
+        extra: extra.to_vec(),
+        names,
+    }
 }
 
 /// The optimizer every network uses: Adam with PyTorch's defaults
@@ -190,7 +309,13 @@ impl LogScalar {
 
     /// The scalar exp(log_value), read out.
     pub fn value(&self) -> f64 {
-        f64::from(self.log_value.val().exp().into_scalar::<f32>())
+        f64::from(self.value_tensor().into_scalar::<f32>())
+    }
+
+    /// exp(log_value) as a `[1]` tensor without gradient, on the device: an
+    /// update uses α this way so as not to wait for the device to read it.
+    pub fn value_tensor(&self) -> Tensor<1> {
+        self.log_value.val().exp().detach()
     }
 }
 
@@ -227,11 +352,23 @@ impl Agent {
     /// One gradient update on `batch` (already augmented). On a non-finite
     /// loss nothing is changed and [`AgentError::NonFiniteLoss`] is returned.
     pub fn update(&mut self, batch: &TensorBatch) -> Result<UpdateMetrics, AgentError> {
+        self.update_with(batch, Readback::Checked)?.read()
+    }
+
+    /// One gradient update whose scalars are read back when `readback`
+    /// says: [`Readback::Checked`] is [`update`](Self::update);
+    /// [`Readback::Deferred`] queues the whole update on the device and
+    /// returns without waiting for it (a GPU training loop's way).
+    pub fn update_with(
+        &mut self,
+        batch: &TensorBatch,
+        readback: Readback,
+    ) -> Result<PendingScalars, AgentError> {
         match self {
-            Agent::Cql(a) => a.update(batch),
-            Agent::Iql(a) => a.update(batch),
-            Agent::Bc(a) => a.update(batch),
-            Agent::Sac(a) => a.update(batch),
+            Agent::Cql(a) => a.update_with(batch, readback),
+            Agent::Iql(a) => a.update_with(batch, readback),
+            Agent::Bc(a) => a.update_with(batch, readback),
+            Agent::Sac(a) => a.update_with(batch, readback),
         }
     }
 

@@ -28,8 +28,8 @@ use burn::tensor::{Device, Tensor};
 use serde::{Deserialize, Serialize};
 
 use super::{
-    CriticPair, LazyMetrics, LogScalar, Trained, UpdateMetrics, checked_losses, constant, mean_of,
-    min_q, update_scalars,
+    CriticPair, LazyMetrics, LogScalar, PendingScalars, Readback, Trained, Update, checked_losses,
+    constant, mean_of, min_q, update_scalars,
 };
 use crate::batch::TensorBatch;
 use crate::checkpoint::{PartReader, PartWriter};
@@ -119,28 +119,28 @@ pub fn alpha_loss(
 /// dataset actions' log-likelihood instead.
 ///
 /// # Shapes
-/// - log_pi, q_pi: `[B]`
+/// - alpha: `[1]` (no gradient; broadcast), log_pi, q_pi: `[B]`
 /// - output: loss `[1]`
-pub fn actor_loss(alpha: f64, log_pi: Tensor<1>, q_pi: Tensor<1>) -> Tensor<1> {
-    (log_pi.mul_scalar(alpha) - q_pi).mean()
+pub fn actor_loss(alpha: Tensor<1>, log_pi: Tensor<1>, q_pi: Tensor<1>) -> Tensor<1> {
+    (log_pi * alpha - q_pi).mean()
 }
 
 /// y = r + γ (1 − terminated)(min Q̂(s', a') − α log π(a'|s')), the entropy
 /// term only with `backup_entropy`.
 ///
 /// # Shapes
-/// - all inputs and the output: `[B]`
+/// - alpha: `[1]` (broadcast); the other inputs and the output: `[B]`
 pub fn td_target(
     rewards: Tensor<1>,
     terminated: Tensor<1>,
     next_q: Tensor<1>,
     next_log_pi: Tensor<1>,
-    alpha: f64,
+    alpha: Tensor<1>,
     gamma: f64,
     backup_entropy: bool,
 ) -> Tensor<1> {
     let soft_q = if backup_entropy {
-        next_q - next_log_pi.mul_scalar(alpha)
+        next_q - next_log_pi * alpha
     } else {
         next_q
     };
@@ -220,6 +220,11 @@ impl SoftActorCritic {
         self.log_alpha.net.value()
     }
 
+    /// α as a `[1]` tensor on the device, without gradient, for an update.
+    pub(crate) fn alpha_tensor(&self) -> Tensor<1> {
+        self.log_alpha.net.value_tensor()
+    }
+
     /// π at s', untracked, and the TD target through the target critic
     /// ([`td_target`], a constant), a' from `noise` (`[B, 5]` standard normal
     /// on the inner device). π(·|s') comes back for CQL's sampled actions.
@@ -227,7 +232,7 @@ impl SoftActorCritic {
         &self,
         batch: &TensorBatch,
         noise: Tensor<2>,
-        alpha: f64,
+        alpha: Tensor<1>,
         backup_entropy: bool,
     ) -> (TanhGaussian, Tensor<1>) {
         let next_obs = batch.next_obs.clone().inner();
@@ -239,7 +244,7 @@ impl SoftActorCritic {
             batch.terminated.clone().inner(),
             min_q(tq1, tq2),
             log_pi_next,
-            alpha,
+            alpha.inner(),
             self.gamma,
             backup_entropy,
         ));
@@ -335,9 +340,16 @@ impl Sac {
         self.nets.alpha()
     }
 
+}
+
+impl Update for Sac {
     /// One SAC(fD) update (see the module docs); nothing changes on a
     /// non-finite loss. SACfD needs the batch's expert flags.
-    pub fn update(&mut self, batch: &TensorBatch) -> Result<UpdateMetrics, AgentError> {
+    fn update_with(
+        &mut self,
+        batch: &TensorBatch,
+        readback: Readback,
+    ) -> Result<PendingScalars, AgentError> {
         let step = self.step + 1;
         let expert = match (self.bc_weight, &batch.expert) {
             (Some(w), Some(mask)) => Some((w, mask.clone())),
@@ -354,7 +366,7 @@ impl Sac {
         let cfg = self.cfg.clone();
         let b = batch.len();
         let device = batch.obs.device();
-        let alpha = self.alpha();
+        let alpha = self.nets.alpha_tensor();
         let obs = batch.obs.clone();
         let nets = &self.nets;
 
@@ -372,7 +384,7 @@ impl Sac {
             .online
             .net
             .q_from_features(&features.detach(), a_pi.clone());
-        let mut actor_loss = actor_loss(alpha, log_pi, min_q(qp1, qp2));
+        let mut actor_loss = actor_loss(alpha.clone(), log_pi, min_q(qp1, qp2));
         if let Some((weight, mask)) = expert {
             let bc = bc_loss(a_pi, batch.actions.clone(), mask.clone());
             metrics.push(("losses/bc", bc.clone().detach()));
@@ -382,7 +394,7 @@ impl Sac {
 
         // π at s', untracked: the TD target.
         let noise_next = self.rng.normal([b, ACTION_DIM], &nets.inner_device);
-        let (_, y) = nets.next_state_target(batch, noise_next, alpha, cfg.backup_entropy);
+        let (_, y) = nets.next_state_target(batch, noise_next, alpha.clone(), cfg.backup_entropy);
         let (q1, q2) = nets
             .critic
             .online
@@ -400,13 +412,17 @@ impl Sac {
         // A refused update leaves the agent as it was, its random stream included.
         let losses = self
             .rng
-            .rewind_on_err(rng_before, checked_losses(losses, step))?;
+            .rewind_on_err(rng_before, checked_losses(losses, step, readback))?;
         self.nets.step(alpha_loss, actor_loss, critic_loss);
         self.step = step;
+        metrics.push(("alpha", alpha));
         let names = self.metric_names();
-        Ok(update_scalars(losses, metrics, &[("alpha", alpha)], names))
+        Ok(update_scalars(step, losses, metrics, &[], names))
     }
 
+}
+
+impl Sac {
     pub(crate) fn save_parts(&self, w: &mut PartWriter) -> Result<(), AgentError> {
         self.nets.save_parts(w)
     }
@@ -437,7 +453,7 @@ mod tests {
         // L_α = −ln α · mean(log π + H̄) = −ln 0.5 · ((−3 − 5) + (1 − 5)) / 2.
         let (l, _) = alpha_loss(t1(&[0.5f32.ln()], &d), t1(&[-3.0, 1.0], &d), -5.0);
         assert_close(values(l)[0], -(0.5f64.ln()) * -6.0, 1e-6, "alpha loss");
-        let l = actor_loss(0.1, t1(&[-2.0, 4.0], &d), t1(&[1.0, 3.0], &d));
+        let l = actor_loss(t1(&[0.1], &d), t1(&[-2.0, 4.0], &d), t1(&[1.0, 3.0], &d));
         assert_close(
             values(l)[0],
             ((-0.2 - 1.0) + (0.4 - 3.0)) / 2.0,
@@ -449,7 +465,7 @@ mod tests {
             t1(&[0.0, 1.0], &d),
             t1(&[2.0, 7.0], &d),
             t1(&[-1.0, 0.0], &d),
-            0.5,
+            t1(&[0.5], &d),
             0.9,
             true,
         );
@@ -461,7 +477,7 @@ mod tests {
             t1(&[0.0], &d),
             t1(&[2.0], &d),
             t1(&[-1.0], &d),
-            0.5,
+            t1(&[0.5], &d),
             0.9,
             false,
         ));

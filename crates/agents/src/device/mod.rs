@@ -145,15 +145,20 @@ pub fn cpu_label() -> String {
     "cpu".to_string()
 }
 
+/// Whether `device` is burn's Flex backend (the CPU), with or without
+/// autodiff.
+pub fn is_flex(device: &Device) -> bool {
+    format!("{device:?}").contains("Flex")
+}
+
 /// How a run directory records the device it ran on: `cpu` for Flex, else
 /// burn's own description of the device (adapter kind and index), so a
 /// resume can tell whether it continues where the run started.
 pub fn device_label(device: &Device) -> String {
-    let debug = format!("{device:?}");
-    if debug.contains("Flex") {
+    if is_flex(device) {
         cpu_label()
     } else {
-        debug
+        format!("{device:?}")
     }
 }
 

@@ -47,7 +47,7 @@ use super::resume::{
     Exact, check_same_setup, checkpoint_step, corrupt_state, decode_state, encode_state,
     resume_differences,
 };
-use crate::algos::Agent;
+use crate::algos::{Agent, PendingScalars, Readback};
 use crate::batch::TensorBatch;
 use crate::checkpoint::Checkpoints;
 use crate::config::{RunConfig, name_of};
@@ -339,6 +339,11 @@ struct Trainer<'a> {
     start_step: u64,
     train_before: f64,
     last_checkpoint: u64,
+    /// When update scalars are read back ([`Readback`]): every update on the
+    /// CPU, at the log, evaluation and checkpoint boundaries on a GPU.
+    readback: Readback,
+    /// Updates not read back yet, with their wall time (deferred readback).
+    pending: Vec<(PendingScalars, f64)>,
 }
 
 impl<'a> Trainer<'a> {
@@ -402,6 +407,8 @@ impl<'a> Trainer<'a> {
             best_checkpoints,
             buffer: ReplayBuffer::from_dataset(&plan.dataset, true),
             last_checkpoint: resumed_at.unwrap_or(u64::MAX),
+            readback: Readback::of_run(config.train.readback, &plan.launch.device),
+            pending: Vec::new(),
         };
         if trainer.last_checkpoint != trainer.agent.step() {
             // Step 0: so even a run stopped before its first interval resumes.
@@ -423,6 +430,7 @@ impl<'a> Trainer<'a> {
         progress(&self.progress(Phase::Updating));
         while self.agent.step() < updates {
             if self.plan.launch.stop_requested() {
+                self.read_pending()?;
                 if self.last_checkpoint != self.agent.step() {
                     self.checkpoint()?;
                 }
@@ -434,22 +442,23 @@ impl<'a> Trainer<'a> {
             let update = self.agent.step() + 1;
             let batch = draw.batch(&self.buffer, update).map_err(RunError::Batch)?;
             let batch = TensorBatch::from_data(&batch, &self.plan.launch.device)?;
-            let scalars = match self.agent.update(&batch) {
-                Ok(scalars) => scalars,
-                Err(e @ AgentError::NonFiniteLoss { previous, .. }) => {
-                    return Err(self.diverged(e, previous));
-                }
-                Err(e) => return Err(e.into()),
+            let pending = match self.agent.update_with(&batch, self.readback) {
+                Ok(pending) => pending,
+                Err(e) => return Err(self.refused(e)),
             };
-            let spent = timer.elapsed().as_secs_f64();
-            self.state.train_s += spent;
-            add_to_window(self.state.window(), &scalars, spent);
+            self.pending.push((pending, timer.elapsed().as_secs_f64()));
             let step = self.agent.step();
+            let log = step.is_multiple_of(config.train.log_every);
+            let evaluate = step.is_multiple_of(config.eval.every) || step == updates;
+            let save =
+                evaluate || step.is_multiple_of(config.train.checkpoint_every) || step == updates;
+            if self.readback == Readback::Checked || log || save {
+                self.read_pending()?;
+            }
             let mut record: Vec<(&str, f64)> = Vec::new();
-            if step.is_multiple_of(config.train.log_every) {
+            if log {
                 drain_window(self.agent.metric_names(), self.state.window(), &mut record);
             }
-            let evaluate = step.is_multiple_of(config.eval.every) || step == updates;
             if evaluate {
                 let (eval, improved) = self.evaluate(progress)?;
                 record.extend(self.state.evals.columns(&eval));
@@ -463,7 +472,7 @@ impl<'a> Trainer<'a> {
                 record.push((TIME_WALL, self.state.wall_s));
                 self.metrics.record(step, &record)?;
             }
-            if evaluate || step.is_multiple_of(config.train.checkpoint_every) || step == updates {
+            if save {
                 self.checkpoint()?;
             }
             if evaluate {
@@ -518,6 +527,34 @@ impl<'a> Trainer<'a> {
     }
 
     /// Records the divergence in `summary.json` and builds the error.
+    /// Reads the deferred updates back in order into the logging window,
+    /// the wait for the device counted in the last one's time. A non-finite
+    /// loss stops the run as diverged: under deferred readback the updates
+    /// after it were applied too, but never saved (every checkpoint comes
+    /// after a read), so the last checkpoint is the last good state.
+    fn read_pending(&mut self) -> Result<(), RunError> {
+        let timer = std::time::Instant::now();
+        let count = self.pending.len();
+        for (i, (pending, mut spent)) in std::mem::take(&mut self.pending).into_iter().enumerate() {
+            let scalars = pending.read().map_err(|e| self.refused(e))?;
+            if i + 1 == count {
+                spent += timer.elapsed().as_secs_f64();
+            }
+            self.state.train_s += spent;
+            add_to_window(self.state.window(), &scalars, spent);
+        }
+        Ok(())
+    }
+
+    /// The run's error for an update's error: a non-finite loss ends the run
+    /// as diverged.
+    fn refused(&self, error: AgentError) -> RunError {
+        match error {
+            e @ AgentError::NonFiniteLoss { previous, .. } => self.diverged(e, previous),
+            e => e.into(),
+        }
+    }
+
     fn diverged(&self, error: AgentError, previous: u64) -> RunError {
         self.recorder.diverged(error, previous, |message| {
             self.summary(RunStatus::Diverged, Some(message))

@@ -263,6 +263,11 @@ pub fn bench_agents(args: &AgentsBenchArgs) -> Result<()> {
          expansion; backward = 2× forward (1× for the input layer and the expansion)"
     );
     println!(
+        "wall: each update read back before the next (its latency); queued s/up (GPU only): \
+         the same number of updates queued back to back and read at the end, as a GPU \
+         training loop runs them (docs/gpu.md)"
+    );
+    println!(
         "device: {} ({})",
         args.device.spec,
         equirl_agents::device::device_label(&device)
@@ -273,7 +278,7 @@ pub fn bench_agents(args: &AgentsBenchArgs) -> Result<()> {
          CPU-s) on this device"
     );
     println!(
-        "{:<6} {:<4} {:<12} {:>10} {:>9} {:>9} {:>9} {:>9} {:>9} {:>8} {:>8} {:>8} {:>7}",
+        "{:<6} {:<4} {:<12} {:>10} {:>9} {:>9} {:>9} {:>9} {:>9} {:>8} {:>8} {:>8} {:>10} {:>7}",
         "preset",
         "algo",
         "kind",
@@ -286,6 +291,7 @@ pub fn bench_agents(args: &AgentsBenchArgs) -> Result<()> {
         "upd/s",
         "GFLOP/s",
         "/CPU-s",
+        "queued s/up",
         "load1"
     );
     for preset in &args.preset {
@@ -323,7 +329,7 @@ fn print_row(t: &UpdateTiming) {
         .file_stem()
         .map_or(t.bench.preset.clone(), |s| s.to_string_lossy().into_owned());
     println!(
-        "{:<6} {:<4} {:<12} {:>10} {:>9.1} {:>9.3} {:>9.3} {:>9.3} {:>9.3} {:>8.3} {:>8.1} {:>8.1} {:>7}",
+        "{:<6} {:<4} {:<12} {:>10} {:>9.1} {:>9.3} {:>9.3} {:>9.3} {:>9.3} {:>8.3} {:>8.1} {:>8.1} {:>10} {:>7}",
         preset,
         t.bench.algo.name(),
         kind_name(t.bench.kind),
@@ -336,6 +342,7 @@ fn print_row(t: &UpdateTiming) {
         t.updates_per_sec(),
         t.gflops(),
         t.gflops_per_cpu_sec(),
+        t.queued_secs.map_or("-".into(), |s| format!("{s:.4}")),
         t.load_average
             .map_or("?".into(), |l| format!("{:.2}", l[0]))
     );

@@ -561,6 +561,64 @@ fn a_non_finite_loss_stops_the_run_and_keeps_the_last_checkpoint() {
     std::fs::remove_dir_all(&dir).unwrap();
 }
 
+/// Deferred readback (a GPU loop's: scalars read at the log, evaluation and
+/// checkpoint boundaries) changes when the host reads, not what it reads: on
+/// the CPU a deferred run equals a checked one in every number, for the
+/// algorithms with a learned temperature (CQL: α as a device tensor) and
+/// without (IQL, BC).
+#[test]
+fn deferred_readback_gives_the_same_run_as_checked() {
+    for algo in [AlgoKind::Cql, AlgoKind::Iql, AlgoKind::Bc] {
+        let dirs: Vec<PathBuf> = ["checked", "deferred"]
+            .iter()
+            .map(|mode| run_dir(&format!("readback-{}-{mode}", algo.name())))
+            .collect();
+        for (dir, mode) in dirs.iter().zip(["checked", "deferred"]) {
+            let extra = [format!("train.readback={mode}"), "train.log_every=3".into()];
+            let extra: Vec<&str> = extra.iter().map(String::as_str).collect();
+            let p = plan(spec(dir, algo, &extra, StartMode::Fresh));
+            train(&p, &mut quiet).unwrap();
+        }
+        assert_same_run(&dirs[0], &dirs[1], &format!("{algo:?} checked vs deferred"));
+        for dir in &dirs {
+            std::fs::remove_dir_all(dir).unwrap();
+        }
+    }
+}
+
+/// Under deferred readback a non-finite loss is found at the next boundary:
+/// the run stops as diverged naming that update, and the last checkpoint,
+/// written before it, is the last good state.
+#[test]
+fn a_non_finite_loss_under_deferred_readback_keeps_the_checkpoint_before_it() {
+    let dir = run_dir("nan-deferred");
+    let extra = [
+        "train.lr=1e30",
+        "train.checkpoint_every=4",
+        "train.log_every=4",
+        "eval.every=1000",
+        "train.readback=deferred",
+    ];
+    let p = plan(spec(&dir, AlgoKind::Iql, &extra, StartMode::Fresh));
+    let e = train(&p, &mut quiet).unwrap_err();
+    let RunError::Diverged {
+        cause, checkpoint, ..
+    } = &e
+    else {
+        panic!("expected a divergence, got {e}");
+    };
+    let AgentError::NonFiniteLoss { step, .. } = cause.as_ref() else {
+        panic!("{cause}");
+    };
+    let saved = (step - 1) / 4 * 4;
+    let last_good = dir.join(format!("checkpoints/step-{saved:09}"));
+    assert_eq!(checkpoint, &last_good.display().to_string(), "{e}");
+    let loaded = load_checkpoint(&last_good, &Device::flex()).unwrap();
+    assert_eq!(loaded.agent.step(), saved);
+    assert_eq!(RunSummary::read(&dir).unwrap().status, RunStatus::Diverged);
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
 /// The batch of an update depends on (seed, update) only, and augments as configured.
 #[test]
 fn training_batches_are_functions_of_seed_and_update() {

@@ -13,16 +13,59 @@
 //! edge value. Angles within 1e-9 rad of a multiple of π/2 use exact sines
 //! and cosines, so right-angle rotations (all of C4, and C8's even elements)
 //! are exact permutations of the pixels.
+//!
+//! # Side-view data is refused
+//! All of this holds for the top-down view only. The side view
+//! ([`ObsView::Side`]) is a fixed, skewed perspective camera: rotating the
+//! scene about the gripper (or anywhere about the vertical) shows the camera
+//! the objects from another angle, foreshortened differently, with the
+//! table's far edge and the gripper's wrist still where the camera puts
+//! them; it never rotates the image about its centre. An image-rotated side
+//! view is no observation the task can produce, and rotating (dx, dy) with
+//! it pairs it with an action in the wrong frame, so SO(2) augmentation of
+//! side-view data would teach the networks a symmetry the MDP does not have
+//! (the latent-symmetry setting relies on the networks' equivariance to a
+//! symmetry acting through the world, not on image rotations).
+//! [`rotate_batch`], [`expand_cn`] and [`Augmenter`] therefore refuse a
+//! side-view batch with [`DataError::SideViewAugmentation`]; an experiment
+//! that wants exactly that wrong augmentation (say, as an ablation) asks for
+//! it explicitly with [`Augmenter::force_side_view`] or
+//! [`SideViewRotation::Force`]. Forced, every image channel (R, G, B and
+//! depth) is rotated alike and the holding channel kept.
 
 use std::f64::consts::{FRAC_PI_2, TAU};
 
+use equirl_sim::ObsView;
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
 use crate::buffer::Batch;
-use crate::episode::{ACTION_DIM, OBS_CHANNELS};
+use crate::episode::ACTION_DIM;
 use crate::error::{DataError, Result};
+
+/// Whether augmentation may rotate a side-view batch (see the
+/// [module documentation](self) for why it refuses by default).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Hash)]
+pub enum SideViewRotation {
+    /// Refuse with [`DataError::SideViewAugmentation`] (default): an image
+    /// rotation of a side view is not a symmetry of the scene.
+    #[default]
+    Refuse,
+    /// Rotate anyway: every image channel about the image centre, as for
+    /// top-down data, knowing the result is no valid observation.
+    Force,
+}
+
+impl SideViewRotation {
+    /// `Ok` for a top-down batch or when forced, else the refusal naming `what`.
+    fn check(self, batch: &Batch, what: &'static str) -> Result<()> {
+        match (batch.view, self) {
+            (ObsView::Side, Self::Refuse) => Err(DataError::SideViewAugmentation { what }),
+            _ => Ok(()),
+        }
+    }
+}
 
 /// What augmentation the training loop applies to each sampled batch.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -57,10 +100,14 @@ impl AugmentConfig {
 
 /// Applies an [`AugmentConfig`] with its own seeded generator (stream 1 of
 /// ChaCha8, so it never shares draws with a [`crate::Sampler`] of the same seed).
+///
+/// It refuses side-view batches unless built with
+/// [`Augmenter::force_side_view`] (see the [module documentation](self)).
 #[derive(Debug, Clone)]
 pub struct Augmenter {
     config: AugmentConfig,
     rng: ChaCha8Rng,
+    side_view: SideViewRotation,
 }
 
 impl Augmenter {
@@ -74,7 +121,23 @@ impl Augmenter {
         }
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
         rng.set_stream(1);
-        Ok(Self { config, rng })
+        Ok(Self {
+            config,
+            rng,
+            side_view: SideViewRotation::Refuse,
+        })
+    }
+
+    /// The same augmenter, rotating side-view batches too instead of
+    /// refusing them: an explicit request for an augmentation that is not a
+    /// symmetry of the side-view scene (an ablation, say), see the [module
+    /// documentation](self). Top-down batches are augmented as before.
+    #[must_use]
+    pub fn force_side_view(self) -> Self {
+        Self {
+            side_view: SideViewRotation::Force,
+            ..self
+        }
     }
 
     /// The configuration applied.
@@ -83,16 +146,18 @@ impl Augmenter {
     }
 
     /// Random rotation (if on) and then C_N expansion (if set). With both
-    /// off the batch comes back unchanged.
+    /// off the batch comes back unchanged (side view included).
     ///
     /// # Errors
-    /// [`DataError::Usage`] if the batch's arrays have inconsistent lengths.
+    /// [`DataError::Usage`] if the batch's arrays have inconsistent lengths;
+    /// [`DataError::SideViewAugmentation`] for a side-view batch with either
+    /// on, unless [forced](Augmenter::force_side_view).
     pub fn apply(&mut self, mut batch: Batch) -> Result<Batch> {
         if self.config.random_rotation {
             self.rotate_randomly(&mut batch)?;
         }
         match self.config.cn_expansion {
-            Some(n) => expand_cn(&batch, n),
+            Some(n) => expand_cn_with(&batch, n, self.side_view),
             None => Ok(batch),
         }
     }
@@ -103,10 +168,11 @@ impl Augmenter {
     /// # Errors
     /// As [`rotate_batch`].
     pub fn rotate_randomly(&mut self, batch: &mut Batch) -> Result<Vec<f64>> {
+        self.side_view.check(batch, "a random rotation")?;
         let angles: Vec<f64> = (0..batch.len())
             .map(|_| self.rng.random::<f64>() * TAU)
             .collect();
-        rotate_batch(batch, &angles)?;
+        rotate_batch_with(batch, &angles, self.side_view)?;
         Ok(angles)
     }
 }
@@ -117,8 +183,25 @@ impl Augmenter {
 ///
 /// # Errors
 /// [`DataError::Usage`] if `angles` does not have one angle per transition or
-/// the batch is inconsistent.
+/// the batch is inconsistent; [`DataError::SideViewAugmentation`] for a
+/// side-view batch (see [`rotate_batch_with`] to force it).
 pub fn rotate_batch(batch: &mut Batch, angles: &[f64]) -> Result<()> {
+    rotate_batch_with(batch, angles, SideViewRotation::Refuse)
+}
+
+/// [`rotate_batch`], with `side_view` saying whether a side-view batch is
+/// refused or rotated anyway (all of its image channels, R, G, B and depth,
+/// by the same angle; the holding channel kept).
+///
+/// # Errors
+/// As [`rotate_batch`], the side-view refusal only with
+/// [`SideViewRotation::Refuse`].
+pub fn rotate_batch_with(
+    batch: &mut Batch,
+    angles: &[f64],
+    side_view: SideViewRotation,
+) -> Result<()> {
+    side_view.check(batch, "a rotation")?;
     batch.check()?;
     if angles.len() != batch.len() {
         return Err(DataError::Usage(format!(
@@ -129,7 +212,9 @@ pub fn rotate_batch(batch: &mut Batch, angles: &[f64]) -> Result<()> {
     }
     let h = batch.obs_size;
     let hh = h * h;
-    let frame = OBS_CHANNELS * hh;
+    let frame = batch.frame_len();
+    // Every channel but the last (the constant holding flag) is an image.
+    let images = batch.channels() - 1;
     let mut pads = [Vec::new(), Vec::new()];
     for (b, &theta) in angles.iter().enumerate() {
         let rot = Rotation::new(theta);
@@ -137,13 +222,16 @@ pub fn rotate_batch(batch: &mut Batch, angles: &[f64]) -> Result<()> {
             // Resampling would reproduce the images and action bit for bit.
             continue;
         }
-        let range = b * frame..b * frame + hh;
-        // obs and next obs share the angle, so they share sample positions.
-        rot.rotate_in_place(
-            [&mut batch.obs[range.clone()], &mut batch.next_obs[range]],
-            h,
-            &mut pads,
-        );
+        for c in 0..images {
+            let at = b * frame + c * hh;
+            let range = at..at + hh;
+            // obs and next obs share the angle, so they share sample positions.
+            rot.rotate_in_place(
+                [&mut batch.obs[range.clone()], &mut batch.next_obs[range]],
+                h,
+                &mut pads,
+            );
+        }
         let a = &mut batch.actions[b * ACTION_DIM..(b + 1) * ACTION_DIM];
         let [dx, dy] = rot.rotate_vector([a[1], a[2]]);
         a[1] = dx.clamp(-1.0, 1.0);
@@ -156,14 +244,26 @@ pub fn rotate_batch(batch: &mut Batch, angles: &[f64]) -> Result<()> {
 /// 2πk/N (so the first B rows are the batch itself).
 ///
 /// # Errors
-/// [`DataError::Usage`] if `n` is 0 or the batch is inconsistent.
+/// [`DataError::Usage`] if `n` is 0 or the batch is inconsistent;
+/// [`DataError::SideViewAugmentation`] for a side-view batch (see
+/// [`expand_cn_with`] to force it).
 pub fn expand_cn(batch: &Batch, n: usize) -> Result<Batch> {
+    expand_cn_with(batch, n, SideViewRotation::Refuse)
+}
+
+/// [`expand_cn`], with `side_view` saying whether a side-view batch is
+/// refused or expanded anyway (as [`rotate_batch_with`] rotates it).
+///
+/// # Errors
+/// As [`expand_cn`], the side-view refusal only with [`SideViewRotation::Refuse`].
+pub fn expand_cn_with(batch: &Batch, n: usize, side_view: SideViewRotation) -> Result<Batch> {
+    side_view.check(batch, "a C_N expansion")?;
     if n == 0 {
         return Err(DataError::Usage("C_N expansion needs N ≥ 1".into()));
     }
     batch.check()?;
     let b = batch.len();
-    let mut out = Batch::with_capacity(batch.obs_size, n * b);
+    let mut out = Batch::for_view(batch.view, batch.obs_size, n * b);
     for _ in 0..n {
         for row in 0..b {
             out.push_row_of(batch, row);
@@ -172,7 +272,7 @@ pub fn expand_cn(batch: &Batch, n: usize) -> Result<Batch> {
     let angles: Vec<f64> = (0..n)
         .flat_map(|k| std::iter::repeat_n(TAU * k as f64 / n as f64, b))
         .collect();
-    rotate_batch(&mut out, &angles)?;
+    rotate_batch_with(&mut out, &angles, side_view)?;
     Ok(out)
 }
 
@@ -314,6 +414,7 @@ mod tests {
     use super::*;
     use crate::buffer::{ReplayBuffer, Sampler};
     use crate::testutil::random_dataset;
+    use equirl_sim::ObsView;
     use equirl_sim::TaskKind;
 
     fn rot90(img: &[f32], h: usize) -> Vec<f32> {
@@ -559,5 +660,99 @@ mod tests {
             )
             .is_err()
         );
+    }
+
+    fn side_batch(h: usize, n: usize) -> Batch {
+        let ds = crate::testutil::random_dataset_of(9, ObsView::Side, TaskKind::BlockInBowl, h, 4);
+        Sampler::new(1)
+            .sample(&ReplayBuffer::from_dataset(&ds, true), n)
+            .unwrap()
+    }
+
+    #[test]
+    fn side_view_batches_are_refused_unless_forced() {
+        let batch = side_batch(4, 3);
+        let refusal = "SO(2) rotation of a side-view image is not a symmetry of the scene: ";
+        let expect_refusal = |r: Result<Batch>, what: &str| {
+            let e = r.unwrap_err();
+            assert!(matches!(e, DataError::SideViewAugmentation { .. }), "{e:?}");
+            let text = e.to_string();
+            assert!(text.starts_with(refusal) && text.contains(what), "{text}");
+            assert!(text.contains("Augmenter::force_side_view"), "{text}");
+        };
+        let mut rotated = batch.clone();
+        expect_refusal(
+            rotate_batch(&mut rotated, &[0.5; 3]).map(|()| rotated.clone()),
+            "a rotation",
+        );
+        assert_eq!(rotated, batch, "a refused batch is left as it was");
+        expect_refusal(expand_cn(&batch, 4), "a C_N expansion");
+        let mut aug = Augmenter::new(AugmentConfig::default(), 0).unwrap();
+        expect_refusal(aug.apply(batch.clone()), "a random rotation");
+        let mut expanding = Augmenter::new(
+            AugmentConfig {
+                random_rotation: false,
+                cn_expansion: Some(8),
+            },
+            0,
+        )
+        .unwrap();
+        expect_refusal(expanding.apply(batch.clone()), "a C_N expansion");
+        // No augmentation asked for: nothing to refuse.
+        let mut off = Augmenter::new(AugmentConfig::off(), 0).unwrap();
+        assert_eq!(off.apply(batch.clone()).unwrap(), batch);
+        // Forced, the augmenter rotates as for top-down data, seeded alike.
+        let mut forced = Augmenter::new(AugmentConfig::default(), 3)
+            .unwrap()
+            .force_side_view();
+        let mut again = Augmenter::new(AugmentConfig::default(), 3)
+            .unwrap()
+            .force_side_view();
+        let out = forced.apply(batch.clone()).unwrap();
+        assert_eq!(out, again.apply(batch.clone()).unwrap());
+        assert_ne!(out, batch);
+        assert_eq!((out.view, out.len()), (ObsView::Side, 3));
+        let expanded = Augmenter::new(
+            AugmentConfig {
+                random_rotation: false,
+                cn_expansion: Some(4),
+            },
+            0,
+        )
+        .unwrap()
+        .force_side_view()
+        .apply(batch.clone())
+        .unwrap();
+        assert_eq!(
+            expanded,
+            expand_cn_with(&batch, 4, SideViewRotation::Force).unwrap()
+        );
+        assert_eq!(expanded.len(), 12);
+    }
+
+    #[test]
+    fn a_forced_side_view_rotation_turns_every_image_channel() {
+        let h = 5;
+        let hh = h * h;
+        let batch = side_batch(h, 2);
+        let mut rot = batch.clone();
+        rotate_batch_with(&mut rot, &[FRAC_PI_2, 0.0], SideViewRotation::Force).unwrap();
+        // R, G, B and depth are each turned by rot90; holding is kept.
+        for c in 0..4 {
+            let plane = c * hh..(c + 1) * hh;
+            assert_eq!(
+                &rot.obs_row(0)[plane.clone()],
+                rot90(&batch.obs_row(0)[plane.clone()], h).as_slice(),
+                "channel {c}"
+            );
+            assert_eq!(
+                &rot.next_obs_row(0)[plane.clone()],
+                rot90(&batch.next_obs_row(0)[plane], h).as_slice()
+            );
+        }
+        assert_eq!(&rot.obs_row(0)[4 * hh..], &batch.obs_row(0)[4 * hh..]);
+        let (a, r) = (batch.action_row(0), rot.action_row(0));
+        assert_eq!([r[1], r[2]], [-a[2], a[1]]);
+        assert_eq!(rot.obs_row(1), batch.obs_row(1));
     }
 }

@@ -134,6 +134,7 @@ fn synthetic_dataset(obs_size: usize, episodes: usize, len: usize) -> Result<Dat
         dataset_id: "equirl/bench-synthetic-v0".into(),
         task: TaskKind::BlockInBowl,
         obs_size,
+        view: equirl_sim::ObsView::TopDown,
         policy: "synthetic".into(),
         seed: 0,
         env_config: serde_json::Value::Null,

@@ -9,12 +9,18 @@
 //! A [`Batch`] is plain row-major arrays; the agents crate turns them into
 //! tensors. Transitions are "done for bootstrapping" only when terminated,
 //! never when truncated (docs/conventions.md): use [`Batch::not_done`].
+//!
+//! A buffer holds frames of one [`ObsView`], and a batch lays each
+//! observation out as `[C, H, H]`, channel-major, exactly as
+//! [`equirl_sim::Observation::write_channels`] does: top-down (C = 2) depth
+//! then the holding flag tiled; side (C = 5) R, G, B, depth, holding.
 
+use equirl_sim::ObsView;
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
 use crate::dataset::Dataset;
-use crate::episode::{ACTION_DIM, Episode, Frame, OBS_CHANNELS, Transition, check_depth_values};
+use crate::episode::{ACTION_DIM, Episode, Frame, RGB_CHANNELS, Transition, check_frame};
 use crate::error::{DataError, Result};
 
 /// A minibatch of B transitions as plain arrays.
@@ -22,13 +28,17 @@ use crate::error::{DataError, Result};
 pub struct Batch {
     /// Observation side length H.
     pub obs_size: usize,
-    /// `[B, 2, H, H]`: depth in channel 0, the holding flag tiled in channel 1.
+    /// The camera of the observations, which fixes their channels C
+    /// ([`Batch::channels`]).
+    pub view: ObsView,
+    /// `[B, C, H, H]`: top-down depth in channel 0 and the holding flag tiled
+    /// in channel 1; side R, G, B in channels 0–2, depth in 3, holding in 4.
     pub obs: Vec<f32>,
     /// `[B, 5]`: (p, dx, dy, dz, dθ) in `[-1, 1]`.
     pub actions: Vec<f32>,
     /// `[B]`.
     pub rewards: Vec<f32>,
-    /// `[B, 2, H, H]`, as `obs`.
+    /// `[B, C, H, H]`, as `obs`.
     pub next_obs: Vec<f32>,
     /// `[B]`: the transition ended the task (success); no bootstrapping.
     pub terminated: Vec<bool>,
@@ -39,11 +49,19 @@ pub struct Batch {
 }
 
 impl Batch {
-    /// An empty batch for observations of side `obs_size`, with room for `capacity` rows.
+    /// An empty batch for top-down observations of side `obs_size`, with
+    /// room for `capacity` rows.
     pub fn with_capacity(obs_size: usize, capacity: usize) -> Self {
-        let frame = OBS_CHANNELS * obs_size * obs_size;
+        Self::for_view(ObsView::TopDown, obs_size, capacity)
+    }
+
+    /// An empty batch for `view` observations of side `obs_size`, with room
+    /// for `capacity` rows.
+    pub fn for_view(view: ObsView, obs_size: usize, capacity: usize) -> Self {
+        let frame = view.channels() * obs_size * obs_size;
         Self {
             obs_size,
+            view,
             obs: Vec::with_capacity(capacity * frame),
             actions: Vec::with_capacity(capacity * ACTION_DIM),
             rewards: Vec::with_capacity(capacity),
@@ -64,9 +82,14 @@ impl Batch {
         self.rewards.is_empty()
     }
 
-    /// Values in one observation, `2 · H · H`.
+    /// Channels C of an observation: 2 top-down, 5 side.
+    pub fn channels(&self) -> usize {
+        self.view.channels()
+    }
+
+    /// Values in one observation, `C · H · H`.
     pub fn frame_len(&self) -> usize {
-        OBS_CHANNELS * self.obs_size * self.obs_size
+        self.channels() * self.obs_size * self.obs_size
     }
 
     /// `[B]`: 0 where terminated, else 1 — the factor on γ·V(s') in a TD
@@ -78,13 +101,13 @@ impl Batch {
             .collect()
     }
 
-    /// Observation `b` as `[2, H, H]`.
+    /// Observation `b` as `[C, H, H]`.
     pub fn obs_row(&self, b: usize) -> &[f32] {
         let n = self.frame_len();
         &self.obs[b * n..(b + 1) * n]
     }
 
-    /// Next observation `b` as `[2, H, H]`.
+    /// Next observation `b` as `[C, H, H]`.
     pub fn next_obs_row(&self, b: usize) -> &[f32] {
         let n = self.frame_len();
         &self.next_obs[b * n..(b + 1) * n]
@@ -95,7 +118,7 @@ impl Batch {
         &self.actions[b * ACTION_DIM..(b + 1) * ACTION_DIM]
     }
 
-    /// Appends row `b` of `other` (same observation size).
+    /// Appends row `b` of `other` (same observation size and view).
     pub(crate) fn push_row_of(&mut self, other: &Batch, b: usize) {
         self.obs.extend_from_slice(other.obs_row(b));
         self.next_obs.extend_from_slice(other.next_obs_row(b));
@@ -133,16 +156,21 @@ impl Batch {
     }
 }
 
-/// Flat transitions, appendable, optionally bounded (oldest evicted first).
+/// Flat transitions of one view, appendable, optionally bounded (oldest
+/// evicted first).
 #[derive(Debug, Clone, PartialEq)]
 pub struct ReplayBuffer {
     obs_size: usize,
+    view: ObsView,
     capacity: Option<usize>,
     /// Slot overwritten next once the buffer is full.
     head: usize,
     depth: Vec<f32>,
+    /// Side view: `3·H·H` colour values per slot; empty top-down.
+    rgb: Vec<f32>,
     holding: Vec<bool>,
     next_depth: Vec<f32>,
+    next_rgb: Vec<f32>,
     next_holding: Vec<bool>,
     actions: Vec<[f32; ACTION_DIM]>,
     rewards: Vec<f32>,
@@ -152,15 +180,24 @@ pub struct ReplayBuffer {
 }
 
 impl ReplayBuffer {
-    /// An unbounded buffer for observations of side `obs_size`.
+    /// An unbounded buffer for top-down observations of side `obs_size`.
     pub fn new(obs_size: usize) -> Self {
+        Self::for_view(ObsView::TopDown, obs_size)
+    }
+
+    /// An unbounded buffer for `view` observations of side `obs_size`
+    /// (bound it with [`ReplayBuffer::bounded`]).
+    pub fn for_view(view: ObsView, obs_size: usize) -> Self {
         Self {
             obs_size,
+            view,
             capacity: None,
             head: 0,
             depth: Vec::new(),
+            rgb: Vec::new(),
             holding: Vec::new(),
             next_depth: Vec::new(),
+            next_rgb: Vec::new(),
             next_holding: Vec::new(),
             actions: Vec::new(),
             rewards: Vec::new(),
@@ -170,28 +207,45 @@ impl ReplayBuffer {
         }
     }
 
-    /// A buffer that keeps the latest `capacity` transitions.
+    /// A buffer of top-down observations that keeps the latest `capacity`
+    /// transitions.
     ///
     /// # Errors
     /// [`DataError::Usage`] if `capacity` is 0.
     pub fn with_capacity(obs_size: usize, capacity: usize) -> Result<Self> {
+        Self::new(obs_size).bounded(capacity)
+    }
+
+    /// This empty buffer keeping only the latest `capacity` transitions.
+    ///
+    /// # Errors
+    /// [`DataError::Usage`] if `capacity` is 0 or the buffer already holds
+    /// transitions.
+    pub fn bounded(self, capacity: usize) -> Result<Self> {
         if capacity == 0 {
             return Err(DataError::Usage(
                 "replay buffer capacity must be at least 1".into(),
             ));
         }
+        if !self.is_empty() {
+            return Err(DataError::Usage(format!(
+                "a buffer holding {} transitions cannot be given a capacity; bound it while empty",
+                self.len()
+            )));
+        }
         Ok(Self {
             capacity: Some(capacity),
-            ..Self::new(obs_size)
+            ..self
         })
     }
 
-    /// All transitions of `dataset`, marked expert or not.
+    /// All transitions of `dataset` (of its view), marked expert or not.
     pub fn from_dataset(dataset: &Dataset, expert: bool) -> Self {
-        let mut buf = Self::new(dataset.meta().obs_size);
+        let meta = dataset.meta();
+        let mut buf = Self::for_view(meta.view, meta.obs_size);
         for ep in dataset.episodes() {
             buf.push_episode(ep, expert)
-                .expect("a dataset's episodes match its observation size");
+                .expect("a dataset's episodes match its observation size and view");
         }
         buf
     }
@@ -199,6 +253,16 @@ impl ReplayBuffer {
     /// Observation side length H.
     pub fn obs_size(&self) -> usize {
         self.obs_size
+    }
+
+    /// The camera of the observations held.
+    pub fn view(&self) -> ObsView {
+        self.view
+    }
+
+    /// Channels C of a sampled observation ([`Batch::channels`]): 2 top-down, 5 side.
+    pub fn channels(&self) -> usize {
+        self.view.channels()
     }
 
     /// The capacity, `None` when unbounded.
@@ -224,13 +288,20 @@ impl ReplayBuffer {
     /// Appends every transition of `episode`.
     ///
     /// # Errors
-    /// [`DataError::Usage`] if the episode's observation size differs.
+    /// [`DataError::Usage`] if the episode's observation size or view differs.
     pub fn push_episode(&mut self, episode: &Episode, expert: bool) -> Result<()> {
         if episode.obs_size() != self.obs_size {
             return Err(DataError::Usage(format!(
                 "episode of {0}×{0} px observations pushed into a buffer of {1}×{1} px",
                 episode.obs_size(),
                 self.obs_size
+            )));
+        }
+        if episode.view() != self.view {
+            return Err(DataError::Usage(format!(
+                "episode of {} observations pushed into a buffer of {} observations",
+                episode.view(),
+                self.view
             )));
         }
         for t in episode.transitions() {
@@ -242,22 +313,32 @@ impl ReplayBuffer {
     /// Appends one transition (evicting the oldest when full).
     ///
     /// # Errors
-    /// [`DataError::Usage`] if a frame has the wrong size, a depth is outside
-    /// `[0, DEPTH_MAX]`, an action outside `[-1, 1]` or the reward is not finite.
+    /// [`DataError::Usage`] if a frame is of another view or has the wrong
+    /// size, a depth is outside the view's [`crate::episode::depth_range`] or
+    /// a colour outside `[0, 1]`, an action outside `[-1, 1]` or the reward
+    /// is not finite.
     pub fn push(&mut self, transition: &Transition<'_>, expert: bool) -> Result<()> {
         let hh = self.obs_size * self.obs_size;
         for (name, frame) in [("obs", &transition.obs), ("next_obs", &transition.next_obs)] {
+            if frame.view() != self.view {
+                return Err(DataError::Usage(format!(
+                    "transition {name} is a {} frame, the buffer holds {} frames",
+                    frame.view(),
+                    self.view
+                )));
+            }
             if frame.depth.len() != hh {
                 return Err(DataError::Usage(format!(
                     "transition {name} has {} depth values, the buffer's frames {hh}",
                     frame.depth.len()
                 )));
             }
-            if let Err((i, v)) = check_depth_values(frame.depth) {
-                return Err(DataError::Usage(format!(
-                    "transition {name} depth value {i} is {v}, out of range"
-                )));
-            }
+            check_frame(self.view, self.obs_size, *frame, 0).map_err(|problem| {
+                DataError::Usage(format!(
+                    "transition {name}: {}",
+                    problem.trim_start_matches("observation 0 ")
+                ))
+            })?;
         }
         if let Some(v) = transition
             .action
@@ -282,8 +363,11 @@ impl ReplayBuffer {
         let full = self.capacity.is_some_and(|c| self.len() >= c);
         if !full {
             self.depth.extend_from_slice(t.obs.depth);
+            self.rgb.extend_from_slice(t.obs.rgb.unwrap_or_default());
             self.holding.push(t.obs.holding);
             self.next_depth.extend_from_slice(t.next_obs.depth);
+            self.next_rgb
+                .extend_from_slice(t.next_obs.rgb.unwrap_or_default());
             self.next_holding.push(t.next_obs.holding);
             self.actions.push(t.action);
             self.rewards.push(t.reward);
@@ -298,6 +382,11 @@ impl ReplayBuffer {
         self.holding[i] = t.obs.holding;
         self.next_depth[i * hh..(i + 1) * hh].copy_from_slice(t.next_obs.depth);
         self.next_holding[i] = t.next_obs.holding;
+        if let (Some(rgb), Some(next_rgb)) = (t.obs.rgb, t.next_obs.rgb) {
+            let colour = RGB_CHANNELS * hh;
+            self.rgb[i * colour..(i + 1) * colour].copy_from_slice(rgb);
+            self.next_rgb[i * colour..(i + 1) * colour].copy_from_slice(next_rgb);
+        }
         self.actions[i] = t.action;
         self.rewards[i] = t.reward;
         self.terminated[i] = t.terminated;
@@ -313,16 +402,21 @@ impl ReplayBuffer {
     /// If `i ≥ len()`.
     pub fn get(&self, i: usize) -> (Transition<'_>, bool) {
         let hh = self.obs_size * self.obs_size;
+        let colour = RGB_CHANNELS * hh;
+        let side = self.view == ObsView::Side;
+        let colours = i * colour..(i + 1) * colour;
         let t = Transition {
             obs: Frame {
                 depth: &self.depth[i * hh..(i + 1) * hh],
                 holding: self.holding[i],
+                rgb: side.then(|| &self.rgb[colours.clone()]),
             },
             action: self.actions[i],
             reward: self.rewards[i],
             next_obs: Frame {
                 depth: &self.next_depth[i * hh..(i + 1) * hh],
                 holding: self.next_holding[i],
+                rgb: side.then(|| &self.next_rgb[colours]),
             },
             terminated: self.terminated[i],
             truncated: self.truncated[i],
@@ -330,7 +424,8 @@ impl ReplayBuffer {
         (t, self.expert[i])
     }
 
-    /// The transitions in slots `indices`, in that order, as a [`Batch`].
+    /// The transitions in slots `indices`, in that order, as a [`Batch`]
+    /// (observations `[C, H, H]` as [`Frame::extend_channels`] lays them out).
     ///
     /// # Errors
     /// [`DataError::Usage`] if an index is out of range.
@@ -341,18 +436,11 @@ impl ReplayBuffer {
                 self.len()
             )));
         }
-        let mut batch = Batch::with_capacity(self.obs_size, indices.len());
-        let fill = |out: &mut Vec<f32>, f: Frame<'_>| {
-            out.extend_from_slice(f.depth);
-            out.extend(std::iter::repeat_n(
-                if f.holding { 1.0 } else { 0.0 },
-                f.depth.len(),
-            ));
-        };
+        let mut batch = Batch::for_view(self.view, self.obs_size, indices.len());
         for &i in indices {
             let (t, expert) = self.get(i);
-            fill(&mut batch.obs, t.obs);
-            fill(&mut batch.next_obs, t.next_obs);
+            t.obs.extend_channels(&mut batch.obs);
+            t.next_obs.extend_channels(&mut batch.next_obs);
             batch.actions.extend_from_slice(&t.action);
             batch.rewards.push(t.reward);
             batch.terminated.push(t.terminated);
@@ -498,6 +586,95 @@ mod tests {
     }
 
     #[test]
+    fn a_side_view_buffer_samples_five_channel_batches() {
+        use crate::testutil::random_dataset_of;
+        let h = 4;
+        let hh = h * h;
+        let ds = random_dataset_of(6, ObsView::Side, TaskKind::BlockInBowl, h, 3);
+        let buf = ReplayBuffer::from_dataset(&ds, false);
+        assert_eq!((buf.view(), buf.channels()), (ObsView::Side, 5));
+        let all: Vec<usize> = (0..buf.len()).collect();
+        let batch = buf.gather(&all).unwrap();
+        batch.check().unwrap();
+        assert_eq!(
+            (batch.view, batch.channels(), batch.frame_len()),
+            (ObsView::Side, 5, 5 * hh)
+        );
+        assert_eq!(batch.obs.len(), buf.len() * 5 * hh);
+        let transitions: Vec<_> = ds.episodes().iter().flat_map(|e| e.transitions()).collect();
+        for (b, t) in transitions.iter().enumerate() {
+            let row = batch.obs_row(b);
+            assert_eq!(&row[..3 * hh], t.obs.rgb.unwrap());
+            assert_eq!(&row[3 * hh..4 * hh], t.obs.depth);
+            let flag = if t.obs.holding { 1.0 } else { 0.0 };
+            assert!(row[4 * hh..].iter().all(|&v| v == flag));
+            assert_eq!(&batch.next_obs_row(b)[..3 * hh], t.next_obs.rgb.unwrap());
+        }
+        // A sample is the gathered rows of its indices.
+        let idx = Sampler::new(2).indices(buf.len(), 5).unwrap();
+        assert_eq!(
+            Sampler::new(2).sample(&buf, 5).unwrap(),
+            buf.gather(&idx).unwrap()
+        );
+
+        // A bounded side buffer overwrites colour with the rest.
+        let mut bounded = ReplayBuffer::for_view(ObsView::Side, h).bounded(2).unwrap();
+        for t in &transitions {
+            bounded.push(t, true).unwrap();
+        }
+        let n = transitions.len();
+        let mut kept: Vec<_> = (0..2).map(|i| bounded.get(i).0).collect();
+        kept.sort_by(|x, y| x.obs.depth[0].total_cmp(&y.obs.depth[0]));
+        let mut last: Vec<_> = transitions[n - 2..].to_vec();
+        last.sort_by(|x, y| x.obs.depth[0].total_cmp(&y.obs.depth[0]));
+        assert_eq!(kept, last);
+        assert!(ReplayBuffer::for_view(ObsView::Side, h).bounded(0).is_err());
+        assert!(
+            buf.clone()
+                .bounded(3)
+                .unwrap_err()
+                .to_string()
+                .contains("bound it while empty")
+        );
+
+        // Frames of the other view, or out of the camera's range, are refused.
+        let mut side = ReplayBuffer::for_view(ObsView::Side, h);
+        let depth = [0.1f32; 16];
+        let top_t = Transition {
+            obs: Frame::top_down(&depth, false),
+            next_obs: Frame::top_down(&depth, false),
+            ..transitions[0]
+        };
+        let err = side.push(&top_t, false).unwrap_err().to_string();
+        assert!(
+            err.contains("transition obs is a top-down frame, the buffer holds side frames"),
+            "{err}"
+        );
+        let rgb = [2.0f32; 48];
+        let bad = Transition {
+            next_obs: Frame::side(&rgb, transitions[0].obs.depth, false),
+            ..transitions[0]
+        };
+        let err = side.push(&bad, false).unwrap_err().to_string();
+        assert!(
+            err.contains("transition next_obs: channel r pixel (0, 0) is 2"),
+            "{err}"
+        );
+        let top_ep = crate::testutil::random_dataset(6, TaskKind::BlockInBowl, h, 1)
+            .into_parts()
+            .1;
+        let err = side
+            .push_episode(&top_ep[0], false)
+            .unwrap_err()
+            .to_string();
+        assert!(
+            err.contains("episode of top-down observations pushed into a buffer of side"),
+            "{err}"
+        );
+        assert!(side.is_empty());
+    }
+
+    #[test]
     fn push_rejects_bad_transitions() {
         let mut buf = ReplayBuffer::new(2);
         let depth = [0.1f32; 4];
@@ -506,12 +683,14 @@ mod tests {
             obs: Frame {
                 depth: &depth,
                 holding: false,
+                rgb: None,
             },
             action: [0.0; 5],
             reward: 0.0,
             next_obs: Frame {
                 depth: &depth,
                 holding: true,
+                rgb: None,
             },
             terminated: false,
             truncated: false,
@@ -521,6 +700,7 @@ mod tests {
             next_obs: Frame {
                 depth: &wrong,
                 holding: true,
+                rgb: None,
             },
             ..good
         };

@@ -13,6 +13,11 @@
 //! have finished. The second is computed on a virtual timeline
 //! ([`lock_step_plan`]) from whole episodes played as usual, so it too
 //! depends on the seed only.
+//!
+//! The environment's view ([`EnvConfig::view`]) decides what is recorded:
+//! top-down heightmaps, or side-view RGB-D frames. The policy acts on the
+//! state the same way whatever the camera (the scripted expert never looks
+//! at the observation), so the two views of a seed hold the same actions.
 
 use std::fmt;
 use std::str::FromStr;
@@ -21,7 +26,7 @@ use equirl_sim::{Action, EnvConfig, PolicyInput, SimError, VecEnv, expert_policy
 use serde::{Deserialize, Serialize};
 
 use crate::dataset::{Dataset, DatasetMeta};
-use crate::episode::{Episode, OBS_CHANNELS};
+use crate::episode::{Episode, Frame};
 use crate::error::{DataError, Result};
 
 /// How much to record.
@@ -252,7 +257,7 @@ pub fn lock_step_plan(lengths: &[usize], envs: usize, finished: usize) -> Result
 /// What to collect and how.
 #[derive(Debug, Clone, PartialEq)]
 pub struct CollectConfig {
-    /// The simulator configuration (task, observation size, drot, …).
+    /// The simulator configuration (task, observation size, view, drot, …).
     pub env: EnvConfig,
     /// Episodes or transitions to record.
     pub limit: Limit,
@@ -379,6 +384,7 @@ where
             .unwrap_or_else(|| DatasetMeta::default_id(config.env.task, policy_name)),
         task: config.env.task,
         obs_size,
+        view: config.env.view,
         policy: policy_name.into(),
         seed: config.seed,
         env_config: serde_json::to_value(&config.env)
@@ -407,7 +413,8 @@ impl CollectConfig {
 fn check_collection_fits(config: &CollectConfig) -> Result<()> {
     let too_large = |e: SimError| DataError::Usage(e.to_string());
     equirl_sim::limits::check_threads(config.threads).map_err(too_large)?;
-    let frame = (OBS_CHANNELS * config.env.obs_size * config.env.obs_size * 4) as u128;
+    let frame =
+        (config.env.view.channels() * config.env.obs_size * config.env.obs_size * 4) as u128;
     let (what, steps) = match config.limit {
         Limit::Episodes(n) => (format!("{n} episodes"), n as u128 + AUTHORS_ENVS as u128),
         Limit::Transitions(m) => (format!("{m} transitions"), m as u128),
@@ -420,35 +427,43 @@ fn check_collection_fits(config: &CollectConfig) -> Result<()> {
 }
 
 /// Converts one simulator episode (played with observations recorded) into
-/// a validated [`Episode`], keeping its first `keep` steps when given (a
-/// budget cut). Actions are stored as the environment executed them: the
-/// simulator clamps finite out-of-range components to [-1, 1].
+/// a validated [`Episode`] of the observations' view, keeping its first
+/// `keep` steps when given (a budget cut). Actions are stored as the
+/// environment executed them: the simulator clamps finite out-of-range
+/// components to [-1, 1].
 ///
 /// # Errors
-/// [`DataError::Episode`] if the episode has no observations recorded or
-/// breaks an invariant; [`DataError::Sim`] for a non-finite action.
+/// [`DataError::Episode`] (naming the episode's seed) if the episode has no
+/// observations recorded or breaks an invariant; [`DataError::Sim`] for a
+/// non-finite action.
 pub fn from_sim(ep: &equirl_sim::Episode, obs_size: usize, keep: Option<usize>) -> Result<Episode> {
+    convert(ep, obs_size, keep).map_err(|e| match e {
+        DataError::Episode(problem) => {
+            DataError::Episode(format!("episode of seed {}: {problem}", ep.seed))
+        }
+        other => other,
+    })
+}
+
+fn convert(ep: &equirl_sim::Episode, obs_size: usize, keep: Option<usize>) -> Result<Episode> {
     if ep.observations.len() != ep.len() + 1 {
         return Err(DataError::Episode(format!(
-            "simulator episode (seed {}) has {} observations for {} actions; record observations",
-            ep.seed,
+            "the simulator episode has {} observations for {} actions; record observations",
             ep.observations.len(),
             ep.len()
         )));
     }
     let steps = keep.unwrap_or(ep.len()).min(ep.len());
     let o0 = &ep.observations[0];
-    let mut b = Episode::builder(obs_size, &o0.depth, o0.holding)?;
+    let mut b = Episode::builder_from(obs_size, Frame::from(o0))?;
     for t in 0..steps {
         let last = t + 1 == ep.len();
-        let next = &ep.observations[t + 1];
-        b.push(
+        b.push_frame(
             ep.actions[t].clamped()?,
             ep.rewards[t],
             last && ep.terminated,
             last && ep.truncated,
-            &next.depth,
-            next.holding,
+            Frame::from(&ep.observations[t + 1]),
         )?;
     }
     if steps < ep.len() {

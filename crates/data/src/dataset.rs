@@ -3,11 +3,11 @@
 
 use std::fmt;
 
-use equirl_sim::TaskKind;
+use equirl_sim::{ObsView, TaskKind};
 use serde::{Deserialize, Serialize};
 
 use crate::collect::Collection;
-use crate::episode::{ACTION_DIM, Episode, GAMMA, OBS_CHANNELS, Truncation};
+use crate::episode::{ACTION_DIM, Episode, GAMMA, Truncation};
 use crate::error::{DataError, Result};
 
 /// How a dataset was made. Written to (and read back from) the dataset's
@@ -21,12 +21,20 @@ pub struct DatasetMeta {
     pub task: TaskKind,
     /// Observation side length H in pixels.
     pub obs_size: usize,
+    /// The camera every episode's observations come from: top-down (2
+    /// channels) or side (5). Stored as `equirl.view`, and only for the side
+    /// view, so top-down metadata reads and writes as before it existed.
+    #[serde(default, skip_serializing_if = "ObsView::is_top_down")]
+    pub view: ObsView,
     /// The policy that acted (e.g. `expert`, `sacfd-greedy`).
     pub policy: String,
     /// Base seed: episode `i` was reset with `seed + i` (docs/conventions.md).
     pub seed: u64,
     /// The simulator configuration the episodes were collected with, as the
-    /// simulator serialises it (kept as JSON so datasets outlive config changes).
+    /// simulator serialises it (kept as JSON so datasets outlive config
+    /// changes). Where it is a non-empty object it must agree with `view`:
+    /// its `"view"` key, absent meaning top-down as for
+    /// [`equirl_sim::EnvConfig`].
     pub env_config: serde_json::Value,
     /// Free-text description (Minari's `description`).
     pub description: String,
@@ -60,8 +68,9 @@ impl Dataset {
     ///
     /// # Errors
     /// [`DataError::Episode`] if there are no episodes, an episode's
-    /// observation size differs from `meta.obs_size`, or the dataset id is
-    /// not of Minari's form `(namespace/)name-vN`.
+    /// observation size or view differs from `meta.obs_size` or `meta.view`,
+    /// `meta.env_config` names another view, or the dataset id is not of
+    /// Minari's form `(namespace/)name-vN`.
     pub fn new(meta: DatasetMeta, episodes: Vec<Episode>) -> Result<Self> {
         if episodes.is_empty() {
             return Err(DataError::Episode(
@@ -77,6 +86,28 @@ impl Dataset {
                 "episode {i} has {0}×{0} px observations, the dataset {1}×{1}",
                 ep.obs_size(),
                 meta.obs_size
+            )));
+        }
+        if let Some((i, ep)) = episodes
+            .iter()
+            .enumerate()
+            .find(|(_, e)| e.view() != meta.view)
+        {
+            return Err(DataError::Episode(format!(
+                "episode {i} holds {} observations ({} channels), the dataset is of the {} view \
+                 ({} channels)",
+                ep.view(),
+                ep.view().channels(),
+                meta.view,
+                meta.view.channels()
+            )));
+        }
+        if let Some(found) = env_config_view(&meta.env_config).map_err(DataError::Episode)?
+            && found != meta.view
+        {
+            return Err(DataError::Episode(format!(
+                "the env config's view is {found}, but the dataset is of the {} view",
+                meta.view
             )));
         }
         check_dataset_id(&meta.dataset_id).map_err(DataError::Episode)?;
@@ -147,9 +178,31 @@ impl Dataset {
             success_rate: self.success_rate(),
             time_limit_truncations: count(Truncation::TimeLimit),
             budget_truncations: count(Truncation::Budget),
-            obs_shape: [OBS_CHANNELS, self.meta.obs_size, self.meta.obs_size],
+            view: self.meta.view,
+            channels: self.meta.view.channel_names(),
+            obs_shape: [
+                self.meta.view.channels(),
+                self.meta.obs_size,
+                self.meta.obs_size,
+            ],
             action_shape: [ACTION_DIM],
         }
+    }
+}
+
+/// The view a recorded simulator configuration names: `None` when it is not
+/// a non-empty object (hand-made metadata: no claim), else its `"view"` key
+/// ([`ObsView`]'s names), absent meaning top-down as for
+/// [`equirl_sim::EnvConfig`].
+pub(crate) fn env_config_view(config: &serde_json::Value) -> Result<Option<ObsView>, String> {
+    let Some(object) = config.as_object().filter(|o| !o.is_empty()) else {
+        return Ok(None);
+    };
+    match object.get("view") {
+        None => Ok(Some(ObsView::TopDown)),
+        Some(v) => serde_json::from_value(v.clone()).map(Some).map_err(|_| {
+            format!("the env config's view is {v}, expected \"top-down\" or \"side\"")
+        }),
     }
 }
 
@@ -213,6 +266,11 @@ pub struct Summary {
     /// Episodes cut by the collection: a transition budget, or the authors'
     /// protocol stopping while they ran.
     pub budget_truncations: usize,
+    /// The camera of the observations.
+    pub view: ObsView,
+    /// The observation's channels by name, in order (`depth`, `holding`
+    /// top-down; `r`, `g`, `b`, `depth`, `holding` side).
+    pub channels: &'static [&'static str],
     /// Shape of one observation `[C, H, W]`.
     pub obs_shape: [usize; 3],
     /// Shape of one action.
@@ -248,8 +306,15 @@ impl fmt::Display for Summary {
         )?;
         writeln!(
             f,
-            "observation     [{c}, {h}, {w}] f32 (depth m, holding flag)"
+            "view            {} (channels {})",
+            self.view,
+            self.channels.join(", ")
         )?;
+        let contents = match self.view {
+            ObsView::TopDown => "depth m, holding flag",
+            ObsView::Side => "R, G, B in [0, 1], depth m along the camera axis, holding flag",
+        };
+        writeln!(f, "observation     [{c}, {h}, {w}] f32 ({contents})")?;
         write!(
             f,
             "action          [{}] f32 in [-1, 1] (p, dx, dy, dz, dθ)",
@@ -286,6 +351,7 @@ mod tests {
             dataset_id: DatasetMeta::default_id(TaskKind::DrawerOpening, "expert"),
             task: TaskKind::DrawerOpening,
             obs_size: 2,
+            view: ObsView::TopDown,
             policy: "expert".into(),
             seed: 0,
             env_config: serde_json::json!({}),
@@ -319,6 +385,83 @@ mod tests {
         assert_eq!(s.obs_shape, [2, 2, 2]);
         let text = s.to_string();
         assert!(text.contains("success rate    75.0%"), "{text}");
+    }
+
+    #[test]
+    fn a_side_view_dataset_says_so_and_must_agree_with_its_env_config() {
+        use crate::testutil::random_dataset_of;
+        let ds = random_dataset_of(4, ObsView::Side, TaskKind::BlockStacking, 3, 2);
+        let s = ds.summary();
+        assert_eq!(s.view, ObsView::Side);
+        assert_eq!(s.channels, ["r", "g", "b", "depth", "holding"]);
+        assert_eq!(s.obs_shape, [5, 3, 3]);
+        let text = s.to_string();
+        assert!(
+            text.contains("view            side (channels r, g, b, depth, holding)"),
+            "{text}"
+        );
+        assert!(
+            text.contains("observation     [5, 3, 3] f32 (R, G, B in [0, 1]"),
+            "{text}"
+        );
+        let json = serde_json::to_value(&s).unwrap();
+        assert_eq!(json["view"], "side");
+        assert_eq!(json["channels"][3], "depth");
+        let top = Dataset::new(meta(), vec![episode(2, true)])
+            .unwrap()
+            .summary();
+        assert!(
+            top.to_string()
+                .contains("view            top-down (channels depth, holding)\nobservation     [2, 2, 2] f32 (depth m, holding flag)"),
+            "{top}"
+        );
+
+        let (meta, episodes) = ds.into_parts();
+        let err = |m: DatasetMeta, e: Vec<Episode>| Dataset::new(m, e).unwrap_err().to_string();
+        // Side episodes under top-down metadata.
+        let e = err(
+            DatasetMeta {
+                view: ObsView::TopDown,
+                ..meta.clone()
+            },
+            episodes.clone(),
+        );
+        assert!(
+            e.contains("episode 0 holds side observations (5 channels), the dataset is of the top-down view (2 channels)"),
+            "{e}"
+        );
+        // An env config of another view (a real one: no "view" is top-down).
+        let mut env_config = meta.env_config.clone();
+        env_config.as_object_mut().unwrap().remove("view");
+        let e = err(
+            DatasetMeta {
+                env_config,
+                ..meta.clone()
+            },
+            episodes.clone(),
+        );
+        assert!(
+            e.contains("the env config's view is top-down, but the dataset is of the side view"),
+            "{e}"
+        );
+        let e = err(
+            DatasetMeta {
+                env_config: serde_json::json!({"view": "sideways"}),
+                ..meta.clone()
+            },
+            episodes.clone(),
+        );
+        assert!(e.contains("the env config's view is \"sideways\""), "{e}");
+        // Hand-made metadata with no env config makes no claim.
+        let ds = Dataset::new(
+            DatasetMeta {
+                env_config: serde_json::json!({}),
+                ..meta
+            },
+            episodes,
+        )
+        .unwrap();
+        assert_eq!(ds.meta().view, ObsView::Side);
     }
 
     #[test]

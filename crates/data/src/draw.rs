@@ -138,6 +138,20 @@ mod tests {
     }
 
     #[test]
+    fn a_side_view_buffer_is_drawn_plain_but_not_rotated() {
+        use crate::testutil::random_dataset_of;
+        use equirl_sim::ObsView;
+        let ds = random_dataset_of(2, ObsView::Side, TaskKind::BlockInBowl, 4, 3);
+        let buffer = ReplayBuffer::from_dataset(&ds, true);
+        let plain = draw(None, false).batch(&buffer, 1).unwrap();
+        assert_eq!((plain.view, plain.obs.len()), (ObsView::Side, 6 * 5 * 16));
+        for d in [draw(Some(RotationKind::So2), false), draw(None, true)] {
+            let e = d.batch(&buffer, 1).unwrap_err().to_string();
+            assert!(e.starts_with("SO(2) rotation of a side-view image"), "{e}");
+        }
+    }
+
+    #[test]
     fn update_seeds_of_nearby_inputs_differ() {
         let seeds: Vec<u64> = (0..4)
             .flat_map(|u| (0..3).map(move |s| update_seed(0, u, s)))

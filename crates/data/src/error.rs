@@ -6,7 +6,7 @@
 use std::path::PathBuf;
 
 use arrow_schema::ArrowError;
-use equirl_sim::TaskKind;
+use equirl_sim::{ObsView, TaskKind};
 
 /// Everything that can go wrong while building, reading, writing, sampling or
 /// augmenting datasets.
@@ -70,6 +70,40 @@ pub enum DataError {
         found: usize,
         /// The size the caller expected.
         expected: usize,
+    },
+    /// An episode file's observations are of another camera view than the
+    /// dataset's metadata says (their list length is another view's `C·H·H`).
+    #[error(
+        "{path}: observations are lists of {found} values ({} channels of {obs_size}×{obs_size} \
+         px), but the dataset metadata says the {view} view: {} channels ({}), lists of {} values",
+        found / (obs_size * obs_size).max(1),
+        view.channels(),
+        view.channel_names().join(", "),
+        view.channels() * obs_size * obs_size
+    )]
+    ViewMismatch {
+        /// The episode file.
+        path: PathBuf,
+        /// The view the dataset metadata records (`equirl.view`).
+        view: ObsView,
+        /// The observation side the metadata records.
+        obs_size: usize,
+        /// The list length found in the file.
+        found: usize,
+    },
+    /// Augmentation was asked to rotate side-view observations without being
+    /// forced to (see [`crate::augment`] for why it refuses).
+    #[error(
+        "SO(2) rotation of a side-view image is not a symmetry of the scene: the fixed camera \
+         sees a rotated scene from another angle and in perspective, not as a rotated image, so \
+         {what} would train on images no state of the task produces (and pair them with \
+         rotated actions they do not match); augment top-down data, turn augmentation off for \
+         side-view data, or force it explicitly (Augmenter::force_side_view, \
+         SideViewRotation::Force) to study exactly that"
+    )]
+    SideViewAugmentation {
+        /// What was asked for (`"a rotation"`, `"a random rotation"`, `"a C_N expansion"`).
+        what: &'static str,
     },
     /// Refused to replace an existing dataset without being told to.
     #[error("{path} already exists; refusing to overwrite it (use --force to replace it)")]

@@ -14,13 +14,20 @@
 //! logs every transition it pushes ([`ReplayLog`]) to restore its buffer
 //! exactly. [`collect::collect_expert`] records datasets from the simulator.
 //!
+//! Observations are of one [`ObsView`] per dataset: the top-down heightmap
+//! (2 channels: depth, holding) or the side-view RGB-D camera (5: R, G, B,
+//! depth, holding). The view is recorded in the metadata, checked against
+//! every episode file, carried by the buffer into each [`Batch`]
+//! (`[B, C, H, H]`), and the augmenter refuses side-view batches unless
+//! forced ([`augment`] says why).
+//!
 //! # Example
 //! ```
 //! use equirl_data::minari::{Expect, read_dataset, write_dataset};
 //! use equirl_data::{
 //!     AugmentConfig, Augmenter, Collection, Dataset, DatasetMeta, Episode, ReplayBuffer, Sampler,
 //! };
-//! use equirl_sim::TaskKind;
+//! use equirl_sim::{ObsView, TaskKind};
 //!
 //! // A one-step episode of 4×4 px observations that ends in success.
 //! let mut rec = Episode::builder(4, &[0.3; 16], false)?;
@@ -29,6 +36,7 @@
 //!     dataset_id: DatasetMeta::default_id(TaskKind::BlockInBowl, "expert"),
 //!     task: TaskKind::BlockInBowl,
 //!     obs_size: 4,
+//!     view: ObsView::TopDown,
 //!     policy: "expert".into(),
 //!     seed: 0,
 //!     env_config: serde_json::json!({}),
@@ -69,7 +77,10 @@ pub mod replay_log;
 #[cfg(test)]
 mod testutil;
 
-pub use augment::{AugmentConfig, Augmenter, Rotation, expand_cn, rotate_batch};
+pub use augment::{
+    AugmentConfig, Augmenter, Rotation, SideViewRotation, expand_cn, expand_cn_with, rotate_batch,
+    rotate_batch_with,
+};
 pub use buffer::{Batch, ReplayBuffer, Sampler};
 pub use collect::{
     AUTHORS_ENVS, CollectConfig, Collection, Limit, LockStepPlan, Protocol, collect,
@@ -79,7 +90,8 @@ pub use dataset::{Dataset, DatasetMeta, Summary};
 pub use draw::{BatchDraw, RotationKind, update_seed};
 pub use episode::{
     ACTION_DIM, DEPTH_MAX, Episode, EpisodeBuilder, EpisodeParts, Frame, GAMMA, OBS_CHANNELS,
-    Transition, Truncation,
+    RGB_CHANNELS, SIDE_DEPTH_MAX, SIDE_DEPTH_MIN, Transition, Truncation, depth_range,
 };
+pub use equirl_sim::ObsView;
 pub use error::{DataError, Result};
 pub use replay_log::ReplayLog;

@@ -17,7 +17,7 @@
 //!
 //! | column | Arrow type | rows |
 //! |---|---|---|
-//! | `observations` | `fixed_size_list<float32>[2·H·H]` (Box `[2, H, H]`, row-major) | T + 1 |
+//! | `observations` | `fixed_size_list<float32>[C·H·H]` (Box `[C, H, H]`, row-major) | T + 1 |
 //! | `actions` | `fixed_size_list<float32>[5]` | T + pad |
 //! | `rewards` | `float64` | T + pad |
 //! | `terminations`, `truncations` | `bool` | T + pad |
@@ -25,9 +25,19 @@
 //!
 //! Depth is stored as the simulator's `f32` values, bit for bit: they come
 //! from a continuous rasteriser, so no integer code would reconstruct them
-//! exactly. The observation is stored as the full 2-channel network input
-//! (holding flag tiled in channel 1) because that *is* the MDP state (SPEC
-//! §2): Python users get exactly what the agents see, as a plain Box.
+//! exactly. The observation is stored as the full C-channel network input
+//! because that *is* the MDP state (SPEC §2): Python users get exactly what
+//! the agents see, as a plain Box. Its channels depend on the dataset's view
+//! (`equirl.view`, and the `view` of `equirl.env_config`):
+//!
+//! | view | C | channels | Box bounds |
+//! |---|---|---|---|
+//! | top-down (default; `equirl.view` absent) | 2 | depth, holding (tiled) | depth `[0, 0.32]` m, holding `[0, 1]` |
+//! | `"side"` | 5 | R, G, B, depth, holding (tiled) | colour `[0, 1]`, depth `[0.1, 3]` m (near to far plane, along the camera axis), holding `[0, 1]` |
+//!
+//! A side-view transition costs 2.5× the bytes of a top-down one (the
+//! observations are nearly all of it). A top-down dataset's files are
+//! byte-for-byte what they were before the side view existed.
 //!
 //! Reading validates everything (files present, schemas, shapes, lengths,
 //! value ranges, task, and the metadata's own counts and returns) and reports
@@ -52,14 +62,15 @@ use arrow_buffer::Buffer;
 use arrow_ipc::reader::FileDecoder;
 use arrow_ipc::writer::FileWriter;
 use arrow_schema::{ArrowError, DataType, Field, Fields, Schema};
-use equirl_sim::TaskKind;
+use equirl_sim::{ObsView, TaskKind};
 use serde::{Deserialize, Serialize};
 
 use crate::checksum::{Checksums, FileDigest, FileStatus, verify_files};
 use crate::collect::Collection;
 use crate::dataset::{Dataset, DatasetMeta};
 use crate::episode::{
-    ACTION_DIM, DEPTH_MAX, Episode, EpisodeParts, GAMMA, OBS_CHANNELS, Truncation,
+    ACTION_DIM, DEPTH_MAX, Episode, EpisodeParts, GAMMA, RGB_CHANNELS, SIDE_DEPTH_MAX,
+    SIDE_DEPTH_MIN, Truncation,
 };
 use crate::error::{DataError, Result};
 
@@ -116,6 +127,11 @@ struct EquirlFile {
     format_version: u32,
     task: TaskKind,
     obs_size: usize,
+    /// [`DatasetMeta::view`]; absent for the top-down view (every file
+    /// written before the side view existed), so top-down metadata is
+    /// byte-for-byte what it was.
+    #[serde(default, skip_serializing_if = "ObsView::is_top_down")]
+    view: ObsView,
     policy: String,
     seed: u64,
     env_config: serde_json::Value,
@@ -286,7 +302,7 @@ fn write_tree(root: &Path, dataset: &Dataset) -> Result<()> {
         total_steps: dataset.total_steps(),
         data_format: "arrow".into(),
         jpeg_encoding: false,
-        observation_space: observation_space_json(meta.obs_size),
+        observation_space: observation_space_json(meta.view, meta.obs_size),
         action_space: action_space_json(),
         dataset_id: meta.dataset_id.clone(),
         algorithm_name: meta.policy.clone(),
@@ -298,6 +314,7 @@ fn write_tree(root: &Path, dataset: &Dataset) -> Result<()> {
             format_version: FORMAT_VERSION,
             task: meta.task,
             obs_size: meta.obs_size,
+            view: meta.view,
             policy: meta.policy.clone(),
             seed: meta.seed,
             env_config: meta.env_config.clone(),
@@ -331,9 +348,14 @@ fn write_json<T: Serialize>(path: &Path, value: &T) -> Result<FileDigest> {
     write_file(path, &bytes)
 }
 
-/// The Arrow schema of an episode file for observations of side `obs_size`.
-fn episode_schema(obs_size: usize) -> Schema {
-    let obs_len = i32::try_from(OBS_CHANNELS * obs_size * obs_size).unwrap_or(i32::MAX);
+/// Values in one stored observation of `view` and side `obs_size`: `C·H·H`.
+fn obs_len(view: ObsView, obs_size: usize) -> usize {
+    view.channels() * obs_size * obs_size
+}
+
+/// The Arrow schema of an episode file for `view` observations of side `obs_size`.
+fn episode_schema(view: ObsView, obs_size: usize) -> Schema {
+    let obs_len = i32::try_from(obs_len(view, obs_size)).unwrap_or(i32::MAX);
     let item = || Arc::new(Field::new("item", DataType::Float32, true));
     Schema::new(vec![
         Field::new(
@@ -360,14 +382,12 @@ fn info_fields() -> Fields {
 /// One episode as the bytes of an Arrow IPC file with a single record batch.
 fn encode_episode(episode: &Episode) -> Result<Vec<u8>, ArrowError> {
     let p = episode.parts();
-    let h = p.obs_size;
-    let hh = h * h;
+    let frame_len = obs_len(p.view, p.obs_size);
     let rows = p.holding.len();
-    let schema = Arc::new(episode_schema(h));
-    let mut obs = Vec::with_capacity(rows * OBS_CHANNELS * hh);
-    for (t, &holding) in p.holding.iter().enumerate() {
-        obs.extend_from_slice(&p.depth[t * hh..(t + 1) * hh]);
-        obs.extend(std::iter::repeat_n(if holding { 1.0f32 } else { 0.0 }, hh));
+    let schema = Arc::new(episode_schema(p.view, p.obs_size));
+    let mut obs = Vec::with_capacity(rows * frame_len);
+    for t in 0..rows {
+        episode.frame(t).extend_channels(&mut obs);
     }
     let mut actions: Vec<f32> = p.actions.iter().flatten().copied().collect();
     actions.extend([0.0; ACTION_DIM]);
@@ -400,7 +420,7 @@ fn encode_episode(episode: &Episode) -> Result<Vec<u8>, ArrowError> {
     let batch = RecordBatch::try_new(
         schema.clone(),
         vec![
-            list(obs, OBS_CHANNELS * hh)?,
+            list(obs, frame_len)?,
             list(actions, ACTION_DIM)?,
             Arc::new(pad_f64(&p.rewards)),
             Arc::new(pad_bool(&p.terminations)),
@@ -456,18 +476,30 @@ fn box_space_json(shape: &[usize], low: &[f32], high: &[f32]) -> String {
     out
 }
 
-/// Bounds of the observation Box: depth in `[0, DEPTH_MAX]`, holding in `[0, 1]`.
-fn observation_bounds(obs_size: usize) -> (Vec<f32>, Vec<f32>) {
+/// Bounds of the observation Box, channel by channel: top-down depth in
+/// `[0, DEPTH_MAX]`; side colour in `[0, 1]` and depth in
+/// `[SIDE_DEPTH_MIN, SIDE_DEPTH_MAX]`; the holding flag in `[0, 1]`.
+fn observation_bounds(view: ObsView, obs_size: usize) -> (Vec<f32>, Vec<f32>) {
     let hh = obs_size * obs_size;
-    let low = vec![0.0; OBS_CHANNELS * hh];
-    let mut high = vec![DEPTH_MAX; hh];
-    high.extend(std::iter::repeat_n(1.0, hh));
+    let mut channels: Vec<(f32, f32)> = match view {
+        ObsView::TopDown => vec![(0.0, DEPTH_MAX)],
+        ObsView::Side => {
+            let mut c = vec![(0.0, 1.0); RGB_CHANNELS];
+            c.push((SIDE_DEPTH_MIN, SIDE_DEPTH_MAX));
+            c
+        }
+    };
+    channels.push((0.0, 1.0));
+    let plane = |v: f32| std::iter::repeat_n(v, hh);
+    let low = channels.iter().flat_map(|&(lo, _)| plane(lo)).collect();
+    let high = channels.iter().flat_map(|&(_, hi)| plane(hi)).collect();
     (low, high)
 }
 
-fn observation_space_json(obs_size: usize) -> String {
-    let (low, high) = observation_bounds(obs_size);
-    box_space_json(&[OBS_CHANNELS, obs_size, obs_size], &low, &high)
+/// The observation Box `[C, H, H]` of `view`, as minari serialises it.
+fn observation_space_json(view: ObsView, obs_size: usize) -> String {
+    let (low, high) = observation_bounds(view, obs_size);
+    box_space_json(&[view.channels(), obs_size, obs_size], &low, &high)
 }
 
 fn action_space_json() -> String {
@@ -530,15 +562,22 @@ pub fn read_dataset(path: &Path, expect: &Expect) -> Result<Dataset> {
             format!("equirl.obs_size is {}, expected 1 to 1024 px", eq.obs_size),
         ));
     }
-    let (low, high) = observation_bounds(eq.obs_size);
+    let (low, high) = observation_bounds(eq.view, eq.obs_size);
     check_box(
         &meta_path,
         "observation_space",
         &file.observation_space,
-        &[OBS_CHANNELS, eq.obs_size, eq.obs_size],
+        &[eq.view.channels(), eq.obs_size, eq.obs_size],
         &low,
         &high,
-    )?;
+    )
+    .map_err(|e| match e {
+        DataError::Invalid { path, problem } => DataError::Invalid {
+            path,
+            problem: format!("{problem} (equirl.view is {})", eq.view),
+        },
+        other => other,
+    })?;
     check_box(
         &meta_path,
         "action_space",
@@ -566,12 +605,13 @@ pub fn read_dataset(path: &Path, expect: &Expect) -> Result<Dataset> {
     let sums = (!expect.skip_checksums && !eq.checksums.is_empty()).then_some(&eq.checksums);
     let mut episodes = Vec::with_capacity(file.total_episodes);
     for i in 0..file.total_episodes {
-        episodes.push(read_episode(&data, i, eq.task, eq.obs_size, sums)?);
+        episodes.push(read_episode(&data, i, eq.task, eq.view, eq.obs_size, sums)?);
     }
     let meta = DatasetMeta {
         dataset_id: file.dataset_id.clone(),
         task: eq.task,
         obs_size: eq.obs_size,
+        view: eq.view,
         policy: eq.policy.clone(),
         seed: eq.seed,
         env_config: eq.env_config.clone(),
@@ -834,6 +874,7 @@ fn read_episode(
     data: &Path,
     id: usize,
     task: TaskKind,
+    view: ObsView,
     obs_size: usize,
     sums: Option<&Checksums>,
 ) -> Result<Episode> {
@@ -880,16 +921,23 @@ fn read_episode(
         .unwrap_or_default();
     // Observations (T + 1 rows) plus generous room for the other columns
     // and the IPC framing.
-    let frame = (OBS_CHANNELS * obs_size * obs_size * 4) as u64;
+    let frame = (obs_len(view, obs_size) * 4) as u64;
     let max_bytes = (meta.total_steps as u64 + 1) * (frame + 1024) + (1 << 20);
     let bytes = read_checked(&arrow_path, &name, sums, max_bytes)?;
-    let mut parts = decode_episode(&bytes, obs_size, meta.total_steps).map_err(|e| match e {
-        Decode::Arrow(source) => DataError::Arrow {
-            path: arrow_path.clone(),
-            source: source.into(),
-        },
-        Decode::Invalid(problem) => DataError::invalid(&arrow_path, problem),
-    })?;
+    let mut parts =
+        decode_episode(&bytes, view, obs_size, meta.total_steps).map_err(|e| match e {
+            Decode::Arrow(source) => DataError::Arrow {
+                path: arrow_path.clone(),
+                source: source.into(),
+            },
+            Decode::Invalid(problem) => DataError::invalid(&arrow_path, problem),
+            Decode::ObsLength(found) => DataError::ViewMismatch {
+                path: arrow_path.clone(),
+                view,
+                obs_size,
+                found,
+            },
+        })?;
     parts.seed = meta.seed;
     parts.truncation = meta.equirl.truncation;
     let episode = Episode::from_parts(parts).map_err(|e| match e {
@@ -946,6 +994,9 @@ fn episode_data_file(dir: &Path) -> Result<PathBuf> {
 pub(crate) enum Decode {
     Arrow(ArrowError),
     Invalid(String),
+    /// The `observations` column holds float32 lists of this length, not
+    /// the `C·H·H` of the metadata's view.
+    ObsLength(usize),
 }
 
 impl From<ArrowError> for Decode {
@@ -955,16 +1006,22 @@ impl From<ArrowError> for Decode {
 }
 
 /// Decodes and checks the bytes of an episode file with `steps` transitions
-/// of `obs_size` px observations into episode arrays (seed and truncation
-/// cause live in the episode's metadata.json, so they are left `None`).
-/// Never panics on arbitrary input.
+/// of `obs_size` px observations of `view` into episode arrays (seed and
+/// truncation cause live in the episode's metadata.json, so they are left
+/// `None`). Never panics on arbitrary input.
 pub(crate) fn decode_episode(
     bytes: &[u8],
+    view: ObsView,
     obs_size: usize,
     steps: usize,
 ) -> Result<EpisodeParts, Decode> {
-    let expected = episode_schema(obs_size);
-    let batch = read_single_batch(bytes, &expected)?;
+    let expected = episode_schema(view, obs_size);
+    let batch = read_single_batch(bytes, |found| {
+        if let Some(n) = other_view_list(found, view, obs_size) {
+            return Err(Decode::ObsLength(n));
+        }
+        check_schema(found, &expected).map_err(Decode::Invalid)
+    })?;
     let rows = steps + 1;
     if batch.num_rows() != rows {
         return Err(Decode::Invalid(format!(
@@ -981,7 +1038,10 @@ pub(crate) fn decode_episode(
         }
     }
     let hh = obs_size * obs_size;
-    let obs = list_values(&batch, "observations", OBS_CHANNELS * hh, rows)?;
+    let frame_len = obs_len(view, obs_size);
+    let colour = frame_len - 2 * hh;
+    let holding_channel = view.channels() - 1;
+    let obs = list_values(&batch, "observations", frame_len, rows)?;
     let flat_actions = list_values(&batch, "actions", ACTION_DIM, rows)?;
     let rewards = column::<Float64Array>(&batch, "rewards")?;
     let terminations = column::<BooleanArray>(&batch, "terminations")?;
@@ -993,18 +1053,20 @@ pub(crate) fn decode_episode(
         .ok_or_else(|| Decode::Invalid("infos has no bool field \"holding\"".into()))?;
 
     let mut depth = Vec::with_capacity(rows * hh);
+    let mut rgb = Vec::with_capacity(rows * colour);
     let mut holding = Vec::with_capacity(rows);
-    for (t, frame) in obs.chunks_exact(OBS_CHANNELS * hh).enumerate() {
-        let (d, flag) = frame.split_at(hh);
+    for (t, frame) in obs.chunks_exact(frame_len).enumerate() {
+        let (c, rest) = frame.split_at(colour);
+        let (d, flag) = rest.split_at(hh);
         let value = flag[0];
         if !(value == 0.0 || value == 1.0) {
             return Err(Decode::Invalid(format!(
-                "observation {t} channel 1 (holding) is {value}, expected 0 or 1"
+                "observation {t} channel {holding_channel} (holding) is {value}, expected 0 or 1"
             )));
         }
         if let Some(i) = flag.iter().position(|&v| v != value) {
             return Err(Decode::Invalid(format!(
-                "observation {t} channel 1 (holding) is not constant: pixel ({}, {}) is {}, pixel (0, 0) {value}",
+                "observation {t} channel {holding_channel} (holding) is not constant: pixel ({}, {}) is {}, pixel (0, 0) {value}",
                 i / obs_size,
                 i % obs_size,
                 flag[i]
@@ -1013,10 +1075,11 @@ pub(crate) fn decode_episode(
         let flag = value == 1.0;
         if info_holding.value(t) != flag {
             return Err(Decode::Invalid(format!(
-                "infos.holding[{t}] is {}, but observation {t} channel 1 says {flag}",
+                "infos.holding[{t}] is {}, but observation {t} channel {holding_channel} says {flag}",
                 info_holding.value(t)
             )));
         }
+        rgb.extend_from_slice(c);
         depth.extend_from_slice(d);
         holding.push(flag);
     }
@@ -1036,7 +1099,9 @@ pub(crate) fn decode_episode(
     }
     Ok(EpisodeParts {
         obs_size,
+        view,
         depth,
+        rgb,
         holding,
         actions,
         rewards: reward_values,
@@ -1095,7 +1160,10 @@ const ARROW_MAGIC: &[u8; 6] = b"ARROW1";
 /// container itself: magic bytes, footer bounds, schema, block count and
 /// block bounds. Only then does arrow-rs see the bytes (with its own
 /// validation on), so truncated or corrupted files come back as errors.
-fn read_single_batch(bytes: &[u8], expected: &Schema) -> Result<RecordBatch, Decode> {
+fn read_single_batch(
+    bytes: &[u8],
+    check: impl FnOnce(&Schema) -> Result<(), Decode>,
+) -> Result<RecordBatch, Decode> {
     let invalid = |s: String| Decode::Invalid(s);
     // Header magic padded to 8 bytes, footer length (4) and magic (6) at the end.
     if bytes.len() < 8 + 10
@@ -1128,7 +1196,7 @@ fn read_single_batch(bytes: &[u8], expected: &Schema) -> Result<RecordBatch, Dec
         .schema()
         .ok_or_else(|| invalid("IPC footer has no schema".into()))?;
     let schema = arrow_ipc::convert::try_fb_to_schema(fb_schema)?;
-    check_schema(&schema, expected).map_err(invalid)?;
+    check(&schema)?;
     if footer.dictionaries().is_some_and(|d| !d.is_empty()) {
         return Err(invalid(
             "file holds dictionary batches; episode files have none".into(),
@@ -1167,6 +1235,22 @@ fn read_single_batch(bytes: &[u8], expected: &Schema) -> Result<RecordBatch, Dec
     decoder
         .read_record_batch(block, &buffer)?
         .ok_or_else(|| invalid("the record batch block holds no record batch".into()))
+}
+
+/// The length of the file's `observations` lists when they are float32
+/// lists of another view's `C·H·H` than `view`'s: the file holds
+/// observations of another camera than its metadata says. (Lists of any
+/// other length are left to [`check_schema`].)
+fn other_view_list(found: &Schema, view: ObsView, obs_size: usize) -> Option<usize> {
+    let DataType::FixedSizeList(item, n) = found.field_with_name("observations").ok()?.data_type()
+    else {
+        return None;
+    };
+    let n = usize::try_from(*n).ok()?;
+    let of_other_view = ObsView::ALL
+        .into_iter()
+        .any(|v| v != view && n == obs_len(v, obs_size));
+    (*item.data_type() == DataType::Float32 && of_other_view).then_some(n)
 }
 
 /// Same column names (any order) with the same types as `expected`,

@@ -8,22 +8,50 @@
 //! exactly those into a fresh buffer (the same slots and eviction point) and
 //! cuts whatever was written after the checkpoint.
 //!
-//! Layout: the 8-byte magic `EQRLBUF1`, H as u32 LE, then fixed-size
-//! records: obs depth and next-obs depth (H² f32 LE each), the action
+//! Layout: an 8-byte magic naming the view (`EQRLBUF1` top-down, `EQRLBUFS`
+//! side), H as u32 LE, then fixed-size records: the obs image and the
+//! next-obs image (f32 LE: top-down the H² depth values; side the 3·H²
+//! colour values, R, G, B planes, then the H² depth values), the action
 //! (5 f32), the reward (f32), and one flag byte (bit 0 obs holding, 1 next
-//! holding, 2 terminated, 3 truncated, 4 expert): `8·H² + 25` bytes each.
+//! holding, 2 terminated, 3 truncated, 4 expert): `8·H² + 25` bytes each
+//! top-down, `32·H² + 25` side.
 
 use std::fs::{File, OpenOptions};
 use std::io::{BufReader, BufWriter, Read, Seek, SeekFrom, Write};
 use std::path::{Path, PathBuf};
 
+use equirl_sim::ObsView;
+
 use crate::buffer::ReplayBuffer;
 use crate::episode::{ACTION_DIM, Frame, Transition};
 use crate::error::{DataError, Result};
 
-const MAGIC: &[u8; 8] = b"EQRLBUF1";
+/// The magic of a log of `view` frames (top-down logs predate the side view).
+fn magic(view: ObsView) -> &'static [u8; 8] {
+    match view {
+        ObsView::TopDown => b"EQRLBUF1",
+        ObsView::Side => b"EQRLBUFS",
+    }
+}
+
 /// Bytes before the first record: the magic and H.
 pub const HEADER_LEN: u64 = 12;
+
+/// f32 values of one stored image (all channels but the holding flag).
+fn image_len(view: ObsView, obs_size: usize) -> usize {
+    (view.channels() - 1) * obs_size * obs_size
+}
+
+/// The frame of a stored image: its first `colour` values are the colour
+/// planes (side view), the rest depth.
+fn stored_frame(view: ObsView, colour: usize, image: &[f32], holding: bool) -> Frame<'_> {
+    let (rgb, depth) = image.split_at(colour);
+    Frame {
+        depth,
+        holding,
+        rgb: (view == ObsView::Side).then_some(rgb),
+    }
+}
 
 /// The log file being appended to.
 #[derive(Debug)]
@@ -31,22 +59,36 @@ pub struct ReplayLog {
     path: PathBuf,
     writer: BufWriter<File>,
     obs_size: usize,
+    view: ObsView,
     records: u64,
 }
 
 impl ReplayLog {
-    /// Bytes of one record of `obs_size` px observations.
+    /// Bytes of one record of `obs_size` px top-down observations.
     pub fn record_len(obs_size: usize) -> u64 {
-        (8 * obs_size * obs_size + 4 * (ACTION_DIM + 1) + 1) as u64
+        Self::record_len_of(ObsView::TopDown, obs_size)
     }
 
-    /// A new, empty log at `path` (replacing a file there).
+    /// Bytes of one record of `obs_size` px observations of `view`.
+    pub fn record_len_of(view: ObsView, obs_size: usize) -> u64 {
+        (8 * image_len(view, obs_size) + 4 * (ACTION_DIM + 1) + 1) as u64
+    }
+
+    /// A new, empty log of top-down frames at `path` (replacing a file there).
     ///
     /// # Errors
     /// [`DataError::Io`] if the file cannot be created or written.
     pub fn create(path: &Path, obs_size: usize) -> Result<Self> {
+        Self::create_for(path, ObsView::TopDown, obs_size)
+    }
+
+    /// A new, empty log of `view` frames at `path` (replacing a file there).
+    ///
+    /// # Errors
+    /// [`DataError::Io`] if the file cannot be created or written.
+    pub fn create_for(path: &Path, view: ObsView, obs_size: usize) -> Result<Self> {
         let mut file = File::create(path).map_err(|e| DataError::io("cannot create", path, e))?;
-        let mut header = MAGIC.to_vec();
+        let mut header = magic(view).to_vec();
         header.extend_from_slice(&(obs_size as u32).to_le_bytes());
         file.write_all(&header)
             .map_err(|e| DataError::io("cannot write", path, e))?;
@@ -54,6 +96,7 @@ impl ReplayLog {
             path: path.to_path_buf(),
             writer: BufWriter::new(file),
             obs_size,
+            view,
             records: 0,
         })
     }
@@ -63,16 +106,17 @@ impl ReplayLog {
     ///
     /// # Errors
     /// [`DataError::Invalid`] if the file is shorter than `records` records,
-    /// is not a log of `buffer`'s observation size, or holds a record the
-    /// buffer refuses; [`DataError::Io`] if it cannot be read or cut.
+    /// is not a log of `buffer`'s observation size and view, or holds a
+    /// record the buffer refuses; [`DataError::Io`] if it cannot be read or cut.
     pub fn resume(path: &Path, records: u64, buffer: &mut ReplayBuffer) -> Result<Self> {
         let obs_size = buffer.obs_size();
+        let view = buffer.view();
         let file = File::open(path).map_err(|e| DataError::io("cannot open", path, e))?;
         let len = file
             .metadata()
             .map_err(|e| DataError::io("cannot inspect", path, e))?
             .len();
-        let rec = Self::record_len(obs_size);
+        let rec = Self::record_len_of(view, obs_size);
         let needed = HEADER_LEN + records * rec;
         if len < needed {
             return Err(DataError::invalid(
@@ -89,16 +133,22 @@ impl ReplayLog {
             .read_exact(&mut header)
             .map_err(|e| DataError::io("cannot read", path, e))?;
         let h = u32::from_le_bytes([header[8], header[9], header[10], header[11]]) as usize;
-        if &header[..8] != MAGIC || h != obs_size {
+        if &header[..8] != magic(view) || h != obs_size {
+            let views = ObsView::ALL
+                .into_iter()
+                .find(|&v| &header[..8] == magic(v))
+                .map_or("no view".to_string(), |v| format!("{v} view"));
             return Err(DataError::invalid(
                 path,
                 format!(
-                    "not a buffer log of {obs_size} px observations (header {:?}, H {h})",
+                    "not a buffer log of {obs_size} px observations of the {view} view (header \
+                     {:?}: {views}, H {h})",
                     &header[..8]
                 ),
             ));
         }
-        let hh = obs_size * obs_size;
+        let image = image_len(view, obs_size);
+        let colour = image - obs_size * obs_size;
         let mut bytes = vec![0u8; rec as usize];
         let floats = |b: &[u8]| -> Vec<f32> {
             b.chunks_exact(4)
@@ -109,24 +159,18 @@ impl ReplayLog {
             reader
                 .read_exact(&mut bytes)
                 .map_err(|e| DataError::io("cannot read", path, e))?;
-            let depth = floats(&bytes[..4 * hh]);
-            let next_depth = floats(&bytes[4 * hh..8 * hh]);
-            let tail = floats(&bytes[8 * hh..8 * hh + 4 * (ACTION_DIM + 1)]);
+            let obs = floats(&bytes[..4 * image]);
+            let next_obs = floats(&bytes[4 * image..8 * image]);
+            let tail = floats(&bytes[8 * image..8 * image + 4 * (ACTION_DIM + 1)]);
             let flags = bytes[rec as usize - 1];
             let bit = |k: u8| flags & (1 << k) != 0;
             let mut action = [0.0; ACTION_DIM];
             action.copy_from_slice(&tail[..ACTION_DIM]);
             let t = Transition {
-                obs: Frame {
-                    depth: &depth,
-                    holding: bit(0),
-                },
+                obs: stored_frame(view, colour, &obs, bit(0)),
                 action,
                 reward: tail[ACTION_DIM],
-                next_obs: Frame {
-                    depth: &next_depth,
-                    holding: bit(1),
-                },
+                next_obs: stored_frame(view, colour, &next_obs, bit(1)),
                 terminated: bit(2),
                 truncated: bit(3),
             };
@@ -146,6 +190,7 @@ impl ReplayLog {
             path: path.to_path_buf(),
             writer: BufWriter::new(file),
             obs_size,
+            view,
             records,
         })
     }
@@ -158,8 +203,8 @@ impl ReplayLog {
     /// Appends one transition (buffered; [`ReplayLog::sync`] makes it durable).
     ///
     /// # Errors
-    /// [`DataError::Usage`] for observations of another size than the log's;
-    /// [`DataError::Io`] if writing fails.
+    /// [`DataError::Usage`] for observations of another size or view than
+    /// the log's; [`DataError::Io`] if writing fails.
     pub fn append(&mut self, t: &Transition<'_>, expert: bool) -> Result<()> {
         let hh = self.obs_size * self.obs_size;
         if t.obs.depth.len() != hh || t.next_obs.depth.len() != hh {
@@ -170,9 +215,25 @@ impl ReplayLog {
                 self.obs_size
             )));
         }
-        let mut bytes = Vec::with_capacity(Self::record_len(self.obs_size) as usize);
-        for v in t.obs.depth.iter().chain(t.next_obs.depth) {
-            bytes.extend_from_slice(&v.to_le_bytes());
+        let colour = image_len(self.view, self.obs_size) - hh;
+        let rgb_len = |f: &Frame<'_>| f.rgb.map(<[f32]>::len);
+        let expected = (self.view == ObsView::Side).then_some(colour);
+        if rgb_len(&t.obs) != expected || rgb_len(&t.next_obs) != expected {
+            return Err(DataError::Usage(format!(
+                "a transition of {} / {} frames ({:?} / {:?} colour values) for a log of {} \
+                 frames ({expected:?})",
+                t.obs.view(),
+                t.next_obs.view(),
+                rgb_len(&t.obs),
+                rgb_len(&t.next_obs),
+                self.view
+            )));
+        }
+        let mut bytes = Vec::with_capacity(Self::record_len_of(self.view, self.obs_size) as usize);
+        for f in [&t.obs, &t.next_obs] {
+            for v in f.rgb.unwrap_or_default().iter().chain(f.depth) {
+                bytes.extend_from_slice(&v.to_le_bytes());
+            }
         }
         for v in t.action.iter().chain(std::iter::once(&t.reward)) {
             bytes.extend_from_slice(&v.to_le_bytes());
@@ -248,6 +309,44 @@ mod tests {
         assert_eq!(
             restored.gather(&all).unwrap(),
             expected.gather(&all).unwrap()
+        );
+        std::fs::remove_file(&path).ok();
+    }
+
+    #[test]
+    fn a_side_view_log_restores_colour_too() {
+        use crate::testutil::random_dataset_of;
+        let ds = random_dataset_of(5, ObsView::Side, TaskKind::BlockStacking, 4, 2);
+        let source = ReplayBuffer::from_dataset(&ds, true);
+        let path = temp_path("side");
+        let mut log = ReplayLog::create_for(&path, ObsView::Side, 4).unwrap();
+        for i in 0..source.len() {
+            log.append(&source.get(i).0, true).unwrap();
+        }
+        log.sync().unwrap();
+        // A top-down transition does not go into a side-view log.
+        let depth = [0.1f32; 16];
+        let top = Transition {
+            obs: Frame::top_down(&depth, false),
+            next_obs: Frame::top_down(&depth, false),
+            ..source.get(0).0
+        };
+        let err = log.append(&top, false).unwrap_err().to_string();
+        assert!(err.contains("top-down / top-down frames"), "{err}");
+        let records = log.records();
+        drop(log);
+        let len = std::fs::metadata(&path).unwrap().len();
+        assert_eq!(len, HEADER_LEN + records * (32 * 16 + 25));
+        let mut restored = ReplayBuffer::for_view(ObsView::Side, 4);
+        ReplayLog::resume(&path, records, &mut restored).unwrap();
+        assert_eq!(restored, source);
+        // Neither view reads the other's log.
+        let err = ReplayLog::resume(&path, 0, &mut ReplayBuffer::new(4))
+            .unwrap_err()
+            .to_string();
+        assert!(
+            err.contains("of the top-down view") && err.contains("side view, H 4"),
+            "{err}"
         );
         std::fs::remove_file(&path).ok();
     }

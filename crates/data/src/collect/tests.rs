@@ -480,3 +480,84 @@ fn simulator_steps_push_into_a_buffer() {
     assert_eq!(buffer.get(0).0.next_obs.depth, obs.depth.as_slice());
     assert_eq!(buffer.get(0).0.next_obs.holding, obs.holding);
 }
+
+/// The side view records 5-channel RGB-D episodes; the expert plans on the
+/// state, never on the observation, so a seed's actions (and rewards, ends)
+/// are the top-down collection's.
+#[test]
+fn side_view_collection_has_the_top_down_actions() {
+    use equirl_sim::ObsView;
+    let h = 24;
+    let collect_view = |view| {
+        let mut c = config(TaskKind::BlockInBowl, Limit::Episodes(2), 7, 2);
+        c.env.obs_size = h;
+        c.env.view = view;
+        collect_expert(&c, |_, _| {}).unwrap()
+    };
+    let (top, side) = (collect_view(ObsView::TopDown), collect_view(ObsView::Side));
+    assert_eq!(side.meta().view, ObsView::Side);
+    assert_eq!(side.meta().env_config["view"], "side");
+    assert!(top.meta().env_config.get("view").is_none());
+    assert_eq!(side.summary().obs_shape, [5, h, h]);
+    for (s, t) in side.episodes().iter().zip(top.episodes()) {
+        assert_eq!(s.view(), ObsView::Side);
+        assert_eq!(s.seed(), t.seed());
+        let (sp, tp) = (s.parts(), t.parts());
+        assert_eq!(sp.actions, tp.actions);
+        assert_eq!(sp.rewards, tp.rewards);
+        assert_eq!(sp.terminations, tp.terminations);
+        assert_eq!(sp.truncations, tp.truncations);
+        assert_eq!(sp.holding, tp.holding);
+        assert_eq!(sp.rgb.len(), (s.len() + 1) * 3 * h * h);
+        // Side depth is metres from the camera, not the clipped heightmap.
+        assert!(sp.depth.iter().all(|&d| d > 0.4 && d < 1.5), "side depths");
+        assert!(s.is_success());
+    }
+    // Written and read back bit for bit.
+    let dir = TempDir::new("collect-side");
+    let path = dir.path().join("side");
+    write_dataset(&path, &side, false).unwrap();
+    assert_eq!(read_dataset(&path, &Expect::default()).unwrap(), side);
+}
+
+/// A batch from a side-view buffer is `[B, 5, H, H]` and each observation's
+/// channels are the simulator's own `write_channels` of it.
+#[test]
+fn side_view_batches_hold_the_simulators_channels() {
+    use crate::buffer::ReplayBuffer;
+    use equirl_sim::{ObsView, VecEnv, expert_policy, run_episodes};
+    let h = 24;
+    let env = EnvConfig {
+        obs_size: h,
+        view: ObsView::Side,
+        ..EnvConfig::for_task(TaskKind::DrawerOpening)
+    };
+    let mut vec_env = VecEnv::new(env.clone(), 1, 1).unwrap();
+    let played = run_episodes(&mut vec_env, &[3], true, expert_policy(&env, 1), |_, _| {}).unwrap();
+    let sim = &played[0];
+    let ep = from_sim(sim, h, None).unwrap();
+    let mut buffer = ReplayBuffer::for_view(ObsView::Side, h);
+    buffer.push_episode(&ep, true).unwrap();
+    let all: Vec<usize> = (0..buffer.len()).collect();
+    let batch = buffer.gather(&all).unwrap();
+    let frame = 5 * h * h;
+    assert_eq!((batch.len(), batch.channels()), (sim.len(), 5));
+    assert_eq!(batch.obs.len(), sim.len() * frame);
+    let mut expected = vec![0.0; frame];
+    for t in 0..sim.len() {
+        sim.observations[t].write_channels(&mut expected);
+        assert_eq!(batch.obs_row(t), expected.as_slice(), "obs {t}");
+        sim.observations[t + 1].write_channels(&mut expected);
+        assert_eq!(batch.next_obs_row(t), expected.as_slice(), "next obs {t}");
+    }
+    // A top-down buffer refuses the episode, and a top-down recording of a
+    // side-view observation is named by its seed.
+    assert!(ReplayBuffer::new(h).push_episode(&ep, true).is_err());
+    let mut mixed = sim.clone();
+    mixed.observations[1].rgb = None;
+    let err = from_sim(&mixed, h, None).unwrap_err().to_string();
+    assert!(
+        err.contains("episode of seed 3: observation 1 is a top-down frame"),
+        "{err}"
+    );
+}

@@ -4,7 +4,8 @@ use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
 use super::*;
-use crate::testutil::{TempDir, random_dataset};
+use crate::episode::{SIDE_DEPTH_MAX, SIDE_DEPTH_MIN};
+use crate::testutil::{TempDir, random_dataset, random_dataset_of};
 use equirl_sim::TaskKind;
 
 fn write_sample(dir: &TempDir, name: &str, task: TaskKind, h: usize) -> (PathBuf, Dataset) {
@@ -561,7 +562,7 @@ fn decoder_never_panics_on_arbitrary_bytes() {
     let ep = &ds.episodes()[0];
     let good = encode_episode(ep).unwrap();
     let steps = ep.len();
-    assert!(decode_episode(&good, 3, steps).is_ok());
+    assert!(decode_episode(&good, ObsView::TopDown, 3, steps).is_ok());
     let mut rng = ChaCha8Rng::seed_from_u64(2024);
     let mut decoded = 0usize;
     let mut cases = 0usize;
@@ -570,7 +571,7 @@ fn decoder_never_panics_on_arbitrary_bytes() {
     // traces span several).
     let mut check = |bytes: &[u8]| {
         cases += 1;
-        match decode_episode(bytes, 3, steps) {
+        match decode_episode(bytes, ObsView::TopDown, 3, steps) {
             Ok(_) => decoded += 1,
             Err(Decode::Arrow(e)) => {
                 multi_line += usize::from(e.to_string().trim_end().contains('\n'));
@@ -578,6 +579,7 @@ fn decoder_never_panics_on_arbitrary_bytes() {
                 assert!(!shown.contains('\n'), "{shown}");
             }
             Err(Decode::Invalid(problem)) => assert!(!problem.contains('\n'), "{problem}"),
+            Err(Decode::ObsLength(_)) => {}
         }
     };
     // Random byte strings, some dressed with the Arrow magic to get past the first check.
@@ -649,4 +651,192 @@ fn reader_never_panics_on_corrupt_files() {
         fs::write(&file, &original).unwrap();
     }
     read_dataset(&path, &Expect::default()).unwrap();
+}
+
+/// A side-view dataset goes to disk and back bit for bit: its metadata says
+/// the view and the `[5, H, H]` Box, its files hold lists of `5·H·H`.
+#[test]
+fn side_view_round_trip_is_bit_exact() {
+    let dir = TempDir::new("side");
+    let h = 24;
+    let ds = random_dataset_of(21, ObsView::Side, TaskKind::BlockStacking, h, 2);
+    let path = dir.path().join("side");
+    write_dataset(&path, &ds, false).unwrap();
+    let back = read_dataset(&path, &Expect::default()).unwrap();
+    assert_eq!(back, ds);
+    assert_eq!(back.meta().view, ObsView::Side);
+    let bits = |e: &Episode| {
+        let p = e.parts();
+        (p.rgb.iter().chain(&p.depth))
+            .map(|v| v.to_bits())
+            .collect::<Vec<_>>()
+    };
+    for (a, b) in back.episodes().iter().zip(ds.episodes()) {
+        assert_eq!(bits(a), bits(b));
+    }
+
+    let meta: serde_json::Value =
+        serde_json::from_slice(&fs::read(mpath_of(&path)).unwrap()).unwrap();
+    assert_eq!(meta["equirl"]["view"], "side");
+    assert_eq!(meta["equirl"]["env_config"]["view"], "side");
+    let obs: serde_json::Value =
+        serde_json::from_str(meta["observation_space"].as_str().unwrap()).unwrap();
+    assert_eq!(obs["shape"], serde_json::json!([5, h, h]));
+    let bound = |key: &str, c: usize| obs[key][c][3][7].as_f64().unwrap() as f32;
+    for c in 0..3 {
+        assert_eq!(
+            (bound("low", c), bound("high", c)),
+            (0.0, 1.0),
+            "colour {c}"
+        );
+    }
+    assert_eq!(
+        (bound("low", 3), bound("high", 3)),
+        (SIDE_DEPTH_MIN, SIDE_DEPTH_MAX)
+    );
+    assert_eq!((bound("low", 4), bound("high", 4)), (0.0, 1.0));
+
+    // The episode file: R, G, B, depth, holding, as the network input.
+    let bytes = fs::read(path.join("data/0/part-0.arrow")).unwrap();
+    let reader = arrow_ipc::reader::FileReader::try_new(std::io::Cursor::new(bytes), None).unwrap();
+    let batch = reader.into_iter().next().unwrap().unwrap();
+    let list = column::<FixedSizeListArray>(&batch, "observations").unwrap();
+    assert_eq!(list.value_length() as usize, 5 * h * h);
+    let values = list
+        .values()
+        .as_any()
+        .downcast_ref::<Float32Array>()
+        .unwrap();
+    let ep = &ds.episodes()[0];
+    let mut expected = Vec::new();
+    for t in 0..=ep.len() {
+        ep.frame(t).extend_channels(&mut expected);
+    }
+    assert_eq!(values.values(), expected.as_slice());
+}
+
+/// The top-down file of a side-view episode (depth in range, colour dropped).
+fn as_top_down(ep: &Episode) -> Episode {
+    let mut parts = ep.parts().clone();
+    parts.view = ObsView::TopDown;
+    parts.rgb.clear();
+    parts.depth.fill(0.1);
+    Episode::from_parts(parts).unwrap()
+}
+
+/// An episode file of the other view than the metadata's is refused, naming
+/// the file, the list length found and what the metadata's view needs.
+#[test]
+fn an_episode_file_of_another_view_is_refused() {
+    let dir = TempDir::new("view-mismatch");
+    let h = 24;
+    let any = Expect {
+        skip_checksums: true,
+        ..Expect::default()
+    };
+    // Metadata says side, the file holds 2-channel lists.
+    let side = random_dataset_of(22, ObsView::Side, TaskKind::BlockInBowl, h, 2);
+    let path = dir.path().join("side");
+    write_dataset(&path, &side, false).unwrap();
+    let top = as_top_down(&side.episodes()[1]);
+    fs::write(
+        path.join("data/1/part-0.arrow"),
+        encode_episode(&top).unwrap(),
+    )
+    .unwrap();
+    let err = read_dataset(&path, &any).unwrap_err();
+    assert!(
+        matches!(err, DataError::ViewMismatch { view: ObsView::Side, found, .. } if found == 2 * h * h),
+        "{err:?}"
+    );
+    let text = err.to_string();
+    assert!(
+        text.contains("data/1/part-0.arrow: observations are lists of 1152 values (2 channels of 24×24 px), but the dataset metadata says the side view: 5 channels (r, g, b, depth, holding), lists of 2880 values"),
+        "{text}"
+    );
+
+    // Metadata says top-down, the file holds 5-channel lists.
+    let (meta, episodes) = side.clone().into_parts();
+    let tops: Vec<Episode> = episodes.iter().map(as_top_down).collect();
+    let mut env_config = meta.env_config.clone();
+    env_config.as_object_mut().unwrap().remove("view");
+    let top_ds = Dataset::new(
+        DatasetMeta {
+            view: ObsView::TopDown,
+            env_config,
+            ..meta
+        },
+        tops,
+    )
+    .unwrap();
+    let path = dir.path().join("top");
+    write_dataset(&path, &top_ds, false).unwrap();
+    fs::write(
+        path.join("data/0/part-0.arrow"),
+        encode_episode(&episodes[0]).unwrap(),
+    )
+    .unwrap();
+    let text = err_text(&path, &any);
+    assert!(
+        text.contains("data/0/part-0.arrow: observations are lists of 2880 values (5 channels")
+            && text.contains(
+                "the dataset metadata says the top-down view: 2 channels (depth, holding)"
+            ),
+        "{text}"
+    );
+
+    // Metadata edited to say side over top-down files: its own Box disagrees.
+    let fresh = dir.path().join("edited");
+    write_dataset(&fresh, &top_ds, false).unwrap();
+    let text = fs::read_to_string(mpath_of(&fresh)).unwrap();
+    fs::write(
+        mpath_of(&fresh),
+        text.replace("\"obs_size\":24,", "\"obs_size\":24,\"view\":\"side\","),
+    )
+    .unwrap();
+    let text = err_text(&fresh, &any);
+    assert!(
+        text.contains(
+            "observation_space: shape is [2,24,24], expected [5, 24, 24] (equirl.view is side)"
+        ),
+        "{text}"
+    );
+}
+
+/// The side view costs more bytes per transition: colour triples the image.
+#[test]
+fn a_side_view_transition_costs_two_and_a_half_top_down_ones() {
+    let dir = TempDir::new("side-size");
+    let h = 32;
+    let side = random_dataset_of(23, ObsView::Side, TaskKind::DrawerOpening, h, 3);
+    let (meta, episodes) = side.clone().into_parts();
+    let mut env_config = meta.env_config.clone();
+    env_config.as_object_mut().unwrap().remove("view");
+    let top = Dataset::new(
+        DatasetMeta {
+            view: ObsView::TopDown,
+            env_config,
+            ..meta
+        },
+        episodes.iter().map(as_top_down).collect(),
+    )
+    .unwrap();
+    let size = |ds: &Dataset, name: &str| {
+        let path = dir.path().join(name);
+        write_dataset(&path, ds, false).unwrap();
+        (0..ds.episodes().len())
+            .map(|i| {
+                fs::metadata(path.join(format!("data/{i}/part-0.arrow")))
+                    .unwrap()
+                    .len()
+            })
+            .sum::<u64>() as f64
+            / ds.total_steps() as f64
+    };
+    let ratio = size(&side, "side") / size(&top, "top");
+    // Observations dominate: (5·H² + ε) / (2·H² + ε) with T + 1 rows per T steps.
+    assert!(
+        (2.3..2.5).contains(&ratio),
+        "side/top-down bytes per transition {ratio}"
+    );
 }

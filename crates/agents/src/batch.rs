@@ -1,9 +1,12 @@
 //! The tensor form of a batch of transitions, as the algorithms consume it.
 //!
-//! Built from plain row-major `f32` slices plus the batch size and observation
-//! side, so the data crate's array `Batch` (and any other source) converts
-//! without the data crate knowing about burn; [`TensorBatch::from_data_batch`]
-//! is that conversion.
+//! Built from plain row-major `f32` slices plus the batch size, channel count
+//! and observation side, so the data crate's array `Batch` (and any other
+//! source) converts without the data crate knowing about burn;
+//! [`TensorBatch::from_data_batch`] is that conversion. Observations are
+//! `[B, C, H, H]` with C the view's channels: 2 top-down (depth, holding), 5
+//! side (R, G, B, depth, holding), as `Observation::write_channels` and the
+//! data crate's batches lay them out.
 
 use burn::tensor::{Device, Tensor, TensorData};
 use equirl_data::Batch;
@@ -14,13 +17,13 @@ use crate::nets::{ACTION_DIM, OBS_CHANNELS};
 /// Plain-array views of B transitions.
 #[derive(Debug, Clone, Copy)]
 pub struct BatchSlices<'a> {
-    /// Observations `[B, 2, H, H]`, row-major.
+    /// Observations `[B, C, H, H]`, row-major.
     pub obs: &'a [f32],
     /// Actions in network space `[B, 5]` (p, dx, dy, dz, dθ).
     pub actions: &'a [f32],
     /// Rewards `[B]`.
     pub rewards: &'a [f32],
-    /// Next observations `[B, 2, H, H]` (the true final observation for a
+    /// Next observations `[B, C, H, H]` (the true final observation for a
     /// transition that ended its episode).
     pub next_obs: &'a [f32],
     /// 1.0 where the episode terminated (success) at this transition, else 0.0.
@@ -31,13 +34,13 @@ pub struct BatchSlices<'a> {
 /// A batch of transitions on a device.
 #[derive(Debug, Clone)]
 pub struct TensorBatch {
-    /// `[B, 2, H, H]`.
+    /// `[B, C, H, H]`.
     pub obs: Tensor<4>,
     /// `[B, 5]`.
     pub actions: Tensor<2>,
     /// `[B]`.
     pub rewards: Tensor<1>,
-    /// `[B, 2, H, H]`.
+    /// `[B, C, H, H]`.
     pub next_obs: Tensor<4>,
     /// `[B]`, 0.0 or 1.0.
     pub terminated: Tensor<1>,
@@ -48,22 +51,36 @@ pub struct TensorBatch {
 }
 
 impl TensorBatch {
-    /// Uploads `batch` transitions of side `h`, checking every length and that
-    /// `terminated` holds only 0 and 1.
+    /// Uploads `batch` transitions of side `h` with top-down observations
+    /// ([`OBS_CHANNELS`] channels); see [`TensorBatch::from_channel_slices`].
     pub fn from_slices(
         slices: BatchSlices<'_>,
         batch: usize,
         h: usize,
         device: &Device,
     ) -> Result<Self, AgentError> {
-        let obs_len = batch * OBS_CHANNELS * h * h;
+        Self::from_channel_slices(slices, batch, OBS_CHANNELS, h, device)
+    }
+
+    /// Uploads `batch` transitions of `channels`-channel observations of side
+    /// `h`, checking every length and that `terminated` holds only 0 and 1.
+    pub fn from_channel_slices(
+        slices: BatchSlices<'_>,
+        batch: usize,
+        channels: usize,
+        h: usize,
+        device: &Device,
+    ) -> Result<Self, AgentError> {
+        let obs_len = batch * channels * h * h;
         let check = |what: &str, got: usize, expected: usize| {
             if got == expected {
                 Ok(())
             } else {
                 Err(AgentError::Shape {
                     what: format!("batch {what}"),
-                    expected: format!("{expected} values ({batch} transitions, H = {h})"),
+                    expected: format!(
+                        "{expected} values ({batch} transitions, C = {channels}, H = {h})"
+                    ),
                     got: format!("{got} values"),
                 })
             }
@@ -80,7 +97,7 @@ impl TensorBatch {
                 got: bad.to_string(),
             });
         }
-        let obs_shape = [batch, OBS_CHANNELS, h, h];
+        let obs_shape = [batch, channels, h, h];
         Ok(Self {
             obs: Tensor::from_data(TensorData::new(slices.obs.to_vec(), obs_shape), device),
             actions: Tensor::from_data(
@@ -117,14 +134,14 @@ impl TensorBatch {
     }
 
     /// Uploads a data-crate batch without its expert flags (offline
-    /// algorithms ignore them).
+    /// algorithms ignore them), with the channels of its view.
     pub fn from_data(batch: &Batch, device: &Device) -> Result<Self, AgentError> {
         let terminated: Vec<f32> = batch
             .terminated
             .iter()
             .map(|&t| f32::from(u8::from(t)))
             .collect();
-        Self::from_slices(
+        Self::from_channel_slices(
             BatchSlices {
                 obs: &batch.obs,
                 actions: &batch.actions,
@@ -133,6 +150,7 @@ impl TensorBatch {
                 terminated: &terminated,
             },
             batch.len(),
+            batch.channels(),
             batch.obs_size,
             device,
         )
@@ -156,6 +174,11 @@ impl TensorBatch {
     /// Observation side H.
     pub fn obs_size(&self) -> usize {
         self.obs.dims()[2]
+    }
+
+    /// Observation channels C (2 top-down, 5 side).
+    pub fn channels(&self) -> usize {
+        self.obs.dims()[1]
     }
 }
 
@@ -236,5 +259,64 @@ mod tests {
         assert_eq!(v(batch.rewards.clone()), data.rewards);
         let next = batch.next_obs.into_data().try_to_vec::<f32>().unwrap();
         assert_eq!(next, data.next_obs);
+    }
+
+    /// A side-view buffer's batch uploads as `[B, 5, H, H]`, each row the
+    /// simulator's own `write_channels` of the observation.
+    #[test]
+    fn side_view_batches_upload_with_five_channels() {
+        use equirl_data::collect::from_sim;
+        use equirl_data::{ObsView, ReplayBuffer, Sampler};
+        use equirl_sim::{EnvConfig, TaskKind, VecEnv, expert_policy, run_episodes};
+        let device = Device::flex();
+        let h = 24;
+        let env = EnvConfig {
+            obs_size: h,
+            view: ObsView::Side,
+            ..EnvConfig::for_task(TaskKind::BlockInBowl)
+        };
+        let mut vec_env = VecEnv::new(env.clone(), 1, 1).unwrap();
+        let played =
+            run_episodes(&mut vec_env, &[2], true, expert_policy(&env, 1), |_, _| {}).unwrap();
+        let sim = &played[0];
+        let mut buffer = ReplayBuffer::for_view(ObsView::Side, h);
+        buffer
+            .push_episode(&from_sim(sim, h, None).unwrap(), true)
+            .unwrap();
+        let indices = Sampler::new(0).indices(buffer.len(), 4).unwrap();
+        let data = buffer.gather(&indices).unwrap();
+        let batch = TensorBatch::from_data_batch(&data, &device).unwrap();
+        assert_eq!(batch.obs.dims(), [4, 5, h, h]);
+        assert_eq!(batch.next_obs.dims(), [4, 5, h, h]);
+        assert_eq!((batch.channels(), batch.obs_size()), (5, h));
+        let obs = batch.obs.into_data().try_to_vec::<f32>().unwrap();
+        let next = batch.next_obs.into_data().try_to_vec::<f32>().unwrap();
+        let frame = 5 * h * h;
+        for (b, &i) in indices.iter().enumerate() {
+            let rows = b * frame..(b + 1) * frame;
+            assert_eq!(
+                obs[rows.clone()],
+                sim.observations[i].to_channels(),
+                "row {b}"
+            );
+            assert_eq!(next[rows], sim.observations[i + 1].to_channels());
+        }
+        // Two-channel slices are not a side-view batch.
+        let e = TensorBatch::from_channel_slices(
+            BatchSlices {
+                obs: &data.obs[..4 * 2 * h * h],
+                actions: &data.actions,
+                rewards: &data.rewards,
+                next_obs: &data.next_obs,
+                terminated: &[0.0; 4],
+            },
+            4,
+            5,
+            h,
+            &device,
+        )
+        .unwrap_err()
+        .to_string();
+        assert!(e.contains("batch obs") && e.contains("C = 5"), "{e}");
     }
 }

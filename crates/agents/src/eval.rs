@@ -190,15 +190,18 @@ pub fn record_episode(
 }
 
 /// The batched callback [`run_episodes`] calls: one actor forward for all
-/// playing environments.
+/// playing environments. The observations are stacked `[n, C, H, H]` with
+/// the channels C of their view (every environment of a vector shares it:
+/// 2 top-down, 5 side).
 pub fn batched(
     policy: &GreedyPolicy,
     obs_size: usize,
 ) -> impl FnMut(&PolicyInput<'_>) -> Result<Vec<Action>, SimError> + '_ {
-    let frame = OBS_CHANNELS * obs_size * obs_size;
     let mut stacked = Vec::new();
     move |input| {
         let n = input.obs.len();
+        let channels = input.obs.first().map_or(OBS_CHANNELS, |o| o.channels());
+        let frame = channels * obs_size * obs_size;
         stacked.resize(n * frame, 0.0);
         for (obs, chunk) in input.obs.iter().zip(stacked.chunks_mut(frame)) {
             obs.write_channels(chunk);

@@ -1157,9 +1157,10 @@ fn list_values<'a>(
 const ARROW_MAGIC: &[u8; 6] = b"ARROW1";
 
 /// Decodes the one record batch of an Arrow IPC file after checking the
-/// container itself: magic bytes, footer bounds, schema, block count and
-/// block bounds. Only then does arrow-rs see the bytes (with its own
-/// validation on), so truncated or corrupted files come back as errors.
+/// container itself: magic bytes, footer bounds, the schema (with `check`),
+/// block count and block bounds. Only then does arrow-rs see the bytes
+/// (with its own validation on), so truncated or corrupted files come back
+/// as errors.
 fn read_single_batch(
     bytes: &[u8],
     check: impl FnOnce(&Schema) -> Result<(), Decode>,

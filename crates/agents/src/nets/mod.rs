@@ -402,10 +402,18 @@ impl NetShape {
 
     /// The shape of a run's networks: every agent, checkpoint load and
     /// check builds its nets from this, so the observation's channel count
-    /// is set here once (today always [`OBS_CHANNELS`]; a run whose view has
-    /// more channels appends `.with_in_channels(…)` from its config).
+    /// is set here once, from the view of the run's simulator configuration
+    /// ([`crate::eval::sim_env_config`], [`NetShape::for_env`]): 2 channels
+    /// for the top-down view, 5 for the side view. (The `[env]` section has
+    /// no view yet, so every run is top-down until it gains one.)
     pub fn of_run(config: &RunConfig) -> Self {
-        Self::new(config.env.obs_size, &config.nets)
+        Self::for_env(&crate::eval::sim_env_config(&config.env), &config.nets)
+    }
+
+    /// The shape of networks for the observations of environment `env`
+    /// (its side and its view's channels) and the sizes and group of `nets`.
+    pub fn for_env(env: &equirl_sim::EnvConfig, nets: &NetsConfig) -> Self {
+        Self::new(env.obs_size, nets).with_in_channels(env.view.channels())
     }
 
     /// The same shape for observations of `channels` channels (≥ 1), e.g. 5
@@ -503,5 +511,27 @@ mod tests {
             .map(|s| s.out_width)
             .collect();
         assert_eq!(w, vec![64, 128, 256, 256, 128]);
+    }
+
+    /// The nets' input channels follow the environment's view.
+    #[test]
+    fn in_channels_follow_the_view() {
+        use equirl_sim::{EnvConfig, ObsView, TaskKind};
+        let cfg = crate::testutil::tiny_config(crate::config::AlgoKind::Cql, &[]);
+        let run = NetShape::of_run(&cfg);
+        assert_eq!(run.in_channels, OBS_CHANNELS);
+        assert_eq!(run, NetShape::new(cfg.env.obs_size, &cfg.nets));
+        let env = |view| EnvConfig {
+            obs_size: 32,
+            view,
+            ..EnvConfig::for_task(TaskKind::BlockInBowl)
+        };
+        let side = NetShape::for_env(&env(ObsView::Side), &cfg.nets);
+        assert_eq!((side.in_channels, side.obs_size), (5, 32));
+        assert_eq!(
+            NetShape::for_env(&env(ObsView::TopDown), &cfg.nets).in_channels,
+            2
+        );
+        assert_eq!(side, NetShape::new(32, &cfg.nets).with_in_channels(5));
     }
 }

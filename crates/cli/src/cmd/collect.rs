@@ -13,6 +13,7 @@ use equirl_data::collect::{AUTHORS_ENVS, CollectConfig, Limit, Protocol, collect
 use equirl_data::lock::{FileLock, lock_dataset_output};
 use equirl_data::minari::write_dataset;
 use equirl_experiments::suboptimal::{Level, RecordSpec, record_suboptimal};
+use equirl_sim::ObsView;
 
 use super::sim::EnvArgs;
 use equirl_experiments::stop::stop_flag;
@@ -33,6 +34,11 @@ pub struct ExpertArgs {
     /// The simulator options.
     #[command(flatten)]
     pub env: EnvArgs,
+    /// Camera of the recorded observations: top-down (the gripper-centred depth
+    /// heightmap: depth, holding) or side (the fixed RGB-D camera: R, G, B, depth,
+    /// holding). The expert's actions do not depend on it.
+    #[arg(long, default_value = "top-down", value_parser = parse_view)]
+    pub view: ObsView,
     /// How much to record.
     #[command(flatten)]
     pub limit: LimitArgs,
@@ -54,6 +60,11 @@ pub struct ExpertArgs {
     /// Replace an existing dataset at --out.
     #[arg(long)]
     pub force: bool,
+}
+
+/// Parses a view name (`top-down`, `side`).
+fn parse_view(s: &str) -> Result<ObsView, String> {
+    s.parse().map_err(|e: equirl_sim::SimError| e.to_string())
 }
 
 /// `--protocol` of `collect expert` (SPEC §5).
@@ -414,7 +425,10 @@ fn task_of(name: &str) -> Result<equirl_agents::config::TaskKind> {
 }
 
 fn expert(args: &ExpertArgs) -> Result<()> {
-    let env = args.env.config()?;
+    let env = equirl_sim::EnvConfig {
+        view: args.view,
+        ..args.env.config()?
+    };
     let limit = args.limit.limit()?;
     let protocol = Protocol::from(args.protocol);
     if protocol == Protocol::Authors && matches!(limit, Limit::Transitions(_)) {
@@ -432,8 +446,12 @@ fn expert(args: &ExpertArgs) -> Result<()> {
              environments until {total} episodes finished)"
         ),
     };
+    let view = match env.view {
+        ObsView::TopDown => String::new(),
+        view => format!(" ({view} view)"),
+    };
     let description = format!(
-        "{what} of {} at {} px, seed {}, recorded by equirl",
+        "{what} of {} at {} px{view}, seed {}, recorded by equirl",
         env.task, env.obs_size, args.seed
     );
     let config = CollectConfig {

@@ -10,7 +10,8 @@ use equirl_sim::TaskKind;
 /// Dataset commands.
 #[derive(Debug, Subcommand)]
 pub enum DataCommand {
-    /// Validate a dataset and print its summary (episodes, transitions, returns, shapes).
+    /// Validate a dataset and print its summary (episodes, transitions, returns, the
+    /// observation view and its channels, shapes).
     Info(InfoArgs),
 }
 
@@ -222,6 +223,77 @@ mod tests {
             "--no-io",
         ])
         .unwrap();
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+
+    /// `collect expert --view side` records 5-channel RGB-D episodes with the
+    /// top-down collection's actions, and `data info` reads and names the view.
+    #[test]
+    fn side_view_collect_then_info_through_the_cli() {
+        use equirl_data::ObsView;
+        let dir = std::env::temp_dir().join(format!("equirl-cli-side-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        let collect = |name: &str, view: &str| {
+            let out = dir.join(name);
+            let out_s = out.display().to_string();
+            crate::run([
+                "equirl",
+                "collect",
+                "expert",
+                "--task",
+                "drawer_opening",
+                "--view",
+                view,
+                "--episodes",
+                "1",
+                "--seed",
+                "2",
+                "--obs-size",
+                "24",
+                "--threads",
+                "1",
+                "--out",
+                &out_s,
+            ])
+            .unwrap();
+            crate::run(["equirl", "data", "info", &out_s]).unwrap();
+            crate::run(["equirl", "data", "info", &out_s, "--json"]).unwrap();
+            equirl_data::minari::read_dataset(&out, &Default::default()).unwrap()
+        };
+        let (side, top) = (collect("side", "side"), collect("top", "top-down"));
+        assert_eq!(
+            (side.meta().view, top.meta().view),
+            (ObsView::Side, ObsView::TopDown)
+        );
+        assert!(side.meta().description.contains("(side view)"));
+        let text = side.summary().to_string();
+        assert!(
+            text.contains("view            side (channels r, g, b, depth, holding)")
+                && text.contains("observation     [5, 24, 24]"),
+            "{text}"
+        );
+        assert_eq!(
+            side.episodes()[0].parts().actions,
+            top.episodes()[0].parts().actions
+        );
+        let err = format!(
+            "{:#}",
+            crate::run([
+                "equirl",
+                "collect",
+                "expert",
+                "--task",
+                "drawer_opening",
+                "--view",
+                "front",
+                "--episodes",
+                "1",
+                "--out",
+                "unused",
+            ])
+            .unwrap_err()
+        );
+        assert!(err.contains("top-down or side"), "{err}");
         let _ = std::fs::remove_dir_all(&dir);
     }
 

@@ -96,7 +96,7 @@ pub enum NetKind {
 
 // The task and finger model are the simulator's own types (same serde
 // names), so a config needs no conversion to make an environment.
-pub use equirl_sim::{FingerModel, TaskKind};
+pub use equirl_sim::{FingerModel, ObsView, TaskKind};
 
 // How each sampled transition is rotated: the data crate's type (same serde
 // names), as its batch draw applies it.
@@ -117,6 +117,11 @@ pub struct EnvSection {
     pub finger_model: FingerModel,
     /// Time limit in steps; hitting it truncates (SPEC: 50).
     pub max_steps: usize,
+    /// The camera (default `top-down`; `side`: the appendix's fixed RGB-D camera, 5-channel
+    /// observations and nets, docs/side_view.md). Left out of the serialized config when
+    /// top-down, so configs written before it read and hash as they did.
+    #[serde(default, skip_serializing_if = "ObsView::is_top_down")]
+    pub view: ObsView,
 }
 
 /// Which family of symmetry groups the equivariant networks use, with the
@@ -572,6 +577,23 @@ impl RunConfig {
             "train.batch_size",
             t.batch_size,
             &format!("1 to {MAX_BATCH_SIZE}"),
+        )?;
+        // A side image rotated about its centre is not the image of a rotated scene, so
+        // the rotation augmentation would teach the networks a symmetry that is not there.
+        let side = self.env.view == ObsView::Side;
+        check(
+            !(side && self.augment.enabled),
+            "augment.enabled",
+            self.augment.enabled,
+            "false with env.view = side: SO(2) rotation of a side-view image is not a symmetry \
+             of the scene (docs/side_view.md)",
+        )?;
+        check(
+            !(side && self.augment.expand_cn),
+            "augment.expand_cn",
+            self.augment.expand_cn,
+            "false with env.view = side: C_N rotations of a side-view image are not symmetries \
+             of the scene (docs/side_view.md)",
         )?;
         check(
             t.log_every >= 1,

@@ -225,6 +225,7 @@ pub fn sim_env_config(env: &EnvSection) -> EnvConfig {
         drot: env.drot as f32,
         max_steps: env.max_steps.min(u32::MAX as usize) as u32,
         finger_model: env.finger_model,
+        view: env.view,
         ..EnvConfig::for_task(env.task)
     }
 }

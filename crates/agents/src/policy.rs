@@ -5,6 +5,7 @@ use burn::tensor::{Device, Tensor, TensorData};
 
 use crate::error::AgentError;
 use crate::nets::{ACTION_DIM, Actor, OBS_CHANNELS};
+use equirl_sim::ObsView;
 
 /// A frozen copy of an actor, without autodiff, acting greedily: a = tanh(μ(s)).
 ///
@@ -40,18 +41,27 @@ impl GreedyPolicy {
     }
 
     /// Greedy actions for `batch` row-major observations of side `h`, as a
-    /// row-major `[batch, 5]` vector.
+    /// row-major `[batch, 5]` vector: [`OBS_CHANNELS`] channels (top-down) or
+    /// the side view's 5, told apart by the length.
     pub fn act_slices(&self, obs: &[f32], batch: usize, h: usize) -> Result<Vec<f32>, AgentError> {
-        let expected = batch * OBS_CHANNELS * h * h;
-        if obs.len() != expected || batch == 0 {
+        let frame = batch * h * h;
+        let channels = [OBS_CHANNELS, ObsView::Side.channels()]
+            .into_iter()
+            .find(|c| obs.len() == c * frame);
+        let Some(channels) = channels.filter(|_| batch > 0) else {
             return Err(AgentError::Shape {
                 what: "policy observations".into(),
-                expected: format!("{expected} values ({batch} observations, H = {h}), batch ≥ 1"),
+                expected: format!(
+                    "{} (top-down) or {} (side view) values ({batch} observations, H = {h}), \
+                     batch ≥ 1",
+                    OBS_CHANNELS * frame,
+                    ObsView::Side.channels() * frame
+                ),
                 got: format!("{} values", obs.len()),
             });
-        }
+        };
         let obs = Tensor::from_data(
-            TensorData::new(obs.to_vec(), [batch, OBS_CHANNELS, h, h]),
+            TensorData::new(obs.to_vec(), [batch, channels, h, h]),
             &self.device,
         );
         let actions = self.act(obs).into_data();

@@ -104,7 +104,7 @@ pub enum RunError {
          drop the override or use a dataset with {key} = {config}"
     )]
     DatasetMismatch {
-        /// The config key (`env.task`, `env.obs_size`, `env.drot`).
+        /// The config key (`env.task`, `env.obs_size`, `env.view`, `env.drot`).
         key: &'static str,
         /// The value the configuration asks for.
         config: String,

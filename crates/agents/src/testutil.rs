@@ -30,9 +30,20 @@ pub fn cnn_overrides(algo: AlgoKind, extra: &[&str]) -> Vec<String> {
 /// `episodes` scripted-expert episodes of block in bowl at 32 px (the tiny
 /// preset's size), episode i reset with seed `seed + i`.
 pub fn bowl_expert_dataset(episodes: usize, seed: u64, description: &str) -> Dataset {
+    bowl_expert_dataset_of(equirl_sim::ObsView::TopDown, episodes, seed, description)
+}
+
+/// [`bowl_expert_dataset`] through the camera `view`.
+pub fn bowl_expert_dataset_of(
+    view: equirl_sim::ObsView,
+    episodes: usize,
+    seed: u64,
+    description: &str,
+) -> Dataset {
     let config = CollectConfig {
         env: EnvConfig {
             obs_size: 32,
+            view,
             ..EnvConfig::for_task(TaskKind::BlockInBowl)
         },
         limit: Limit::Episodes(episodes),

@@ -566,7 +566,10 @@ mod tests {
         let all: Vec<usize> = (0..buffer.len()).collect();
         let device = Device::flex().autodiff();
         let batch = TensorBatch::from_data(&buffer.gather(&all).unwrap(), &device).unwrap();
-        assert!(matches!(agent, Agent::Bc(_)), "a BC config builds a BC agent");
+        assert!(
+            matches!(agent, Agent::Bc(_)),
+            "a BC config builds a BC agent"
+        );
         let m = agent.update(&batch).unwrap();
         let bc_mse = equirl_agents::testutil::metric(&m, "bc/mse");
         assert!(

@@ -964,6 +964,7 @@ impl Grid {
                 && meta.collection == collection
                 && meta.task == env.task
                 && meta.obs_size == env.obs_size
+                && meta.view == env.view
                 && meta.seed == seed
                 && meta.policy == "expert"
             {
@@ -972,13 +973,21 @@ impl Grid {
                 Err(SweepError::DatasetMismatch {
                     path: path.clone(),
                     found: format!(
-                        "{n_eps} {} episodes ({n_steps} transitions) of {} at {} px, seed {}, \
-                         collected as {}",
-                        meta.policy, meta.task, meta.obs_size, meta.seed, meta.collection
+                        "{n_eps} {} episodes ({n_steps} transitions) of {} at {} px ({} view), \
+                         seed {}, collected as {}",
+                        meta.policy,
+                        meta.task,
+                        meta.obs_size,
+                        meta.view.name(),
+                        meta.seed,
+                        meta.collection
                     ),
                     expected: format!(
-                        "{limit:?} of expert {} at {} px, seed {seed}, collected as {collection}",
-                        env.task, env.obs_size
+                        "{limit:?} of expert {} at {} px ({} view), seed {seed}, collected as \
+                         {collection}",
+                        env.task,
+                        env.obs_size,
+                        env.view.name()
                     ),
                 })
             }

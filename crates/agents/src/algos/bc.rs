@@ -111,7 +111,6 @@ impl Bc {
             cfg,
         })
     }
-
 }
 
 impl Update for Bc {
@@ -129,7 +128,6 @@ impl Update for Bc {
         self.step = step;
         Ok(update_scalars(step, losses, metrics, &[], METRICS))
     }
-
 }
 
 impl Bc {

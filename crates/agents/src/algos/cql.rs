@@ -30,8 +30,8 @@ use serde::{Deserialize, Serialize};
 
 use super::sac::{SoftActorCritic, actor_loss, alpha_loss};
 use super::{
-    LazyMetrics, LogScalar, PendingScalars, Readback, Trained, Update,
-    checked_losses, constant, greedy_data_mse, mean_of, min_q, update_scalars,
+    LazyMetrics, LogScalar, PendingScalars, Readback, Trained, Update, checked_losses, constant,
+    greedy_data_mse, mean_of, min_q, update_scalars,
 };
 use crate::batch::TensorBatch;
 use crate::checkpoint::{PartReader, PartWriter};
@@ -334,7 +334,6 @@ impl Cql {
     pub fn alpha(&self) -> f64 {
         self.nets.alpha()
     }
-
 }
 
 impl Update for Cql {
@@ -370,14 +369,7 @@ impl Update for Cql {
             || {
                 rayon::join(
                     || nets.critic.online.net.encode(obs.clone()),
-                    || {
-                        nets.next_state_target(
-                            batch,
-                            noise_next,
-                            alpha.clone(),
-                            cfg.backup_entropy,
-                        )
-                    },
+                    || nets.next_state_target(batch, noise_next, alpha.clone(), cfg.backup_entropy),
                 )
             },
         );

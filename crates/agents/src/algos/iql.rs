@@ -251,7 +251,6 @@ impl Iql {
             cfg,
         })
     }
-
 }
 
 impl Update for Iql {
@@ -352,7 +351,6 @@ impl Update for Iql {
         self.step = step;
         Ok(update_scalars(step, losses, metrics, &[], METRICS))
     }
-
 }
 
 impl Iql {

@@ -339,7 +339,6 @@ impl Sac {
     pub fn alpha(&self) -> f64 {
         self.nets.alpha()
     }
-
 }
 
 impl Update for Sac {
@@ -419,7 +418,6 @@ impl Update for Sac {
         let names = self.metric_names();
         Ok(update_scalars(step, losses, metrics, &[], names))
     }
-
 }
 
 impl Sac {

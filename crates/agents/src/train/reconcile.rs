@@ -65,6 +65,13 @@ pub fn resolve_config(
     )? {
         config.env.obs_size = meta.obs_size;
     }
+    if reconcile(
+        "env.view",
+        config.env.view.name().to_string(),
+        meta.view.name().to_string(),
+    )? {
+        config.env.view = meta.view;
+    }
     let collected = &meta.env_config;
     // The simulator keeps drot in f32: compare at that precision.
     if let Some(drot) = collected.get("drot").and_then(|v| v.as_f64())

@@ -90,11 +90,14 @@ fn assert_same_checkpoint(a: &Path, b: &Path, what: &str) {
     };
     same_weights(a, b, what);
     assert_eq!(state_without_times(a), state_without_times(b), "{what}");
-    assert_eq!(
-        read(&a.join("config.json")),
-        read(&b.join("config.json")),
-        "{what}"
-    );
+    // `train.readback` says when scalars are read, never what they are.
+    let config = |dir: &Path| {
+        let mut c: serde_json::Value =
+            serde_json::from_str(&read(&dir.join("config.json"))).unwrap();
+        c["train"].as_object_mut().unwrap().remove("readback");
+        c
+    };
+    assert_eq!(config(a), config(b), "{what}");
 
     let device = Device::flex();
     let continued: Vec<(Vec<_>, PathBuf)> = [a, b]
@@ -617,6 +620,62 @@ fn a_non_finite_loss_under_deferred_readback_keeps_the_checkpoint_before_it() {
     assert_eq!(loaded.agent.step(), saved);
     assert_eq!(RunSummary::read(&dir).unwrap().status, RunStatus::Diverged);
     std::fs::remove_dir_all(&dir).unwrap();
+}
+
+/// A side-view dataset (5 channels) trains D4 networks with the view taken
+/// from the dataset, evaluates on the side view, and refuses the rotation
+/// augmentation with the key to change.
+#[test]
+fn a_side_view_dataset_trains_d4_nets_without_augmentation() {
+    let data = crate::testutil::empty_temp_dir("train-side-data");
+    let dataset = crate::testutil::bowl_expert_dataset_of(
+        equirl_sim::ObsView::Side,
+        2,
+        0,
+        "side-view training test",
+    );
+    write_dataset(&data, &dataset, true).unwrap();
+    let run = |tag: &str, augment: bool| {
+        let dir = run_dir(tag);
+        let spec = RunSpec {
+            source: "tiny".into(),
+            overrides: [
+                "algo=iql",
+                "nets.group=dihedral",
+                "nets.group_order=4",
+                if augment {
+                    "augment.enabled=true"
+                } else {
+                    "augment.enabled=false"
+                },
+                "train.updates=10",
+            ]
+            .map(String::from)
+            .to_vec(),
+            dataset: data.clone(),
+            run_dir: dir.clone(),
+            start: StartMode::Fresh,
+            threads: 1,
+            skip_checksums: false,
+        };
+        (dir, TrainPlan::new(spec, Device::flex()))
+    };
+    let (dir, p) = run("side", false);
+    let p = p.unwrap();
+    assert_eq!(p.config.env.view, equirl_sim::ObsView::Side);
+    let summary = train(&p, &mut quiet).unwrap();
+    assert_eq!((summary.status, summary.step), (RunStatus::Complete, 10));
+    assert!(summary.best_eval.is_some());
+    assert_eq!(
+        read_run_config(&dir).unwrap().env.view,
+        equirl_sim::ObsView::Side
+    );
+    std::fs::remove_dir_all(&dir).unwrap();
+    let (dir, p) = run("side-augmented", true);
+    let e = format!("{:#}", p.map(|_| ()).unwrap_err());
+    assert!(e.contains("augment.enabled") && e.contains("side"), "{e}");
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::remove_dir_all(&data).unwrap();
 }
 
 /// The batch of an update depends on (seed, update) only, and augments as configured.

@@ -15,8 +15,8 @@
 # Runs still training are not archived: on the next machine they start over.
 #
 # DATA (optional) is the sweep's `datasets_dir`: `save` also packs its datasets
-# (every directory holding a Minari metadata.json, not the SACfD runs that made
-# them) into ARCHIVE/datasets.tar.xz, and `restore` unpacks the ones DATA lacks,
+# (every Minari dataset directory, not the SACfD runs that made them) into
+# ARCHIVE/datasets.tar.xz, and `restore` unpacks the ones DATA lacks,
 # so the remaining cells train on the very datasets the archived ones did
 # (collection is deterministic, but a later build may round differently).
 #
@@ -72,7 +72,8 @@ save)
     done
     echo "sweep_archive: saved $saved complete runs of $from to $to ($skipped not complete, left out)"
     if [[ -n $data ]]; then
-        mapfile -t sets < <(find "$data" -name metadata.json -printf '%h\n' | sort)
+        # A Minari dataset D has D/data/metadata.json (its episodes D/data/N/metadata.json).
+        mapfile -t sets < <(find "$data" -path '*/data/metadata.json' -printf '%h\n' | xargs -r -n1 dirname | sort)
         if [[ ${#sets[@]} -gt 0 ]]; then
             tar -cf - "${sets[@]}" | xz -6 -T1 > "$to/.datasets.tar.xz.tmp"
             mv "$to/.datasets.tar.xz.tmp" "$to/datasets.tar.xz"

@@ -6,9 +6,10 @@ use burn::tensor::Device;
 use super::{Adapter, DeviceSpec};
 use crate::algos::Agent;
 use crate::config::AlgoKind;
-use crate::nets::check::{CheckOptions, network_reports};
+use crate::nets::check::network_reports;
 use crate::paths::param_values;
 use crate::testutil::{fixed_batch, tiny_config};
+use equirl_nn::CheckOptions;
 
 /// Relative agreement asked of one update on the GPU against Flex.
 const UPDATE_TOLERANCE: f64 = 1e-3;

@@ -118,3 +118,64 @@ fn equivariant_nets_are_equivariant_on_the_gpu() {
         }
     }
 }
+
+/// A convolution layer's forward and backward pass on both devices — the
+/// kernels' extension ops (`conv2d` with stride and padding, max-pooling,
+/// their gradients) and the bias's broadcast — agree with Flex's to 1e-4
+/// relative to each tensor's largest value.
+#[test]
+fn a_conv_layers_gradients_agree_with_flex() {
+    use burn::tensor::activation::relu;
+    use burn::tensor::{Distribution, Tensor};
+    use equirl_nn::kernels::{conv2d, max_pool2d};
+    let cpu = Device::flex();
+    let [b, c, h, k] = [4usize, 8, 12, 3];
+    let normal = |shape: [usize; 4], std: f64| {
+        Tensor::<4>::random(shape, Distribution::Normal(0.0, std), &cpu)
+    };
+    for (stride, padding, pool) in [(1, 0, false), (1, 1, false), (2, 1, false), (1, 1, true)] {
+        let side = (h + 2 * padding - k) / stride + 1;
+        let out = if pool { side / 2 } else { side };
+        let (x, w) = (normal([b, 4, h, h], 1.0), normal([c, 4, k, k], 0.3));
+        let bias = normal([1, 1, 1, c], 0.1).reshape([c]);
+        let r = normal([b, c, out, out], 1.0);
+        let run = |d: &Device| {
+            let ad = d.clone().autodiff();
+            let on = |t: &Tensor<4>| Tensor::<4>::from_data(t.to_data(), &ad).require_grad();
+            let (x, w, r) = (on(&x), on(&w), on(&r));
+            let bias = Tensor::<1>::from_data(bias.to_data(), &ad).require_grad();
+            let mut y = conv2d(x.clone(), w.clone(), Some(bias.clone()), stride, padding);
+            if pool {
+                y = max_pool2d(relu(y), 2, 2);
+            }
+            let grads = (y.clone() * r).sum().backward();
+            [
+                y.into_data(),
+                x.grad(&grads).unwrap().into_data(),
+                w.grad(&grads).unwrap().into_data(),
+                bias.grad(&grads).unwrap().into_data(),
+            ]
+            .map(|t| t.try_to_vec::<f32>().unwrap())
+        };
+        let (a, g) = (run(&cpu), run(&gpu()));
+        for (what, p, q) in ["output", "x grad", "weight grad", "bias grad"]
+            .iter()
+            .zip(&a)
+            .zip(&g)
+            .map(|((w, p), q)| (w, p, q))
+        {
+            let scale = p.iter().fold(1e-6f32, |m, v| m.max(v.abs()));
+            let diff = p
+                .iter()
+                .zip(q)
+                .fold(0.0f32, |m, (u, v)| m.max((u - v).abs()));
+            let case = format!("stride {stride}, padding {padding}, pool {pool}: {what}");
+            eprintln!("{case}: relative {:.2e}", diff / scale);
+            assert!(
+                diff / scale <= 1e-4,
+                "{case}: relative {:.2e}",
+                diff / scale
+            );
+        }
+    }
+}

@@ -329,6 +329,41 @@ impl NetworkReport {
     }
 }
 
+/// The actor `config`'s algorithm starts from, for observations of `shape`:
+/// the first network drawn from `config.seed`, as in `Agent::new`.
+pub fn initial_actor(
+    config: &RunConfig,
+    shape: NetShape,
+    device: &Device,
+) -> Result<Actor, AgentError> {
+    draw_actor(
+        config,
+        shape,
+        &mut AgentRng::seed_from_u64(config.seed),
+        device,
+    )
+}
+
+fn draw_actor(
+    config: &RunConfig,
+    shape: NetShape,
+    rng: &mut AgentRng,
+    device: &Device,
+) -> Result<Actor, AgentError> {
+    // IQL and BC learn a state-independent std; the SAC-based algorithms
+    // (CQL, and any other) predict it.
+    let std = match config.algo {
+        AlgoKind::Iql => ActorStd::Learned {
+            init: config.iql.log_std_init,
+        },
+        AlgoKind::Bc => ActorStd::Learned {
+            init: config.bc.log_std_init,
+        },
+        _ => ActorStd::StateDependent,
+    };
+    build_actor(config.nets.actor, shape, std, rng, device)
+}
+
 /// Builds every network `config`'s algorithm trains — the same networks,
 /// with the same initial weights, as `Agent::new` (drawn from `config.seed`
 /// in the same order) — on `device` (no autodiff) and measures each one's
@@ -353,20 +388,7 @@ pub fn network_reports_for(
     device: &Device,
 ) -> Result<Vec<NetworkReport>, AgentError> {
     let mut rng = AgentRng::seed_from_u64(config.seed);
-    // IQL and BC learn a state-independent std; the SAC-based algorithms
-    // (CQL, and any other) predict it.
-    let std = if config.algo == AlgoKind::Iql {
-        ActorStd::Learned {
-            init: config.iql.log_std_init,
-        }
-    } else if config.algo == AlgoKind::Bc {
-        ActorStd::Learned {
-            init: config.bc.log_std_init,
-        }
-    } else {
-        ActorStd::StateDependent
-    };
-    let actor = build_actor(config.nets.actor, shape, std, &mut rng, device)?;
+    let actor = draw_actor(config, shape, &mut rng, device)?;
     let (kind, params) = (actor.kind(), actor.num_params());
     let mut out = vec![
         NetworkReport::new("actor", kind, params, "mean + log-std".into(), |scale| {

@@ -42,6 +42,7 @@ pub mod cnn;
 pub mod equi;
 pub mod flops;
 pub(crate) mod init;
+pub mod latent;
 
 use burn::module::Module;
 use burn::tensor::{Device, Tensor};

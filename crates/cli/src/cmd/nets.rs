@@ -6,9 +6,12 @@ use clap::{Args, ValueEnum};
 use equirl_agents::bench::{
     UpdateBench, UpdateTiming, bench_update, best, load_average, matmul_gflops,
 };
-use equirl_agents::config::{AlgoKind, GroupKind, NetKind, load_config};
+use equirl_agents::config::{AlgoKind, GroupKind, NetKind, RunConfig, load_config};
 use equirl_agents::nets::NetShape;
-use equirl_agents::nets::check::{NetworkReport, check_group, network_reports_for, worst_error};
+use equirl_agents::nets::check::{
+    NetworkReport, check_group, initial_actor, network_reports_for, worst_error,
+};
+use equirl_agents::nets::latent::latent_symmetry_gap;
 use equirl_nn::CheckOptions;
 
 /// An algorithm on the command line.
@@ -185,6 +188,51 @@ pub fn nets(args: &NetsArgs) -> Result<()> {
         );
     }
     print_elements(&reports);
+    if shape.in_channels == cfg.env.view.channels() {
+        print_latent_gap(&cfg, shape, args, &options)?;
+    }
+    Ok(())
+}
+
+/// The actor's gap between the turned scene's observation and the turned
+/// output ([`latent_symmetry_gap`]), on `options.batch` scenes of the run's
+/// task and view: reported, not asserted — in the side view it is what the
+/// networks must learn, not what they are built with.
+fn print_latent_gap(
+    cfg: &RunConfig,
+    shape: NetShape,
+    args: &NetsArgs,
+    options: &CheckOptions,
+) -> Result<()> {
+    let device = args.device.device();
+    let actor = initial_actor(cfg, shape, &device).context("building the actor")?;
+    let seeds: Vec<u64> = (0..options.batch as u64)
+        .map(|i| args.check_seed + i)
+        .collect();
+    let gaps = latent_symmetry_gap(&actor, cfg, &seeds, &device)
+        .context("measuring the latent-symmetry gap")?;
+    println!(
+        "latent-symmetry gap ({} view, {}): the scene turned about the gripper, not the image: \
+         max|π(obs(g·s)) − g·π(obs(s))| of the actor's mean over {} scenes (reset seeds {}..={}), \
+         vs outputs / vs spread{}",
+        cfg.env.view.name(),
+        cfg.env.task.name(),
+        seeds.len(),
+        seeds[0],
+        seeds[seeds.len() - 1],
+        if cfg.env.view.is_top_down() {
+            "; top-down the turned scene is the turned image, so an equivariant actor's gap \
+             is rounding"
+        } else {
+            "; the camera is fixed in the world, so no network is built to close this gap"
+        }
+    );
+    for g in &gaps {
+        println!(
+            "  scene turned {:>3}°: {:.2e} / {:.2e}",
+            g.degrees, g.max_rel, g.spread_rel
+        );
+    }
     Ok(())
 }
 

@@ -14,9 +14,9 @@
 //! these kernels made the cpu-preset Equi-CQL / Equi-IQL update 1.5–1.7×
 //! faster on one thread and 1.6–2× on two (`docs/performance.md`).
 //!
-//! The trait lists the backends it routes to (`Flex`, `Autodiff`); a GPU
-//! build must add its selector (`Cube: cfg(feature = ...)`, with the default
-//! bodies, i.e. burn's own ops), since an unlisted backend panics.
+//! The trait lists the backends it routes to (`Flex`, `Autodiff` and, in a
+//! GPU build, `Cube`: every cubecl runtime), since an unlisted backend panics.
+//! On `Cube` the default bodies run, i.e. burn's own (fused) ops.
 
 pub mod cpu;
 
@@ -28,7 +28,8 @@ use burn::backend::flex::FlexTensor;
 use burn::backend::ops::ModuleOps;
 use burn::backend::tensor::{FloatTensor, IntTensor};
 use burn::backend::{
-    Autodiff, AutodiffBackend, Backend, Dispatch, Flex, IntDType, backend_extension,
+    Autodiff, AutodiffBackend, Backend, Dispatch, Flex, TensorMetadata, backend_extension,
+    get_or_init_device_settings,
 };
 use burn::tensor::ops::ConvOptions;
 use burn::tensor::{Bytes, DType, Element, Shape, Tensor};
@@ -37,7 +38,11 @@ use cpu::{ConvGeometry, PoolGeometry};
 
 /// The convolution of [`conv2d`], the max-pooling of [`max_pool2d`] and their
 /// gradients as backend operations. The default bodies are burn's own ops.
-#[backend_extension(Flex, Autodiff)]
+#[backend_extension(
+    Flex,
+    Autodiff,
+    Cube: cfg(any(feature = "wgpu", feature = "vulkan", feature = "cuda"))
+)]
 pub trait ConvKernels: Backend {
     /// `conv2d(x, weight)` with `stride` and zero `padding` on both axes.
     fn steerable_conv2d(
@@ -68,7 +73,8 @@ pub trait ConvKernels: Backend {
     }
 
     /// [`steerable_max_pool2d`](Self::steerable_max_pool2d) and the plane
-    /// index (`y·W + x`) of each maximum, as `i64`.
+    /// index (`y·W + x`) of each maximum, as the device's integer type
+    /// (`i64` on Flex).
     fn steerable_max_pool2d_with_indices(
         x: FloatTensor<Self>,
         k: usize,
@@ -120,14 +126,17 @@ fn burn_conv2d_grad<B: Backend>(
     }
 }
 
-/// burn's own unpadded max-pooling with `i64` indices (default and fallback).
+/// burn's own unpadded max-pooling, with indices of the device's integer
+/// type (default and fallback).
 fn burn_max_pool2d_with_indices<B: Backend>(
     x: FloatTensor<B>,
     k: usize,
     stride: usize,
 ) -> (FloatTensor<B>, IntTensor<B>) {
-    let out =
-        B::max_pool2d_with_indices(x, [k; 2], [stride; 2], [0; 2], [1; 2], false, IntDType::I64);
+    // The device's own integer type, as burn's autodiff asks for: wgpu has
+    // no 64-bit integers, and its pooling's `i64` indices come back wrong.
+    let int_dtype = get_or_init_device_settings::<B>(&x.device()).int_dtype;
+    let out = B::max_pool2d_with_indices(x, [k; 2], [stride; 2], [0; 2], [1; 2], false, int_dtype);
     (out.output, out.indices)
 }
 
@@ -203,6 +212,11 @@ fn flex_tensor<E: Element>(data: Vec<E>, shape: [usize; 4]) -> FlexTensor {
         E::dtype(),
     )
 }
+
+/// Every cubecl runtime (wgpu, Vulkan, CUDA) runs burn's own ops: the
+/// default bodies.
+#[cfg(any(feature = "wgpu", feature = "vulkan", feature = "cuda"))]
+impl ConvKernels for burn::backend::Cube {}
 
 impl ConvKernels for Flex {
     fn steerable_conv2d(

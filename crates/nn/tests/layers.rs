@@ -576,7 +576,9 @@ fn cached_filter_follows_parameter_changes() {
         moved > 1e-3,
         "changing a coefficient must change the output"
     );
-    assert!(stale < 1e-6, "cached filter is stale: {stale}");
+    // Two summation orders (the kernels' and burn's) differ by float
+    // rounding, ~1e-6 here; a stale filter is off by about `moved`.
+    assert!(stale < 1e-5, "cached filter is stale: {stale}");
 }
 
 #[test]

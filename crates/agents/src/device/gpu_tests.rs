@@ -25,18 +25,25 @@ fn kinds(kind: &str) -> Vec<String> {
         .collect()
 }
 
-/// Largest |a − b| over the largest |a| (at least 1e-6), per named tensor.
+/// Largest |a − b| over the largest |a| (at least 1e-6).
+fn relative(a: &[f32], b: &[f32]) -> f64 {
+    assert_eq!(a.len(), b.len());
+    let scale = a.iter().fold(1e-6f64, |m, v| m.max(v.abs() as f64));
+    let diff = a
+        .iter()
+        .zip(b)
+        .fold(0.0f64, |m, (p, q)| m.max((p - q).abs() as f64));
+    diff / scale
+}
+
+/// [`relative`] per named tensor: the worst and its name.
 fn worst_relative(a: &[(String, Vec<f32>)], b: &[(String, Vec<f32>)]) -> (f64, String) {
     assert_eq!(a.len(), b.len());
     let mut worst = (0.0, String::new());
     for ((name, x), (_, y)) in a.iter().zip(b) {
-        let scale = x.iter().fold(1e-6f64, |m, v| m.max(v.abs() as f64));
-        let diff = x
-            .iter()
-            .zip(y)
-            .fold(0.0f64, |m, (p, q)| m.max((p - q).abs() as f64));
-        if diff / scale > worst.0 {
-            worst = (diff / scale, name.clone());
+        let rel = relative(x, y);
+        if rel > worst.0 {
+            worst = (rel, name.clone());
         }
     }
     worst
@@ -164,18 +171,10 @@ fn a_conv_layers_gradients_agree_with_flex() {
             .zip(&g)
             .map(|((w, p), q)| (w, p, q))
         {
-            let scale = p.iter().fold(1e-6f32, |m, v| m.max(v.abs()));
-            let diff = p
-                .iter()
-                .zip(q)
-                .fold(0.0f32, |m, (u, v)| m.max((u - v).abs()));
+            let rel = relative(p, q);
             let case = format!("stride {stride}, padding {padding}, pool {pool}: {what}");
-            eprintln!("{case}: relative {:.2e}", diff / scale);
-            assert!(
-                diff / scale <= 1e-4,
-                "{case}: relative {:.2e}",
-                diff / scale
-            );
+            eprintln!("{case}: relative {rel:.2e}");
+            assert!(rel <= 1e-4, "{case}: relative {rel:.2e}");
         }
     }
 }

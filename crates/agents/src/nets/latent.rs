@@ -29,7 +29,7 @@ use crate::error::AgentError;
 use crate::eval::sim_env_config;
 use crate::run::RunError;
 
-/// The gap at one quarter turn, over the scenes that could be turned.
+/// The gap at one quarter turn, over every scene.
 #[derive(Debug, Clone, PartialEq)]
 pub struct LatentGap {
     /// The scene's turn, counter-clockwise seen from above (90, 180, 270).
@@ -66,10 +66,9 @@ pub fn latent_symmetry_gap(
     let mut originals = Vec::with_capacity(seeds.len());
     for &seed in seeds {
         env.reset(Some(seed));
-        let mut layout = env.layout();
-        // The physics can measure a closed drawer a hair below 0, which
-        // `reset_to` refuses.
-        layout.drawer_extension = layout.drawer_extension.max(0.0);
+        // Rebuilt like the turned scenes, so both sides go through `reset_to`
+        // (which clamps the physics' rounding slack, LAYOUT_TOLERANCE).
+        let layout = env.layout();
         originals.push(env.reset_to(&layout)?.0);
         layouts.push(layout);
     }

@@ -11,6 +11,11 @@ episode, checks shapes, dtypes, value ranges and flags against the metadata,
 re-reads one episode file with pyarrow alone, and prints shapes and returns.
 It exits non-zero on the first failed check.
 
+Both views are checked: top-down observations are (depth, holding), depth in
+[0, 0.32] m; side-view ones (`equirl.view = "side"`) are (R, G, B, depth,
+holding), colour in [0, 1] and depth, the linearised distance along the view
+axis, within the camera's [near, far] = [0.1, 3] m.
+
 It also recomputes the length and XXH3-64 of every file listed in the
 metadata's `equirl.checksums` (with the `xxhash` package, when installed), so
 the digests equirl writes are checked by an independent implementation.
@@ -31,6 +36,14 @@ import numpy as np
 
 GAMMA = 0.99
 DEPTH_MAX = np.float32(0.32)
+SIDE_NEAR, SIDE_FAR = np.float32(0.1), np.float32(3.0)
+
+# Per view: channel count, index of the depth channel, its range, and the
+# colour channels (the holding flag is always the last channel).
+VIEWS = {
+    "top_down": dict(channels=2, depth=0, depth_range=(0.0, DEPTH_MAX), colour=()),
+    "side": dict(channels=5, depth=3, depth_range=(SIDE_NEAR, SIDE_FAR), colour=(0, 1, 2)),
+}
 
 
 def check(cond, message):
@@ -52,6 +65,12 @@ def main():
     dataset_id = meta["dataset_id"]
     ours = meta["equirl"]
     h = ours["obs_size"]
+    # Datasets written before the side view have no `view`: top-down.
+    view_name = ours.get("view", "top_down").replace("-", "_")
+    check(view_name in VIEWS, f"unknown view {view_name!r} (expected one of {sorted(VIEWS)})")
+    view = VIEWS[view_name]
+    c, d = view["channels"], view["depth"]
+    lo, hi = view["depth_range"]
 
     with tempfile.TemporaryDirectory() as tmp:
         link = pathlib.Path(tmp, dataset_id)
@@ -67,25 +86,27 @@ def main():
         print(f"  storage            {type(ds.storage).__name__} (data_format {meta['data_format']})")
         space = ds.observation_space
         print(f"  observation space  {type(space).__name__}{space.shape} {space.dtype}, "
-              f"low {space.low.min()}, high {space.high[0].max()} (depth) / {space.high[1].max()} (holding)")
+              f"view {view_name}, depth high {space.high[d].max()} / holding high {space.high[-1].max()}")
         print(f"  action space       {ds.action_space}")
         print(f"  episodes / steps   {ds.total_episodes} / {ds.total_steps}")
         print(f"  task / policy      {ours['task']} / {meta['algorithm_name']}")
         check(type(ds.storage).__name__ == "ArrowStorage", "not read by the arrow backend")
-        check(ds.observation_space.shape == (2, h, h), "observation space shape")
+        check(ds.observation_space.shape == (c, h, h), "observation space shape")
         check(ds.action_space.shape == (5,), "action space shape")
 
         returns, lengths, successes, steps = [], [], 0, 0
         for ep in ds.iterate_episodes():
             t = len(ep.actions)
             obs = np.asarray(ep.observations)
-            check(obs.shape == (t + 1, 2, h, h) and obs.dtype == np.float32, f"episode {ep.id}: observations {obs.shape} {obs.dtype}")
+            check(obs.shape == (t + 1, c, h, h) and obs.dtype == np.float32, f"episode {ep.id}: observations {obs.shape} {obs.dtype}")
             check(ep.actions.shape == (t, 5) and ep.actions.dtype == np.float32, f"episode {ep.id}: actions {ep.actions.shape}")
             check(len(ep.rewards) == t and len(ep.terminations) == t and len(ep.truncations) == t, f"episode {ep.id}: step arrays")
-            check(np.all((obs[:, 0] >= 0) & (obs[:, 0] <= DEPTH_MAX)), f"episode {ep.id}: depth outside [0, 0.32]")
-            flags = obs[:, 1, 0, 0]
-            check(np.all(obs[:, 1] == flags[:, None, None]), f"episode {ep.id}: holding channel not constant")
-            check(np.array_equal(ep.infos["holding"], flags == 1.0), f"episode {ep.id}: infos.holding disagrees with channel 1")
+            check(np.all((obs[:, d] >= lo) & (obs[:, d] <= hi)), f"episode {ep.id}: depth outside [{lo}, {hi}]")
+            for k in view["colour"]:
+                check(np.all((obs[:, k] >= 0) & (obs[:, k] <= 1)), f"episode {ep.id}: colour channel {k} outside [0, 1]")
+            flags = obs[:, -1, 0, 0]
+            check(np.all(obs[:, -1] == flags[:, None, None]), f"episode {ep.id}: holding channel not constant")
+            check(np.array_equal(ep.infos["holding"], flags == 1.0), f"episode {ep.id}: infos.holding disagrees with channel {c - 1}")
             check(np.all(np.abs(ep.actions) <= 1.0), f"episode {ep.id}: action outside [-1, 1]")
             check(bool(ep.terminations[-1] or ep.truncations[-1]), f"episode {ep.id}: last step does not end the episode")
             check(not np.any(ep.terminations[:-1] | ep.truncations[:-1]), f"episode {ep.id}: episode ends early")
@@ -124,7 +145,7 @@ def main():
         # Plain pyarrow, without minari: the episode file is an Arrow IPC file.
         path = root / "data" / "0" / "part-0.arrow"
         table = pyarrow.ipc.open_file(path).read_all()
-        first = np.asarray(table["observations"][0].values).reshape(2, h, h)
+        first = np.asarray(table["observations"][0].values).reshape(c, h, h)
         check(np.array_equal(first, np.asarray(ds[0].observations)[0]), "pyarrow and minari disagree")
         print(f"pyarrow {pyarrow.__version__}: {path.relative_to(root)} has {table.num_rows} rows, columns {table.column_names}")
         print("OK")

@@ -241,14 +241,24 @@ pub fn load_average() -> Option<[f64; 3]> {
     Some([it.next()??, it.next()??, it.next()??])
 }
 
-/// A fixed batch of `b` synthetic transitions of side `h` drawn from `seed`:
-/// depth in [0, 0.32] m, a holding flag, actions in [−1, 1], one success.
-pub fn synthetic_batch(b: usize, h: usize, seed: u64, device: &Device) -> TensorBatch {
+/// A fixed batch of `b` synthetic transitions of `channels` × `h` × `h`
+/// drawn from `seed`: the image channels uniform in [0, 0.32] (depth in
+/// metres top-down; colour and depth alike in a side view, whose values only
+/// set the data the timing runs on), the last channel a holding flag,
+/// actions in [−1, 1], one success.
+pub fn synthetic_batch(
+    b: usize,
+    channels: usize,
+    h: usize,
+    seed: u64,
+    device: &Device,
+) -> TensorBatch {
     let mut rng = AgentRng::seed_from_u64(seed);
+    let image_channels = channels.saturating_sub(1);
     let mut image = || {
-        let mut v = Vec::with_capacity(b * 2 * h * h);
+        let mut v = Vec::with_capacity(b * channels * h * h);
         for i in 0..b {
-            v.extend(rng.uniform_vec(h * h, 0.0, 0.32));
+            v.extend(rng.uniform_vec(image_channels * h * h, 0.0, 0.32));
             v.extend(std::iter::repeat_n((i % 2) as f32, h * h));
         }
         v
@@ -267,7 +277,8 @@ pub fn synthetic_batch(b: usize, h: usize, seed: u64, device: &Device) -> Tensor
         next_obs: &next_obs,
         terminated: &terminated,
     };
-    TensorBatch::from_slices(slices, b, h, device).expect("lengths match by construction")
+    TensorBatch::from_channel_slices(slices, b, channels, h, device)
+        .expect("lengths match by construction")
 }
 
 /// FLOPs of one update of `agent` as its `update` sequences the passes:
@@ -350,6 +361,7 @@ pub fn bench_update(bench: &UpdateBench, device: &Device) -> Result<UpdateTiming
 
     let batch = synthetic_batch(
         config.train.batch_size,
+        shape.in_channels,
         config.env.obs_size,
         config.seed,
         &device.clone().autodiff(),

@@ -469,4 +469,29 @@ mod tests {
             assert!(flops[&(algo, NetKind::Equivariant)] > flops[&(algo, NetKind::Cnn)]);
         }
     }
+
+    /// The side view's 5-channel D4 nets get a 5-channel batch (a 2-channel
+    /// one panicked in the encoder's input check).
+    #[test]
+    fn side_view_benchmarks_run() {
+        let overrides = [
+            "env.view=side",
+            "nets.group=dihedral",
+            "nets.group_order=4",
+            "augment.enabled=false",
+        ]
+        .map(String::from)
+        .to_vec();
+        for kind in [NetKind::Equivariant, NetKind::Cnn] {
+            let bench = UpdateBench {
+                preset: "tiny".into(),
+                algo: AlgoKind::Iql,
+                kind,
+                updates: 1,
+                overrides: overrides.clone(),
+            };
+            let t = bench_update(&bench, &Device::flex()).unwrap();
+            assert!(t.wall_median() > 0.0 && t.params > 1000, "{t:?}");
+        }
+    }
 }

@@ -16,7 +16,10 @@
 //! A group element moves the observation's pixels (a quarter turn is
 //! `numpy.rot90`, the mirror reverses the columns) and acts on an action by
 //! its field types: (dx, dy) by the 2 × 2 matrix of the plane, dθ by the
-//! sign of the element (−1 for the mirrors), p and dz not at all.
+//! sign of the element (−1 for the mirrors), p and dz not at all. The
+//! networks' actions are in the world frame, so the checks turn them into
+//! the image's frame first ([`NetShape::frame`], [`super::PlaneFrame`]):
+//! the symmetry checked is the image's.
 //!
 //! The check group depends only on the family of the network's group
 //! ([`check_group`]): C8 for C_N networks, whatever N, and D8 for D_N ones,
@@ -119,7 +122,7 @@ pub fn check_actor(
         |mut xs| {
             let out = actor.forward(xs.remove(0).into_tensor());
             pixel(
-                Tensor::cat(vec![out.mean, out.log_std], 1),
+                Tensor::cat(vec![shape.frame.to_image(out.mean), out.log_std], 1),
                 &out_type,
                 scale,
             )
@@ -144,7 +147,10 @@ pub fn check_greedy(
 ) -> Result<EquivarianceReport, AgentError> {
     let out_type = action_type(check_gspace(shape))?;
     check_equivariance_multi(
-        |mut xs| pixel(actor.greedy(xs.remove(0).into_tensor()), &out_type, scale),
+        |mut xs| {
+            let greedy = actor.greedy(xs.remove(0).into_tensor());
+            pixel(shape.frame.to_image(greedy), &out_type, scale)
+        },
         &[obs_input(shape)],
         options,
         device,
@@ -179,7 +185,7 @@ pub fn check_critic(
         |mut xs| {
             let actions = xs.remove(1).into_tensor();
             let b = actions.dims()[0];
-            let actions = actions.reshape([b * k, ACTION_DIM]);
+            let actions = shape.frame.to_world(actions.reshape([b * k, ACTION_DIM]));
             let features: CriticFeatures = critic.encode(xs.remove(0).into_tensor());
             let (q1, q2) = critic.q_from_features(&features, actions);
             pixel(

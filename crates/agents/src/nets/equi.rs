@@ -53,7 +53,7 @@ use equirl_nn::{
     PointwiseMaxPool, R2Conv, R2ConvConfig, ReLU, SequentialModule,
 };
 
-use super::{ACTION_DIM, ActorOutput, ActorStd, NetShape, encoder_layout};
+use super::{ACTION_DIM, ActorOutput, ActorStd, NetShape, PlaneFrame, encoder_layout};
 use crate::error::AgentError;
 use crate::rng::AgentRng;
 
@@ -252,6 +252,9 @@ pub struct EquiActor {
     head: R2Conv,
     /// The state-independent log-std (IQL / BC); `None` when the head predicts it.
     log_std: Option<Param<Tensor<1>>>,
+    /// How the head's (dx, dy) field lies in the world ([`NetShape::frame`]).
+    #[module(skip)]
+    frame: PlaneFrame,
 }
 
 impl EquiActor {
@@ -287,9 +290,14 @@ impl EquiActor {
             encoder,
             head,
             log_std,
+            frame: shape.frame,
         })
     }
 
+    /// The mean's (dx, dy) is in the world frame: the head's field, in the
+    /// image's frame, turned by [`PlaneFrame::to_world`]. The log-stds are
+    /// trivial fields, the same in either frame.
+    ///
     /// # Shapes
     /// - obs: `[B, C, H, H]`
     /// - output: mean and log_std `[B, 5]`
@@ -304,11 +312,13 @@ impl EquiActor {
         let b = out.dims()[0];
         match &self.log_std {
             Some(log_std) => ActorOutput {
-                mean: out,
+                mean: self.frame.to_world(out),
                 log_std: log_std.val().unsqueeze_dim::<2>(0).repeat_dim(0, b),
             },
             None => ActorOutput {
-                mean: out.clone().slice([0..b, 0..ACTION_DIM]),
+                mean: self
+                    .frame
+                    .to_world(out.clone().slice([0..b, 0..ACTION_DIM])),
                 log_std: out.slice([0..b, ACTION_DIM..2 * ACTION_DIM]),
             },
         }
@@ -327,6 +337,11 @@ impl EquiActor {
     /// The output layer.
     pub fn head(&self) -> &R2Conv {
         &self.head
+    }
+
+    /// The frame the head's (dx, dy) field is in.
+    pub fn frame(&self) -> PlaneFrame {
+        self.frame
     }
 }
 
@@ -396,6 +411,10 @@ pub struct EquiCritic {
     pub(super) encoder: EquiEncoder,
     pub(super) q1: EquiQHead,
     pub(super) q2: EquiQHead,
+    /// How the heads' (dx, dy) field lies in the world ([`NetShape::frame`]):
+    /// world-frame actions are turned into it before they enter a head.
+    #[module(skip)]
+    frame: PlaneFrame,
 }
 
 impl EquiCritic {
@@ -408,7 +427,17 @@ impl EquiCritic {
             .map_err(nn_error("the Q head input type"))?;
         let q1 = EquiQHead::new(in_type.clone(), shape.critic_head, rng, device)?;
         let q2 = EquiQHead::new(in_type, shape.critic_head, rng, device)?;
-        Ok(Self { encoder, q1, q2 })
+        Ok(Self {
+            encoder,
+            q1,
+            q2,
+            frame: shape.frame,
+        })
+    }
+
+    /// The frame the heads' (dx, dy) field is in.
+    pub fn frame(&self) -> PlaneFrame {
+        self.frame
     }
 
     /// The shared encoder.
@@ -935,6 +964,52 @@ mod tests {
         let report = check_actor(&cnn, shape, Output, &options(), &device).unwrap();
         let mirror = crate::nets::check::worst_error(&report, true, true).unwrap();
         assert!(mirror > 1e-2, "CNN\n{report}");
+    }
+
+    /// In the side view's frame the image mirror is the world's y ↦ −y
+    /// mirror: the D4 actor's world-frame greedy action on the mirrored image
+    /// is (p, dx, −dy, dz, −dθ), and the critic scores a mirrored state with
+    /// that action as the original; the image-space checks still hold.
+    #[test]
+    fn side_view_d4_nets_mirror_world_y() {
+        let device = Device::flex();
+        let mut rng = AgentRng::seed_from_u64(13);
+        let shape = d4_side().with_frame(PlaneFrame::QuarterTurn);
+        let actor = build_actor(
+            NetKind::Equivariant,
+            shape,
+            ActorStd::Learned { init: -1.0 },
+            &mut rng,
+            &device,
+        )
+        .unwrap();
+        let critic = build_critic(NetKind::Equivariant, shape, &mut rng, &device).unwrap();
+        let report = check_actor(&actor, shape, Output, &options(), &device).unwrap();
+        assert!(report.max_exact_rel() < TOL, "{report}");
+        let report = check_critic(&critic, shape, 2, Output, &options(), &device).unwrap();
+        assert!(report.max_exact_rel() < TOL, "{report}");
+
+        let x = rng.uniform([2, 5, 32, 32], 0.0, 1.0, &device);
+        let mirrored = x.clone().flip([3]);
+        let a = values(actor.greedy(x.clone()));
+        let m = values(actor.greedy(mirrored.clone()));
+        for s in 0..2 {
+            let (a, m) = (&a[s * 5..s * 5 + 5], &m[s * 5..s * 5 + 5]);
+            let want = [a[0], a[1], -a[2], a[3], -a[4]];
+            for (got, want) in m.iter().zip(want) {
+                assert!((got - want).abs() < 1e-5, "{m:?} vs {want:?}");
+            }
+            assert!(a[1].abs() > 1e-6 && a[2].abs() > 1e-6, "{a:?}");
+        }
+
+        let actions = rng.uniform([2, 5], -1.0, 1.0, &device);
+        let q = values(critic.forward(x, actions.clone()).0);
+        let world_mirror = actions * signs(2, [1., 1., -1., 1., -1.], &device);
+        let q_m = values(critic.forward(mirrored, world_mirror).0);
+        let scale = q.iter().fold(0f32, |m, x| m.max(x.abs())).max(1e-3);
+        for s in 0..2 {
+            assert!((q[s] - q_m[s]).abs() < 1e-5 * scale, "{q:?} vs {q_m:?}");
+        }
     }
 
     /// Q(g·s, g·a) = Q(s, a) and V(g·s) = V(s) for every g in D4, to float

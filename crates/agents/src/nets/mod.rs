@@ -12,7 +12,9 @@
 //! # Interfaces
 //!
 //! - Actor: `forward(obs [B, C, H, H]) -> ActorOutput { mean [B, 5], log_std [B, 5] }`
-//!   in network action order (p, dx, dy, dz, dθ). The SAC/CQL actor predicts
+//!   in network action order (p, dx, dy, dz, dθ), (dx, dy) in the world frame
+//!   (the equivariant nets turn it into and out of the image's frame,
+//!   [`PlaneFrame`]). The SAC/CQL actor predicts
 //!   the log-std from the state; the IQL/BC actor has a learnable
 //!   state-independent log-std ([`ActorStd`]).
 //! - Critic (twin heads sharing one encoder): `encode(obs) -> CriticFeatures`
@@ -41,6 +43,7 @@ pub mod check;
 pub mod cnn;
 pub mod equi;
 pub mod flops;
+pub mod frame;
 pub(crate) mod init;
 pub mod latent;
 
@@ -54,6 +57,7 @@ use crate::rng::AgentRng;
 
 pub use cnn::{CnnActor, CnnCritic, CnnEncoder, CnnValue, QHead};
 pub use equi::{EquiActor, EquiCritic, EquiEncoder, EquiQHead, EquiValue};
+pub use frame::PlaneFrame;
 
 /// Number of action components (p, dx, dy, dz, dθ).
 pub const ACTION_DIM: usize = 5;
@@ -288,10 +292,15 @@ impl Critic {
         features: &CriticFeatures,
         actions: Tensor<2>,
     ) -> (Tensor<1>, Tensor<1>) {
-        let input = features_with_actions(features, actions);
         match self {
-            Critic::Equivariant(net) => (net.q1.forward(input.clone()), net.q2.forward(input)),
-            Critic::Cnn(net) => (net.q1.forward(input.clone()), net.q2.forward(input)),
+            Critic::Equivariant(net) => {
+                let input = features_with_actions(features, net.frame().to_image(actions));
+                (net.q1.forward(input.clone()), net.q2.forward(input))
+            }
+            Critic::Cnn(net) => {
+                let input = features_with_actions(features, actions);
+                (net.q1.forward(input.clone()), net.q2.forward(input))
+            }
         }
     }
 
@@ -372,6 +381,10 @@ pub struct NetShape {
     /// (`nets.group` and `nets.group_order`; see [`NetsConfig::group`]).
     /// The CNNs ignore it.
     pub group: Group,
+    /// How world (x, y) lie in the image, for the equivariant nets' (dx, dy)
+    /// field: aligned top-down, turned by 90° in the side view
+    /// ([`PlaneFrame`]). The CNNs ignore it.
+    pub frame: PlaneFrame,
 }
 
 impl NetShape {
@@ -385,6 +398,7 @@ impl NetShape {
             critic_head: 64,
             actor_width: 64,
             group: Group::Cyclic(8),
+            frame: PlaneFrame::Aligned,
         }
     }
 
@@ -398,6 +412,7 @@ impl NetShape {
             critic_head: nets.critic_head_width.unwrap_or(nets.n_hidden),
             actor_width: nets.actor_width.unwrap_or(nets.n_hidden),
             group: nets.group(),
+            frame: PlaneFrame::Aligned,
         }
     }
 
@@ -412,9 +427,18 @@ impl NetShape {
     }
 
     /// The shape of networks for the observations of environment `env`
-    /// (its side and its view's channels) and the sizes and group of `nets`.
+    /// (its side, its view's channels and plane frame) and the sizes and
+    /// group of `nets`.
     pub fn for_env(env: &equirl_sim::EnvConfig, nets: &NetsConfig) -> Self {
-        Self::new(env.obs_size, nets).with_in_channels(env.view.channels())
+        Self::new(env.obs_size, nets)
+            .with_in_channels(env.view.channels())
+            .with_frame(PlaneFrame::of_view(env.view))
+    }
+
+    /// The same shape with world (x, y) lying in the image as `frame` says.
+    #[must_use]
+    pub fn with_frame(self, frame: PlaneFrame) -> Self {
+        Self { frame, ..self }
     }
 
     /// The same shape for observations of `channels` channels (≥ 1), e.g. 5
@@ -533,6 +557,12 @@ mod tests {
             NetShape::for_env(&env(ObsView::TopDown), &cfg.nets).in_channels,
             2
         );
-        assert_eq!(side, NetShape::new(32, &cfg.nets).with_in_channels(5));
+        assert_eq!(
+            side,
+            NetShape::new(32, &cfg.nets)
+                .with_in_channels(5)
+                .with_frame(PlaneFrame::QuarterTurn)
+        );
+        assert_eq!(NetShape::of_run(&cfg).frame, PlaneFrame::Aligned);
     }
 }

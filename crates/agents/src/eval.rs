@@ -11,11 +11,12 @@
 //! does not depend on the thread count at all, and the actor's forward pass
 //! is deterministic for a given thread count.
 
-use equirl_sim::{Action, EnvConfig, Episode, PolicyInput, SimError, VecEnv, run_episodes};
+use equirl_sim::{
+    Action, EnvConfig, Episode, Observation, PolicyInput, SimError, VecEnv, run_episodes,
+};
 use serde::{Deserialize, Serialize};
 
 use crate::config::{EnvSection, RunConfig};
-use crate::nets::OBS_CHANNELS;
 use crate::policy::GreedyPolicy;
 use crate::run::RunError;
 
@@ -200,12 +201,7 @@ pub fn batched(
     let mut stacked = Vec::new();
     move |input| {
         let n = input.obs.len();
-        let channels = input.obs.first().map_or(OBS_CHANNELS, |o| o.channels());
-        let frame = channels * obs_size * obs_size;
-        stacked.resize(n * frame, 0.0);
-        for (obs, chunk) in input.obs.iter().zip(stacked.chunks_mut(frame)) {
-            obs.write_channels(chunk);
-        }
+        Observation::stack(input.obs.iter().copied(), &mut stacked);
         let actions = policy
             .act_slices(&stacked, n, obs_size)
             .map_err(|e| SimError::Policy(e.to_string()))?;

@@ -210,6 +210,37 @@ impl Observation {
         out[at + n..].fill(if self.holding { 1.0 } else { 0.0 });
     }
 
+    /// Writes `obs` one after another into `out` (resized to fit) in the
+    /// `[n, C, H, H]` layout of a batch, each as [`Observation::write_channels`]
+    /// lays it out, and returns C (0 for no observations): what every batched
+    /// forward pass over observations (evaluation, online acting, analyses)
+    /// feeds its network.
+    ///
+    /// # Panics
+    /// If the observations do not all share one view and size.
+    pub fn stack<'a>(obs: impl IntoIterator<Item = &'a Observation>, out: &mut Vec<f32>) -> usize {
+        let mut obs = obs.into_iter().peekable();
+        let Some(first) = obs.peek() else {
+            out.clear();
+            return 0;
+        };
+        let (c, size, view) = (first.channels(), first.size, first.view());
+        let frame = c * size * size;
+        out.clear();
+        for o in obs {
+            assert!(
+                o.size == size && o.view() == view,
+                "stacked observations must share one view and size: {view} {size} px, got {} {} px",
+                o.view(),
+                o.size
+            );
+            let at = out.len();
+            out.resize(at + frame, 0.0);
+            o.write_channels(&mut out[at..]);
+        }
+        c
+    }
+
     /// The `C × H × H` channel layout as a new vector.
     pub fn to_channels(&self) -> Vec<f32> {
         let mut out = vec![0.0; self.channels() * self.size * self.size];

@@ -419,3 +419,31 @@ fn vector_envs_play_side_view_episodes() {
     let (first, _) = env.reset(Some(1));
     assert_eq!(eps[1].observations[0], first);
 }
+
+/// `Observation::stack` lays observations out as a `[n, C, H, H]` batch of their own
+/// channel layouts, for either view, and refuses to mix views.
+#[test]
+fn observations_stack_into_a_batch_of_their_channels() {
+    use equirl_sim::Observation;
+    for view in [ObsView::TopDown, ObsView::Side] {
+        let mut env = Env::new(EnvConfig {
+            obs_size: 24,
+            view,
+            ..EnvConfig::for_task(TaskKind::BlockInBowl)
+        })
+        .unwrap();
+        let (a, _) = env.reset(Some(1));
+        let (b, _) = env.reset(Some(2));
+        let mut out = vec![7.0; 3];
+        let c = Observation::stack([&a, &b], &mut out);
+        assert_eq!(c, view.channels());
+        assert_eq!(out, [a.to_channels(), b.to_channels()].concat());
+        assert_eq!(Observation::stack(std::iter::empty(), &mut out), 0);
+        assert!(out.is_empty());
+    }
+    let first = |config| Env::new(config).unwrap().reset(Some(0)).0;
+    let top = first(EnvConfig::for_task(TaskKind::BlockInBowl));
+    let side = first(side(TaskKind::BlockInBowl, top.size));
+    let mixed = std::panic::catch_unwind(|| Observation::stack([&top, &side], &mut Vec::new()));
+    assert!(mixed.is_err(), "a top-down and a side observation stacked");
+}

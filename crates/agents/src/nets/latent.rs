@@ -105,11 +105,8 @@ fn actor_means(
     h: usize,
     device: &Device,
 ) -> Result<Vec<[f32; ACTION_DIM]>, RunError> {
-    let channels = obs.first().map_or(0, Observation::channels);
-    let mut stacked = vec![0.0f32; obs.len() * channels * h * h];
-    for (o, chunk) in obs.iter().zip(stacked.chunks_mut(channels * h * h)) {
-        o.write_channels(chunk);
-    }
+    let mut stacked = Vec::new();
+    let channels = Observation::stack(obs, &mut stacked);
     let x = Tensor::<4>::from_data(
         TensorData::new(stacked, [obs.len(), channels, h, h]),
         device,

@@ -92,7 +92,7 @@ use crate::dist::TanhGaussian;
 use crate::error::AgentError;
 use crate::eval::sim_env_config;
 use crate::metrics::{MetricsWriter, TIME_WALL};
-use crate::nets::{ACTION_DIM, OBS_CHANNELS};
+use crate::nets::ACTION_DIM;
 use crate::run::{
     BUFFER_FILE, CONFIG_FILE, EvalRecord, REACHED_DIR, RUN_FILE, RunError, check_fresh_dir,
     read_json, write_json,
@@ -662,8 +662,9 @@ impl<'a> OnlineTrainer<'a> {
         let h = config.env.obs_size;
         let env_config = sim_env_config(&config.env);
         let (mut recorder, opened) = Recorder::open(dir, plan.spec.start, config, &plan.launch)?;
-        let mut buffer =
-            ReplayBuffer::with_capacity(h, online.buffer_capacity).map_err(RunError::Batch)?;
+        let mut buffer = ReplayBuffer::for_view(env_config.view, h)
+            .bounded(online.buffer_capacity)
+            .map_err(RunError::Batch)?;
         let new_slot = || -> Result<Slot, RunError> {
             let mut env = Env::new(env_config.clone())?;
             // Replaced by the first training episode's reset.
@@ -703,7 +704,8 @@ impl<'a> OnlineTrainer<'a> {
             }
             Opened::Fresh(agent) => {
                 let state = OnlineState::new(agent.metric_names().len());
-                let log = ReplayLog::create(&log_path, h).map_err(RunError::ReplayLog)?;
+                let log = ReplayLog::create_for(&log_path, env_config.view, h)
+                    .map_err(RunError::ReplayLog)?;
                 (agent, state, log, false)
             }
         };
@@ -903,14 +905,10 @@ impl<'a> OnlineTrainer<'a> {
         let h = config.env.obs_size;
         let n = self.slots.len();
         self.state.vector_steps += 1;
-        let frame = OBS_CHANNELS * h * h;
-        let mut stacked = vec![0.0f32; n * frame];
-        for (slot, chunk) in self.slots.iter().zip(stacked.chunks_mut(frame)) {
-            slot.obs.write_channels(chunk);
-        }
+        let mut stacked = Vec::new();
+        let channels = Observation::stack(self.slots.iter().map(|s| &s.obs), &mut stacked);
         let device = self.plan.launch.device.clone();
-        let obs =
-            Tensor::<4>::from_data(TensorData::new(stacked, [n, OBS_CHANNELS, h, h]), &device);
+        let obs = Tensor::<4>::from_data(TensorData::new(stacked, [n, channels, h, h]), &device);
         let mut rng =
             ChaCha8Rng::seed_from_u64(update_seed(config.seed, self.state.vector_steps, 2));
         let noise: Vec<f32> = (0..n * ACTION_DIM)

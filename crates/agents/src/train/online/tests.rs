@@ -154,6 +154,41 @@ fn a_resumed_online_run_ends_identical_to_an_uninterrupted_one() {
     }
 }
 
+/// The online loop runs the side view too: 5-channel observations act,
+/// fill a side-view buffer and its log (which used to be top-down only,
+/// so the first stored transition failed), and a run stopped and resumed
+/// from its log ends as the uninterrupted one.
+#[test]
+fn a_side_view_online_run_stores_and_resumes_its_buffer() {
+    let side: Vec<&str> = [LOOP, &["env.view=side", "augment.enabled=false"]].concat();
+    let whole = run_dir("side-whole");
+    let a = train_online(
+        &plan(spec(&whole, &side, StartMode::Fresh, None)),
+        &mut quiet,
+    )
+    .unwrap();
+    assert_eq!((a.status, a.env_steps), (OnlineStatus::Complete, 40));
+    let split = run_dir("side-split");
+    let flag = Arc::new(AtomicBool::new(false));
+    let first = plan(spec(&split, &side, StartMode::Fresh, None)).with_stop(flag.clone());
+    let stopped = train_online(&first, &mut |p: &OnlineProgress| {
+        if p.env_steps >= 14 {
+            flag.store(true, Ordering::SeqCst);
+        }
+    })
+    .unwrap();
+    assert_eq!(stopped.status, OnlineStatus::Interrupted);
+    let resumed = OnlinePlan::new(OnlineSpec::of_run_dir(&split).unwrap(), Device::flex()).unwrap();
+    let b = train_online(&resumed, &mut quiet).unwrap();
+    assert_eq!(without_times(a), without_times(b));
+    let log = |d: &Path| std::fs::read(d.join(BUFFER_FILE)).unwrap();
+    assert!(log(&whole) == log(&split), "buffer logs differ");
+    assert_eq!(&log(&whole)[..8], b"EQRLBUFS", "a side-view log");
+    for d in [whole, split] {
+        std::fs::remove_dir_all(d).unwrap();
+    }
+}
+
 /// A run stopped at a low threshold and resumed with a higher one ends
 /// bitwise as a run started for the higher one (so one run yields the
 /// near-random and then the medium policy); the checkpoint that reached

@@ -13,6 +13,7 @@ use burn::tensor::Device;
 use clap::{Args, Subcommand};
 use equirl_agents::io::write_atomic;
 use equirl_agents::load_checkpoint;
+use equirl_agents::nets::latent::latent_symmetry_gap;
 use equirl_agents::run::{RUN_FILE, RunOrigin};
 use equirl_data::minari::{Expect, read_dataset};
 use equirl_experiments::analysis::{
@@ -31,6 +32,23 @@ pub enum AnalyzeCommand {
     Critic(CriticArgs),
     /// Greedy action vs dataset action, per component, for each actor given.
     Actor(ActorArgs),
+    /// The latent-symmetry gap of each trained actor given: its mean on a
+    /// scene turned about the gripper against its turned mean.
+    Latent(LatentArgs),
+}
+
+/// Arguments of `analyze latent`.
+#[derive(Debug, Args)]
+pub struct LatentArgs {
+    /// A run directory, its `best` folder or a checkpoint folder (repeatable).
+    #[arg(long, required = true)]
+    pub checkpoint: Vec<PathBuf>,
+    /// Scenes (reset seeds --seed, --seed + 1, …) of each run's task and view.
+    #[arg(long, default_value_t = 16)]
+    pub scenes: usize,
+    /// The first scene's reset seed (away from the evaluation seeds by default).
+    #[arg(long, default_value_t = 5_000_000)]
+    pub seed: u64,
 }
 
 /// Arguments of `analyze actor`.
@@ -85,7 +103,49 @@ pub fn run(cmd: AnalyzeCommand) -> Result<()> {
     match cmd {
         AnalyzeCommand::Critic(a) => critic(&a),
         AnalyzeCommand::Actor(a) => actor(&a),
+        AnalyzeCommand::Latent(a) => latent(&a),
     }
+}
+
+/// One line per checkpoint: the gap at the scene's 90°, 180° and 270° turns,
+/// relative to the outputs / to their spread over the scenes
+/// ([`equirl_agents::nets::latent`]). Freshly built nets: `equirl nets`.
+fn latent(args: &LatentArgs) -> Result<()> {
+    let device = Device::flex();
+    let seeds: Vec<u64> = (0..args.scenes as u64).map(|i| args.seed + i).collect();
+    println!(
+        "latent-symmetry gap of trained actors: max|π(obs(g·s)) − g·π(obs(s))| of the mean, g the \
+         scene turned about the gripper, over {} scenes (reset seeds {}..), vs outputs / vs spread",
+        seeds.len(),
+        args.seed
+    );
+    println!(
+        "{:<56} {:<8} {:<11} {:>19} {:>19} {:>19}",
+        "checkpoint", "view", "actor", "90°", "180°", "270°"
+    );
+    for path in &args.checkpoint {
+        let dir = checkpoint_dir(path)?;
+        let loaded = load_checkpoint(&dir, &device)
+            .with_context(|| format!("loading the checkpoint {}", dir.display()))?;
+        let gaps = latent_symmetry_gap(loaded.agent.actor(), &loaded.config, &seeds, &device)
+            .with_context(|| format!("measuring the latent gap of {}", dir.display()))?;
+        let cells: String = gaps
+            .iter()
+            .map(|g| {
+                format!(
+                    " {:>19}",
+                    format!("{:.2e} / {:.2e}", g.max_rel, g.spread_rel)
+                )
+            })
+            .collect();
+        println!(
+            "{:<56} {:<8} {:<11}{cells}",
+            dir.display(),
+            loaded.config.env.view.name(),
+            format!("{:?}", loaded.agent.actor().kind()).to_lowercase(),
+        );
+    }
+    Ok(())
 }
 
 /// The run directory a checkpoint folder belongs to (the nearest ancestor with run.json).

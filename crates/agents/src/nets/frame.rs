@@ -112,7 +112,7 @@ mod tests {
     }
 
     fn values(t: Tensor<2>) -> Vec<f32> {
-        t.into_data().to_vec().unwrap()
+        t.into_data().try_to_vec::<f32>().unwrap()
     }
 
     #[test]

@@ -919,7 +919,8 @@ def main():
             small = any(size != 128 for _, size in encoders)
             for _ in range(max(1, args.iters)):
                 out, err = run_bounded([args.equirl, "bench", "nn", "--iters", "1", "--batch", "8",
-                                        "--small", "true" if small else "false"] + device_args,
+                                        "--small", "true" if small else "false",
+                                        "--layers", "false"] + device_args,
                                        equirl_env(t), budget, args.call_timeout)
                 if err:
                     eq_err = err

@@ -1,6 +1,7 @@
 //! The paper's reference equivariant networks (SPEC §3) and the measurements
 //! `equirl bench nn` prints: build time, forward and forward + backward time
-//! and throughput of the encoder.
+//! and throughput of the encoder, and each 3 × 3 layer's convolution under
+//! both CPU kernels.
 //!
 //! Encoder (C8, n_hidden = n, input 2 × 128 × 128): R2Conv 3×3 pad 1 from
 //! 2 trivial to n/8 regular fields, ReLU, max-pool 2; then n/4, n/2, n (each
@@ -17,6 +18,8 @@ use crate::conv::R2ConvConfig;
 use crate::error::{NnError, Result};
 use crate::field::{FieldType, GeometricTensor};
 use crate::gspace::GSpace;
+use crate::kernels::cpu::{self, ConvGeometry};
+use crate::kernels::winograd;
 use crate::pointwise::{PointwiseMaxPool, ReLU};
 use crate::sequential::{EquivariantLayer, SequentialModule};
 
@@ -238,6 +241,91 @@ pub fn time_paper_actor_build(device: &Device) -> Result<(f64, usize)> {
         t.elapsed().as_secs_f64(),
         burn::module::Module::num_params(&actor),
     ))
+}
+
+/// One 3 × 3 layer's convolution under both CPU kernels (`f32` slices, no
+/// autodiff): seconds of the forward pass, the input gradient and the
+/// weight gradient, each as `[im2col, winograd]`.
+#[derive(Clone, Debug)]
+pub struct KernelTiming {
+    /// The layer.
+    pub geometry: ConvGeometry,
+    /// Whether the default kernels run its forward pass (and weight
+    /// gradient) as Winograd.
+    pub winograd_forward: bool,
+    /// Whether they run its input gradient as Winograd.
+    pub winograd_input_grad: bool,
+    /// Forward seconds, `[im2col, winograd]`.
+    pub forward_secs: [f64; 2],
+    /// Input-gradient seconds, `[im2col, winograd]`.
+    pub input_grad_secs: [f64; 2],
+    /// Weight-gradient seconds, `[im2col, winograd]`.
+    pub weight_grad_secs: [f64; 2],
+}
+
+/// The 3 × 3 layers of the paper's encoder (n_hidden 64, 128 px) after its
+/// 2-channel first one, then those of the cpu preset's (32 px; the actor's
+/// width 16, the critic's 8) on maps of 16 × 16 and more, at `batch`.
+pub fn encoder_conv_layers(batch: usize) -> Vec<ConvGeometry> {
+    [
+        (64, 64, 128, 1),
+        (128, 32, 256, 1),
+        (256, 16, 512, 1),
+        (512, 8, 1024, 1),
+        (1024, 8, 512, 0),
+        (16, 32, 32, 1),
+        (32, 32, 64, 1),
+        (64, 16, 128, 1),
+        (8, 32, 16, 1),
+        (32, 16, 64, 1),
+    ]
+    .map(|(c_in, size, c_out, pad)| ConvGeometry {
+        batch,
+        c_in,
+        h: size,
+        w: size,
+        c_out,
+        k: 3,
+        stride: 1,
+        pad,
+    })
+    .to_vec()
+}
+
+/// Times `g`'s three passes under both kernels: `iters` runs after a warm-up.
+pub fn time_conv_kernels(g: &ConvGeometry, iters: usize) -> Result<KernelTiming> {
+    let iters = iters.max(1);
+    let fill = |n: usize, m: usize| -> Vec<f32> {
+        (0..n)
+            .map(|i| ((i * m % 97) as f32 - 48.0) / 32.0)
+            .collect()
+    };
+    let x = fill(g.batch * g.c_in * g.h * g.w, 31);
+    let w = fill(g.c_out * g.c_in * 9, 17);
+    let dy = fill(g.batch * g.c_out * g.h_out() * g.w_out(), 53);
+    let time = |f: &dyn Fn() -> Vec<f32>| {
+        mean_secs(iters, || {
+            std::hint::black_box(f());
+            Ok(())
+        })
+    };
+    Ok(KernelTiming {
+        geometry: *g,
+        winograd_forward: winograd::applies(g),
+        winograd_input_grad: winograd::applies_to_input_grad(g),
+        forward_secs: [
+            time(&|| cpu::im2col_conv2d(&x, &w, g))?,
+            time(&|| winograd::conv2d(&x, &w, g))?,
+        ],
+        input_grad_secs: [
+            time(&|| cpu::im2col_conv2d_input_grad(&w, &dy, g))?,
+            time(&|| winograd::conv2d_input_grad(&w, &dy, g))?,
+        ],
+        weight_grad_secs: [
+            time(&|| cpu::im2col_conv2d_weight_grad(&x, &dy, g))?,
+            time(&|| winograd::conv2d_weight_grad(&x, &dy, g))?,
+        ],
+    })
 }
 
 /// Mean seconds of `f` over `iters` runs after one warm-up run.

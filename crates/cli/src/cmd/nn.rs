@@ -4,7 +4,9 @@ use anyhow::{Context, Result};
 use burn::module::Module;
 use burn::tensor::Device;
 use clap::{Args, Subcommand};
-use equirl_nn::bench::{time_encoder, time_paper_actor_build};
+use equirl_nn::bench::{
+    encoder_conv_layers, time_conv_kernels, time_encoder, time_paper_actor_build,
+};
 use equirl_nn::{CheckOptions, GSpace, Group, R2ConvConfig, check_equivariance};
 
 /// Equivariant-layer commands.
@@ -162,6 +164,10 @@ pub struct NnBenchArgs {
     /// Also time the smaller encoders (n_hidden 32 at 64 px, 16 at 32 px).
     #[arg(long, default_value_t = true, action = clap::ArgAction::Set)]
     pub small: bool,
+    /// On the CPU, also time each encoder layer's convolution as im2col and
+    /// as Winograd (the kernels' table).
+    #[arg(long, default_value_t = true, action = clap::ArgAction::Set)]
+    pub layers: bool,
     /// Where the networks run.
     #[command(flatten)]
     pub device: crate::DeviceArg,
@@ -215,5 +221,44 @@ pub fn bench(args: &NnBenchArgs) -> Result<()> {
     println!(
         "inference = forward with cached filters; exported = the same network as plain burn Conv2d layers."
     );
+    if args.layers && matches!(args.device.spec, equirl_agents::device::DeviceSpec::Cpu) {
+        conv_kernels(args)?;
+    }
+    Ok(())
+}
+
+/// The CPU kernels' table: each encoder layer's three convolution passes as
+/// im2col + GEMM and as Winograd, and which one the default runs (`*`).
+fn conv_kernels(args: &NnBenchArgs) -> Result<()> {
+    println!();
+    println!(
+        "3x3 layer convolutions, batch {}, ms (im2col / winograd; * = the kernel training runs):",
+        args.batch
+    );
+    println!(
+        "{:<28} {:>21} {:>21} {:>21}",
+        "layer", "forward", "input grad", "weight grad"
+    );
+    let cell = |secs: [f64; 2], wino: bool| {
+        let mark = |on: bool| if on { "*" } else { " " };
+        format!(
+            "{:>9.1}{} / {:>7.1}{}",
+            secs[0] * 1e3,
+            mark(!wino),
+            secs[1] * 1e3,
+            mark(wino)
+        )
+    };
+    for g in encoder_conv_layers(args.batch) {
+        let t = time_conv_kernels(&g, args.iters)
+            .with_context(|| format!("timing the convolution kernels on {g:?}"))?;
+        println!(
+            "{:<28} {:>21} {:>21} {:>21}",
+            format!("{}->{} ch, {}x{}, pad {}", g.c_in, g.c_out, g.h, g.w, g.pad),
+            cell(t.forward_secs, t.winograd_forward),
+            cell(t.input_grad_secs, t.winograd_input_grad),
+            cell(t.weight_grad_secs, t.winograd_forward)
+        );
+    }
     Ok(())
 }

@@ -19,6 +19,8 @@
 
 use rayon::prelude::*;
 
+use super::winograd;
+
 /// Rows of one dense forward GEMM (see [`conv2d`]): a fixed shape, so a
 /// row's result does not depend on the batch size.
 const DENSE_ROWS: usize = 8;
@@ -128,7 +130,7 @@ impl ConvGeometry {
 /// The pointers must address the whole operands under those strides, and
 /// `dst` must not overlap `a` or `b`.
 #[allow(clippy::too_many_arguments)]
-unsafe fn matmul(
+pub(super) unsafe fn matmul(
     (m, n, k): (usize, usize, usize),
     dst: *mut f32,
     dst_rs: usize,
@@ -235,8 +237,47 @@ fn col2im(col: &[f32], g: &ConvGeometry, dx: &mut [f32], ld: usize) {
 }
 
 /// `y = conv2d(x, weight)` without bias: `x` `[B, C_in, H, W]`, `weight`
-/// `[C_out, C_in, k, k]`, returns `[B, C_out, H_out, W_out]`.
+/// `[C_out, C_in, k, k]`, returns `[B, C_out, H_out, W_out]`. The large
+/// 3 × 3 layers run as Winograd's F(2 × 2, 3 × 3) ([`winograd::applies`]),
+/// the rest as im2col + GEMM.
 pub fn conv2d(x: &[f32], weight: &[f32], g: &ConvGeometry) -> Vec<f32> {
+    check_lengths(g, x.len(), weight.len(), None);
+    if winograd::applies(g) {
+        winograd::conv2d(x, weight, g)
+    } else {
+        im2col_conv2d(x, weight, g)
+    }
+}
+
+/// The gradient of [`conv2d`] with respect to `x`, from the output gradient
+/// `dy` `[B, C_out, H_out, W_out]`: `[B, C_in, H, W]`.
+pub fn conv2d_input_grad(weight: &[f32], dy: &[f32], g: &ConvGeometry) -> Vec<f32> {
+    check_lengths(
+        g,
+        g.batch * g.c_in * g.hw_in(),
+        weight.len(),
+        Some(dy.len()),
+    );
+    if winograd::applies_to_input_grad(g) {
+        winograd::conv2d_input_grad(weight, dy, g)
+    } else {
+        im2col_conv2d_input_grad(weight, dy, g)
+    }
+}
+
+/// The gradient of [`conv2d`] with respect to `weight`, from the input `x`
+/// and the output gradient `dy`: `[C_out, C_in, k, k]`.
+pub fn conv2d_weight_grad(x: &[f32], dy: &[f32], g: &ConvGeometry) -> Vec<f32> {
+    check_lengths(g, x.len(), g.c_out * g.col_rows(), Some(dy.len()));
+    if winograd::applies(g) {
+        winograd::conv2d_weight_grad(x, dy, g)
+    } else {
+        im2col_conv2d_weight_grad(x, dy, g)
+    }
+}
+
+/// [`conv2d`] as im2col + GEMM, for every geometry.
+pub fn im2col_conv2d(x: &[f32], weight: &[f32], g: &ConvGeometry) -> Vec<f32> {
     check_lengths(g, x.len(), weight.len(), None);
     let (rows, hw_out, plane_in) = (g.col_rows(), g.hw_out(), g.c_in * g.hw_in());
     // The forward pass is batch-invariant: a batch element's output does not
@@ -306,9 +347,8 @@ pub fn conv2d(x: &[f32], weight: &[f32], g: &ConvGeometry) -> Vec<f32> {
     y
 }
 
-/// The gradient of [`conv2d`] with respect to `x`, from the output gradient
-/// `dy` `[B, C_out, H_out, W_out]`: `[B, C_in, H, W]`.
-pub fn conv2d_input_grad(weight: &[f32], dy: &[f32], g: &ConvGeometry) -> Vec<f32> {
+/// [`conv2d_input_grad`] as GEMM + col2im, for every geometry.
+pub fn im2col_conv2d_input_grad(weight: &[f32], dy: &[f32], g: &ConvGeometry) -> Vec<f32> {
     check_lengths(
         g,
         g.batch * g.c_in * g.hw_in(),
@@ -377,9 +417,8 @@ pub fn conv2d_input_grad(weight: &[f32], dy: &[f32], g: &ConvGeometry) -> Vec<f3
     dx
 }
 
-/// The gradient of [`conv2d`] with respect to `weight`, from the input `x`
-/// and the output gradient `dy`: `[C_out, C_in, k, k]`.
-pub fn conv2d_weight_grad(x: &[f32], dy: &[f32], g: &ConvGeometry) -> Vec<f32> {
+/// [`conv2d_weight_grad`] as im2col + GEMM, for every geometry.
+pub fn im2col_conv2d_weight_grad(x: &[f32], dy: &[f32], g: &ConvGeometry) -> Vec<f32> {
     check_lengths(g, x.len(), g.c_out * g.col_rows(), Some(dy.len()));
     let (rows, hw_out) = (g.col_rows(), g.hw_out());
     if g.is_dense() {
@@ -484,7 +523,7 @@ fn group_rows<'a>(src: &'a [f32], c: usize, hw: usize, buf: &'a mut Vec<f32>) ->
 
 /// Panics on slices that do not match `g` (the callers checked shapes; a
 /// mismatch here is a bug, and unchecked lengths would be unsound).
-fn check_lengths(g: &ConvGeometry, x: usize, weight: usize, dy: Option<usize>) {
+pub(super) fn check_lengths(g: &ConvGeometry, x: usize, weight: usize, dy: Option<usize>) {
     assert!(
         g.k >= 1 && g.stride >= 1 && g.h + 2 * g.pad >= g.k && g.w + 2 * g.pad >= g.k,
         "impossible convolution {g:?}"

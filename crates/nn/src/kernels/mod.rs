@@ -19,6 +19,7 @@
 //! On `Cube` the default bodies run, i.e. burn's own (fused) ops.
 
 pub mod cpu;
+pub mod winograd;
 
 use burn::backend::autodiff::checkpoint::base::Checkpointer;
 use burn::backend::autodiff::checkpoint::strategy::CheckpointStrategy;
@@ -491,7 +492,8 @@ mod tests {
     }
 
     /// The encoder's 3 × 3 layers with and without padding, the heads' 1 × 1
-    /// maps, strides, odd sizes, a 5 × 5 filter.
+    /// maps, strides, odd sizes, a 5 × 5 filter, and two layers the Winograd
+    /// kernels take.
     fn cases() -> Vec<ConvGeometry> {
         [
             (2, 2, 9, 9, 8, 3, 1, 1),
@@ -504,6 +506,9 @@ mod tests {
             (2, 3, 4, 4, 2, 5, 1, 2),
             (8, 16, 4, 4, 32, 3, 1, 1),
             (7, 4, 3, 3, 8, 1, 1, 0),
+            // Large enough for Winograd (`winograd::applies`), padded and not.
+            (2, 16, 16, 16, 32, 3, 1, 1),
+            (1, 24, 19, 17, 16, 3, 1, 0),
         ]
         .map(|(batch, c_in, h, w, c_out, k, stride, pad)| ConvGeometry {
             batch,
@@ -523,6 +528,8 @@ mod tests {
     /// default pool and on one thread, which groups batch elements otherwise.
     #[test]
     fn matches_flex_convolution_and_its_gradients() {
+        let wino = cases().iter().filter(|g| winograd::applies(g)).count();
+        assert_eq!(wino, 2, "the Winograd cases no longer reach its kernels");
         check_against_flex();
         let one = rayon::ThreadPoolBuilder::new()
             .num_threads(1)

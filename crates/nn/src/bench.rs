@@ -279,16 +279,7 @@ pub fn encoder_conv_layers(batch: usize) -> Vec<ConvGeometry> {
         (8, 32, 16, 1),
         (32, 16, 64, 1),
     ]
-    .map(|(c_in, size, c_out, pad)| ConvGeometry {
-        batch,
-        c_in,
-        h: size,
-        w: size,
-        c_out,
-        k: 3,
-        stride: 1,
-        pad,
-    })
+    .map(|(c_in, size, c_out, pad)| ConvGeometry::square_3x3(batch, c_in, size, c_out, pad))
     .to_vec()
 }
 

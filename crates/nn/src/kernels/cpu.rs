@@ -1,6 +1,7 @@
 //! The 2-D convolution and its two gradients, and max-pooling, on contiguous
 //! `f32` slices (NCHW data, `[C_out, C_in, k, k]` filters); the convolution
-//! as im2col + GEMM on the `gemm` crate.
+//! as im2col + GEMM on the `gemm` crate, or, for the larger 3 × 3 layers, as
+//! [`winograd`]'s F(2 × 2, 3 × 3).
 //!
 //! Why not Flex's own: Flex runs every convolution as a 3-D one through an
 //! NHWC copy, writes each GEMM tile back transposed, and gets its weight
@@ -48,6 +49,20 @@ pub struct ConvGeometry {
 }
 
 impl ConvGeometry {
+    /// A 3 × 3 stride-1 filter on `size` × `size` maps: the encoders' layers.
+    pub fn square_3x3(batch: usize, c_in: usize, size: usize, c_out: usize, pad: usize) -> Self {
+        Self {
+            batch,
+            c_in,
+            h: size,
+            w: size,
+            c_out,
+            k: 3,
+            stride: 1,
+            pad,
+        }
+    }
+
     /// Output height.
     pub fn h_out(&self) -> usize {
         (self.h + 2 * self.pad - self.k) / self.stride + 1
@@ -441,52 +456,61 @@ pub fn im2col_conv2d_weight_grad(x: &[f32], dy: &[f32], g: &ConvGeometry) -> Vec
     }
     let (size, group) = (g.c_out * rows, g.group_size());
     let (plane_in, plane_out) = (g.c_in * g.hw_in(), g.c_out * hw_out);
-    // One partial sum per chunk of the batch, then the chunks in order: the
-    // same thread count gives the same chunks, hence the same bits.
-    let chunks = rayon::current_num_threads().clamp(1, g.batch.max(1));
-    let per_chunk = g.batch.div_ceil(chunks);
-    let partials: Vec<Vec<f32>> = (0..g.batch.div_ceil(per_chunk))
-        .into_par_iter()
-        .map(|chunk| {
-            let mut dw = vec![0.0; size];
-            let (mut col_buf, mut dy_buf) = (Vec::new(), Vec::new());
-            let (first, end) = (chunk * per_chunk, ((chunk + 1) * per_chunk).min(g.batch));
-            for lo in (first..end).step_by(group) {
-                let hi = (lo + group).min(end);
-                let col = columns(&x[lo * plane_in..hi * plane_in], g, &mut col_buf);
-                let dy_g = group_rows(
-                    &dy[lo * plane_out..hi * plane_out],
-                    g.c_out,
-                    hw_out,
-                    &mut dy_buf,
+    sum_over_batch_chunks(g.batch, size, |first, end| {
+        let mut dw = vec![0.0; size];
+        let (mut col_buf, mut dy_buf) = (Vec::new(), Vec::new());
+        for lo in (first..end).step_by(group) {
+            let hi = (lo + group).min(end);
+            let col = columns(&x[lo * plane_in..hi * plane_in], g, &mut col_buf);
+            let dy_g = group_rows(
+                &dy[lo * plane_out..hi * plane_out],
+                g.c_out,
+                hw_out,
+                &mut dy_buf,
+            );
+            let n = (hi - lo) * hw_out;
+            // SAFETY: dw [C_out, rows], dy_g [C_out, n], colᵀ [n, rows]
+            // read through strides.
+            unsafe {
+                matmul(
+                    (g.c_out, rows, n),
+                    dw.as_mut_ptr(),
+                    rows,
+                    lo > first,
+                    dy_g.as_ptr(),
+                    (n, 1),
+                    col.as_ptr(),
+                    (1, n),
                 );
-                let n = (hi - lo) * hw_out;
-                // SAFETY: dw [C_out, rows], dy_g [C_out, n], colᵀ [n, rows]
-                // read through strides.
-                unsafe {
-                    matmul(
-                        (g.c_out, rows, n),
-                        dw.as_mut_ptr(),
-                        rows,
-                        lo > first,
-                        dy_g.as_ptr(),
-                        (n, 1),
-                        col.as_ptr(),
-                        (1, n),
-                    );
-                }
             }
-            dw
-        })
+        }
+        dw
+    })
+}
+
+/// `Σ part(first, end)` over chunks `[first, end)` of a batch of `batch`,
+/// each a `size`-long partial sum computed in parallel, added in chunk
+/// order. Chunks are one per thread, so the same thread count gives the same
+/// chunks, hence the same bits.
+pub(super) fn sum_over_batch_chunks(
+    batch: usize,
+    size: usize,
+    part: impl Fn(usize, usize) -> Vec<f32> + Sync,
+) -> Vec<f32> {
+    let chunks = rayon::current_num_threads().clamp(1, batch.max(1));
+    let per_chunk = batch.div_ceil(chunks).max(1);
+    let partials: Vec<Vec<f32>> = (0..batch.div_ceil(per_chunk))
+        .into_par_iter()
+        .map(|chunk| part(chunk * per_chunk, ((chunk + 1) * per_chunk).min(batch)))
         .collect();
     let mut parts = partials.into_iter();
-    let mut dw = parts.next().unwrap_or_else(|| vec![0.0; size]);
+    let mut sum = parts.next().unwrap_or_else(|| vec![0.0; size]);
     for part in parts {
-        for (d, p) in dw.iter_mut().zip(&part) {
+        for (d, p) in sum.iter_mut().zip(&part) {
             *d += p;
         }
     }
-    dw
+    sum
 }
 
 /// The im2col matrix `[rows, n·H_out·W_out]` of the `n` batch elements in

@@ -25,7 +25,7 @@
 
 use rayon::prelude::*;
 
-use super::cpu::{ConvGeometry, check_lengths, matmul};
+use super::cpu::{ConvGeometry, check_lengths, matmul, sum_over_batch_chunks};
 
 /// Entries of the transform domain: a 4 × 4 tile.
 const XI: usize = 16;
@@ -351,47 +351,33 @@ pub fn conv2d_weight_grad(x: &[f32], dy: &[f32], g: &ConvGeometry) -> Vec<f32> {
     let (_, _, t_n) = tiles(g);
     let (plane_in, plane_out) = (g.c_in * g.h * g.w, g.c_out * g.h_out() * g.w_out());
     let size = XI * g.c_out * g.c_in;
-    // One partial sum per chunk of the batch, then the chunks in order: the
-    // same thread count gives the same chunks, hence the same bits.
-    let chunks = rayon::current_num_threads().clamp(1, g.batch.max(1));
-    let per_chunk = g.batch.div_ceil(chunks);
-    let partials: Vec<Vec<f32>> = (0..g.batch.div_ceil(per_chunk))
-        .into_par_iter()
-        .map(|chunk| {
-            let mut du = vec![0.0; size];
-            let mut v = vec![0.0; XI * g.c_in * t_n];
-            let mut w_t = vec![0.0; XI * g.c_out * t_n];
-            let (first, end) = (chunk * per_chunk, ((chunk + 1) * per_chunk).min(g.batch));
-            for b in first..end {
-                input_transform(&x[b * plane_in..][..plane_in], g, &mut v);
-                output_grad_transform(&dy[b * plane_out..][..plane_out], g, &mut w_t);
-                for xi in 0..XI {
-                    // SAFETY: du[ξ] is [C_out, C_in], w_t[ξ] [C_out, tiles],
-                    // v[ξ]ᵀ [tiles, C_in] read through strides.
-                    unsafe {
-                        matmul(
-                            (g.c_out, g.c_in, t_n),
-                            du[xi * g.c_out * g.c_in..].as_mut_ptr(),
-                            g.c_in,
-                            b > first,
-                            w_t[xi * g.c_out * t_n..].as_ptr(),
-                            (t_n, 1),
-                            v[xi * g.c_in * t_n..].as_ptr(),
-                            (1, t_n),
-                        );
-                    }
+    // One partial sum per chunk of the batch, the chunks in order.
+    let du = sum_over_batch_chunks(g.batch, size, |first, end| {
+        let mut du = vec![0.0; size];
+        let mut v = vec![0.0; XI * g.c_in * t_n];
+        let mut w_t = vec![0.0; XI * g.c_out * t_n];
+        for b in first..end {
+            input_transform(&x[b * plane_in..][..plane_in], g, &mut v);
+            output_grad_transform(&dy[b * plane_out..][..plane_out], g, &mut w_t);
+            for xi in 0..XI {
+                // SAFETY: du[ξ] is [C_out, C_in], w_t[ξ] [C_out, tiles],
+                // v[ξ]ᵀ [tiles, C_in] read through strides.
+                unsafe {
+                    matmul(
+                        (g.c_out, g.c_in, t_n),
+                        du[xi * g.c_out * g.c_in..].as_mut_ptr(),
+                        g.c_in,
+                        b > first,
+                        w_t[xi * g.c_out * t_n..].as_ptr(),
+                        (t_n, 1),
+                        v[xi * g.c_in * t_n..].as_ptr(),
+                        (1, t_n),
+                    );
                 }
             }
-            du
-        })
-        .collect();
-    let mut parts = partials.into_iter();
-    let mut du = parts.next().unwrap_or_else(|| vec![0.0; size]);
-    for part in parts {
-        for (d, p) in du.iter_mut().zip(&part) {
-            *d += p;
         }
-    }
+        du
+    });
     filter_transform_adjoint(&du, g.c_out, g.c_in)
 }
 
@@ -471,16 +457,7 @@ mod tests {
     /// 8-channel inputs do not.
     #[test]
     fn applies_to_the_large_layers_only() {
-        let layer = |c_in, size, c_out| ConvGeometry {
-            batch: 8,
-            c_in,
-            h: size,
-            w: size,
-            c_out,
-            k: 3,
-            stride: 1,
-            pad: 1,
-        };
+        let layer = |c_in, size, c_out| ConvGeometry::square_3x3(8, c_in, size, c_out, 1);
         assert!(applies(&layer(64, 64, 128)));
         assert!(applies(&layer(128, 32, 256)));
         assert!(applies(&layer(256, 16, 512)));

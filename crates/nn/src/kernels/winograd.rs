@@ -127,6 +127,20 @@ fn filter_transform_adjoint(du: &[f32], c_out: usize, c_in: usize) -> Vec<f32> {
     dw
 }
 
+/// The `len`-long runs at `base`, `base + stride`, `base + 2·stride` and
+/// `base + 3·stride` of `v`: one tile row's entries at four consecutive ξ.
+fn four_rows(v: &mut [f32], base: usize, stride: usize, len: usize) -> [&mut [f32]; 4] {
+    let (r0, rest) = v[base..].split_at_mut(stride);
+    let (r1, rest) = rest.split_at_mut(stride);
+    let (r2, r3) = rest.split_at_mut(stride);
+    [
+        &mut r0[..len],
+        &mut r1[..len],
+        &mut r2[..len],
+        &mut r3[..len],
+    ]
+}
+
 /// `Bᵀ d B` of every input patch of one batch element `x` `[C_in, H, W]`,
 /// into `v` `[ξ][C_in][tiles]`; the patch of tile (ty, tx) starts at input
 /// (2ty − pad, 2tx − pad), zero outside the input.
@@ -166,10 +180,7 @@ fn input_transform(x: &[f32], g: &ConvGeometry, v: &mut [f32]) {
             }
             let at = c * t_n + ty * tw;
             for (i, ri) in r.chunks_exact(wp).enumerate() {
-                let base = i * 4 * stride_xi + at;
-                let (o0, rest) = v[base..].split_at_mut(stride_xi);
-                let (o1, rest) = rest.split_at_mut(stride_xi);
-                let (o2, o3) = rest.split_at_mut(stride_xi);
+                let [o0, o1, o2, o3] = four_rows(v, i * 4 * stride_xi + at, stride_xi, tw);
                 for tx in 0..tw {
                     let (a, b, cc, d) =
                         (ri[2 * tx], ri[2 * tx + 1], ri[2 * tx + 2], ri[2 * tx + 3]);
@@ -259,10 +270,7 @@ fn output_grad_transform(dy: &[f32], g: &ConvGeometry, w_t: &mut [f32]) {
             // Columns: (A e) Aᵀ.
             let at = c * t_n + ty * tw;
             for (i, qi) in q.chunks_exact(wp).enumerate() {
-                let base = i * 4 * stride_xi + at;
-                let (o0, rest) = w_t[base..].split_at_mut(stride_xi);
-                let (o1, rest) = rest.split_at_mut(stride_xi);
-                let (o2, o3) = rest.split_at_mut(stride_xi);
+                let [o0, o1, o2, o3] = four_rows(w_t, i * 4 * stride_xi + at, stride_xi, tw);
                 for tx in 0..tw {
                     let (a, b) = (qi[2 * tx], qi[2 * tx + 1]);
                     o0[tx] = a;

@@ -387,11 +387,7 @@ impl Update for Cql {
             let bc = dist_s.action_log_likelihood(batch.actions.clone());
             actor_loss(alpha.clone(), log_pi, bc)
         } else {
-            let (qp1, qp2) = nets
-                .critic
-                .online
-                .net
-                .q_from_features(&features.detach(), a_pi);
+            let (qp1, qp2) = nets.actor_q(&features, a_pi);
             actor_loss(alpha.clone(), log_pi, min_q(qp1, qp2))
         };
         let [(q1, s1), (q2, s2)] = self.score_sampled_actions(

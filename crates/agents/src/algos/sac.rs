@@ -36,7 +36,9 @@ use crate::checkpoint::{PartReader, PartWriter};
 use crate::config::{AlgoKind, RunConfig};
 use crate::dist::TanhGaussian;
 use crate::error::{AgentError, ConfigError};
-use crate::nets::{ACTION_DIM, Actor, ActorStd, NetShape, build_actor, build_critic};
+use crate::nets::{
+    ACTION_DIM, Actor, ActorStd, CriticFeatures, NetShape, build_actor, build_critic,
+};
 use crate::rng::AgentRng;
 
 /// SAC / SACfD hyper-parameters (`[sac]` in the presets).
@@ -251,9 +253,23 @@ impl SoftActorCritic {
         (dist_next, y)
     }
 
-    /// The optimizer steps of an update — α, actor, critic — then the target
-    /// critic's soft update. In turn, not side by side: the actor's loss runs
-    /// through the critic's heads, so the two graphs share parameters.
+    /// Q of the policy's actions `a_pi` at the critic's (detached) features,
+    /// through a copy of the online critic whose parameters are frozen: the
+    /// gradient reaches `a_pi` as through the critic itself, but the actor's
+    /// graph shares no node with the critic's, so [`step`](Self::step) can
+    /// run the two backward passes side by side.
+    pub(crate) fn actor_q(
+        &self,
+        features: &CriticFeatures,
+        a_pi: Tensor<2>,
+    ) -> (Tensor<1>, Tensor<1>) {
+        let frozen = self.critic.online.net.clone().no_grad();
+        frozen.q_from_features(&features.detach(), a_pi)
+    }
+
+    /// The optimizer steps of an update — α, then the actor beside the critic
+    /// (their graphs are disjoint: the actor's loss reads the critic through
+    /// [`actor_q`](Self::actor_q)) — then the target critic's soft update.
     pub(crate) fn step(
         &mut self,
         alpha_loss: Tensor<1>,
@@ -261,8 +277,11 @@ impl SoftActorCritic {
         critic_loss: Tensor<1>,
     ) {
         self.log_alpha.step(alpha_loss.backward());
-        self.actor.step(actor_loss.backward());
-        self.critic.online.step(critic_loss.backward());
+        let (actor, critic) = (&mut self.actor, &mut self.critic.online);
+        rayon::join(
+            || actor.step(actor_loss.backward()),
+            || critic.step(critic_loss.backward()),
+        );
         self.critic.update_target(self.tau);
     }
 
@@ -378,11 +397,7 @@ impl Update for Sac {
             cfg.target_entropy,
         );
         let features = nets.critic.online.net.encode(obs);
-        let (qp1, qp2) = nets
-            .critic
-            .online
-            .net
-            .q_from_features(&features.detach(), a_pi.clone());
+        let (qp1, qp2) = nets.actor_q(&features, a_pi.clone());
         let mut actor_loss = actor_loss(alpha.clone(), log_pi, min_q(qp1, qp2));
         if let Some((weight, mask)) = expert {
             let bc = bc_loss(a_pi, batch.actions.clone(), mask.clone());

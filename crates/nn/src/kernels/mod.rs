@@ -477,16 +477,20 @@ mod tests {
     use burn::tensor::module::conv2d as flex_conv2d;
     use burn::tensor::{Device, Distribution, TensorData};
 
-    /// Largest |a − b| over max(1, max |b|): a relative error on the tensor's scale.
+    /// [`rel_err_of`] of two tensors' data.
     fn rel_err(a: TensorData, b: TensorData) -> f32 {
-        let (a, b) = (
-            a.try_to_vec::<f32>().unwrap(),
-            b.try_to_vec::<f32>().unwrap(),
-        );
+        rel_err_of(
+            &a.try_to_vec::<f32>().unwrap(),
+            &b.try_to_vec::<f32>().unwrap(),
+        )
+    }
+
+    /// Largest |a − b| over max(1, max |b|): a relative error on the tensor's scale.
+    pub(super) fn rel_err_of(a: &[f32], b: &[f32]) -> f32 {
         assert_eq!(a.len(), b.len());
         let scale = b.iter().fold(1.0f32, |m, v| m.max(v.abs()));
         a.iter()
-            .zip(&b)
+            .zip(b)
             .fold(0.0f32, |m, (x, y)| m.max((x - y).abs()))
             / scale
     }

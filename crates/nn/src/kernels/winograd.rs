@@ -44,21 +44,27 @@ const MIN_CHANNELS: usize = 16;
 /// the input gradient, its 8 × 8 layers 1.2–3× slower.
 const MIN_TILES: usize = 64;
 
-/// Whether a convolution runs here: a 3 × 3 stride-1 filter, padding at
-/// most 2, and channels and map large enough (see the constants).
+/// Whether F(2 × 2, 3 × 3) computes `g` at all: a 3 × 3 stride-1 filter
+/// with padding at most 2 (so that [`transposed`] has one).
+fn is_f2x2_3x3(g: &ConvGeometry) -> bool {
+    g.k == 3 && g.stride == 1 && g.pad <= 2
+}
+
+/// Panics unless [`is_f2x2_3x3`] holds.
+fn assert_f2x2_3x3(g: &ConvGeometry) {
+    assert!(is_f2x2_3x3(g), "not F(2×2, 3×3): {g:?}");
+}
+
+/// Whether a convolution runs here: one [`is_f2x2_3x3`] takes, with channels
+/// and map large enough (see the constants).
 pub fn applies(g: &ConvGeometry) -> bool {
-    g.k == 3
-        && g.stride == 1
-        && g.pad <= 2
-        && g.c_in >= MIN_CHANNELS
-        && g.c_out >= MIN_CHANNELS
-        && tiles(g).2 >= MIN_TILES
+    is_f2x2_3x3(g) && g.c_in >= MIN_CHANNELS && g.c_out >= MIN_CHANNELS && tiles(g).2 >= MIN_TILES
 }
 
 /// Whether the input gradient of `g` runs here (it is the forward pass of
 /// [`transposed`]`(g)`).
 pub fn applies_to_input_grad(g: &ConvGeometry) -> bool {
-    g.k == 3 && g.stride == 1 && g.pad <= 2 && applies(&transposed(g))
+    is_f2x2_3x3(g) && applies(&transposed(g))
 }
 
 /// Tile rows, tile columns and tiles of one batch element's output.
@@ -286,10 +292,7 @@ fn output_grad_transform(dy: &[f32], g: &ConvGeometry, w_t: &mut [f32]) {
 /// `y = conv2d(x, weight)` for any 3 × 3 stride-1 geometry with padding ≤ 2
 /// ([`super::cpu::conv2d`] calls it where [`applies`] holds).
 pub fn conv2d(x: &[f32], weight: &[f32], g: &ConvGeometry) -> Vec<f32> {
-    assert!(
-        g.k == 3 && g.stride == 1 && g.pad <= 2,
-        "not F(2×2, 3×3): {g:?}"
-    );
+    assert_f2x2_3x3(g);
     check_lengths(g, x.len(), weight.len(), None);
     let u = filter_transform(weight, g.c_out, g.c_in);
     let (_, _, t_n) = tiles(g);
@@ -326,10 +329,7 @@ pub fn conv2d(x: &[f32], weight: &[f32], g: &ConvGeometry) -> Vec<f32> {
 /// [`transposed`] geometry on `dy`, under the filter flipped in both axes
 /// with its channel axes swapped.
 pub fn conv2d_input_grad(weight: &[f32], dy: &[f32], g: &ConvGeometry) -> Vec<f32> {
-    assert!(
-        g.k == 3 && g.stride == 1 && g.pad <= 2,
-        "not F(2×2, 3×3): {g:?}"
-    );
+    assert_f2x2_3x3(g);
     check_lengths(
         g,
         g.batch * g.c_in * g.h * g.w,
@@ -351,10 +351,7 @@ pub fn conv2d_input_grad(weight: &[f32], dy: &[f32], g: &ConvGeometry) -> Vec<f3
 
 /// The gradient of [`conv2d`] with respect to `weight`: `[C_out, C_in, 3, 3]`.
 pub fn conv2d_weight_grad(x: &[f32], dy: &[f32], g: &ConvGeometry) -> Vec<f32> {
-    assert!(
-        g.k == 3 && g.stride == 1 && g.pad <= 2,
-        "not F(2×2, 3×3): {g:?}"
-    );
+    assert_f2x2_3x3(g);
     check_lengths(g, x.len(), g.c_out * g.c_in * 9, Some(dy.len()));
     let (_, _, t_n) = tiles(g);
     let (plane_in, plane_out) = (g.c_in * g.h * g.w, g.c_out * g.h_out() * g.w_out());
@@ -392,22 +389,13 @@ pub fn conv2d_weight_grad(x: &[f32], dy: &[f32], g: &ConvGeometry) -> Vec<f32> {
 #[cfg(test)]
 mod tests {
     use super::super::cpu;
+    use super::super::tests::rel_err_of as rel_err;
     use super::*;
 
     fn data(n: usize, mul: usize, modulo: usize) -> Vec<f32> {
         (0..n)
             .map(|i| ((i * mul % modulo) as f32 - modulo as f32 / 2.0) / (modulo as f32 / 3.0))
             .collect()
-    }
-
-    /// Largest |a − b| over max(1, max |b|).
-    fn rel_err(a: &[f32], b: &[f32]) -> f32 {
-        assert_eq!(a.len(), b.len());
-        let scale = b.iter().fold(1.0f32, |m, v| m.max(v.abs()));
-        a.iter()
-            .zip(b)
-            .fold(0.0f32, |m, (x, y)| m.max((x - y).abs()))
-            / scale
     }
 
     /// Forward and both gradients against the im2col kernels on small

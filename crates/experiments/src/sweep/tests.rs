@@ -739,8 +739,12 @@ fn the_experiment_specs_expand() {
             if preset == "paper" {
                 let longer = if name == "optimal" { 200_000 } else { 300_000 };
                 assert_eq!((cnn_cql.updates, equi.updates), (longer, 100_000), "{name}");
-            } else if name == "optimal" || name == "augmented_8x" {
+            } else if name == "optimal" {
                 assert_eq!(cnn_cql.updates, equi.updates, "{name}");
+            } else if name == "transitions_1000" || name == "augmented_8x" {
+                // 1000 transitions: Equi-CQL still learning at 4000 (bowl
+                // medium 0.015 -> 0.385 at 8000); the 8x table shares its runs.
+                assert_eq!((cnn_cql.updates, equi.updates), (12_000, 8000), "{name}");
             } else {
                 // Sub-optimal data: the paper's 3x for CNN-CQL (its curves
                 // are still flat at Equi-CQL's 4000 here).

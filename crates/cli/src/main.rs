@@ -8,11 +8,12 @@ fn main() {
 /// Keeps freed memory in the process for the next allocation, where glibc
 /// would hand it back to the kernel.
 ///
-/// Every training step allocates and frees the same tensors, up to ~100 MB
-/// each at the paper preset. glibc serves blocks above its mmap threshold
-/// (128 KiB, rising to at most 32 MiB) with a fresh `mmap`, unmaps them on
-/// free, and trims the heap's free top: each step then faults its buffers in
-/// again page by page, and each unmap stops the other threads to flush their
+/// Every training step allocates and frees the same tensors, up to ~75 MB
+/// each at the paper preset (the 64 × 64 layer's im2col columns). glibc
+/// serves blocks above its mmap threshold (128 KiB, rising to at most
+/// 32 MiB) with a fresh `mmap`, unmaps them on free, and trims the heap's
+/// free top: each step then faults its buffers in again page by page, and
+/// each unmap stops the other threads to flush their
 /// TLBs. With both thresholds out of reach the heap is reused: the paper
 /// encoder's train step runs ~1.3× faster (docs/performance.md). The process
 /// keeps its peak footprint (paper IQL: 1.3 GB instead of 0.95) rather than
